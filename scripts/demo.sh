@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Set up (idempotent), then run the main job: `vsao demo` on the built-in scene.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl}
+exec vsao demo "$@"

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Idempotent set-up for a fresh Debian machine: headless GL libraries if
+# missing, torch==2.13.0 (CPU) if no torch is installed, then this package
+# with its test extras, into the `python3` on PATH (activate a venv first to
+# keep it there). Safe to run again; does nothing that is already done.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+
+# 1. Debian GL: EGL + Mesa (llvmpipe) is the headless default; OSMesa the fallback.
+GL_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1 libosmesa6"
+missing=""
+for p in $GL_PKGS; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+  if command -v apt-get >/dev/null; then
+    SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+    echo "setup: installing Debian packages:$missing" >&2
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends $missing >/dev/null
+  else
+    echo "setup: missing GL libraries ($missing) and no apt-get; install them with your package manager" >&2
+    exit 1
+  fi
+fi
+
+# 2. torch: accept any installed torch; otherwise the CPU build, pinned, so pip
+#    never resolves a bare `torch` to a CUDA build of several GB.
+if ! "$PY" -c "import torch" 2>/dev/null; then
+  echo "setup: installing torch==2.13.0" >&2
+  "$PY" -m pip install -q torch==2.13.0
+fi
+
+# 3. The package and its test extras (editable, so the checkout is what runs).
+"$PY" -m pip install -q -e ".[test]" 2>&1 | grep -v -e "^WARNING: Location" -e "Running pip as the 'root' user" >&2 || true
+"$PY" -c "import vsao_torch, pyrender, embreex" || { echo "setup: install failed" >&2; exit 1; }

@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Set up (idempotent), then run the test suite.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl}
+exec "${PYTHON:-python3}" -m pytest -q tests "$@"

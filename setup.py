@@ -1,0 +1,35 @@
+from setuptools import find_packages, setup
+
+setup(
+    name="vsao_torch",
+    version="0.1.0",
+    description="Voxel-space ambient occlusion in PyTorch, with an Embree reference",
+    long_description=open("README.md").read(),
+    long_description_content_type="text/markdown",
+    python_requires=">=3.10",
+    packages=find_packages(include=["vsao_torch", "vsao_torch.*"]),
+    package_data={"vsao_torch": ["shaders/*.vert", "shaders/*.frag"]},
+    install_requires=[
+        # torch is not listed here on purpose: a bare `torch` requirement lets
+        # pip pull a multi-GB CUDA build. scripts/setup.sh installs
+        # torch==2.13.0 (CPU) when none is present and accepts any installed torch.
+        "numpy>=1.24",
+        "kornia>=0.7",
+        "trimesh>=4.0",
+        # pyrender 0.1.45 (last upstream release) pins PyOpenGL 3.1.0; see README.
+        "pyrender==0.1.45",
+        "embreex>=4.3",
+        "scikit-image>=0.22",
+        "scipy",
+        "Pillow",
+        "imageio",
+        "openexr>=3.3",
+        "matplotlib",
+        "tqdm",
+    ],
+    extras_require={
+        "test": ["pytest>=7", "hypothesis", "pybullet"],
+        "bench": ["pybullet"],
+    },
+    entry_points={"console_scripts": ["vsao=vsao_torch.cli:main"]},
+)

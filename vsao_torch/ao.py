@@ -1,0 +1,170 @@
+"""Voxel-space ambient occlusion (Penmatsa, Nichols, Wyman): AO from occupancy
+counts in the screen-space voxel buffer.
+
+The poster voxelizes the scene solidly (Eisemann and Decoret 2008); from a
+depth map the ``poster`` preset takes everything behind each visible surface
+as filled (``thickness=None``), which gives the look the poster describes:
+open surfaces a medium grey (half the box is solid), edges lighter.
+
+For a pixel p in depth bin b_p, the poster samples the box of
+``P x P`` pixels and ``D`` bins centred on its voxel (default 7 x 7 x 33)
+and estimates the occluded fraction of the AO integral by the fraction of
+sampled voxels that are set:
+
+    A(p) = 1 - (set voxels in the box, p's own excluded) / (voxels sampled)
+
+Neighbours outside the image are not sampled. Along depth the box always has
+D bins: bins in front of bin 0 are empty (nothing lies nearer than the range
+starts) and bins past the last repeat the column's last bin (a column solid to
+the far end stays solid), so the near and far ends of the range need no
+special care. Set voxels are counted per neighbour by ANDing its
+packed words with the mask of bins ``b_p - D//2 .. b_p + D//2`` and summing a
+popcount table over the result. Only foreground pixels are computed.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ._checks import check_depth, check_K, check_normals
+from .voxelize import _check_bins, _pack_bins, bin_range_masks, depth_bins, fit_depth_range, popcount
+
+__all__ = ["voxel_ao", "VoxelAO", "PRESETS", "box_counts"]
+
+#: Named settings. ``poster``: the poster's 128 bins and 7 x 7 x 33 box.
+PRESETS = {
+    "poster": dict(bins=128, window=(7, 33), thickness=None),
+}
+
+
+def _check_window(window):
+    ok = (isinstance(window, (tuple, list)) and len(window) == 2
+          and all(isinstance(w, int) and w >= 1 and w % 2 == 1 for w in window))
+    if not ok:
+        raise ValueError(f"`window` must be (pixels, bins), two odd positive integers, e.g. (7, 33); got {window!r}")
+    return tuple(window)
+
+
+def box_counts(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):
+    """Set and sampled voxel counts in each foreground pixel's box.
+
+    Args:
+        voxels: (B, NW, H, W) int32 packed voxels.
+        bins_idx: (B, 1, H, W) int64 bin of each pixel's own voxel, -1 = none.
+        window: (pixels, bins) box size, both odd.
+
+    Returns:
+        ``(set, sampled)``: (B, 1, H, W) int64 counts, the pixel's own voxel
+        excluded from both; 0 where ``bins_idx`` is -1.
+    """
+    P, D = _check_window(window)
+    B, NW, H, W = voxels.shape
+    bins = NW * 32
+    fg = (bins_idx[:, 0] >= 0).reshape(-1)  # (B*H*W,)
+    idx = fg.nonzero().squeeze(1)  # flat indices of foreground pixels
+    set_n = torch.zeros(B * H * W, dtype=torch.int64, device=voxels.device)
+    sampled = torch.zeros_like(set_n)
+    if idx.numel():
+        b_img, rem = idx // (H * W), idx % (H * W)
+        i, j = rem // W, rem % W
+        k = bins_idx.reshape(-1)[idx]
+        lo, hi = k - D // 2, k + D // 2
+        masks = bin_range_masks(lo, hi, bins)  # (N, NW)
+        # Pixel-major rows plus one all-empty row for neighbours off the image.
+        table = torch.cat([voxels.permute(0, 2, 3, 1).reshape(-1, NW),
+                           torch.zeros(1, NW, dtype=torch.int32, device=voxels.device)])
+        empty_row = B * H * W
+        acc = torch.zeros(idx.numel(), dtype=torch.int64, device=voxels.device)
+        past_far = torch.clamp(hi - (bins - 1), min=0)
+        r = P // 2
+        for dy in range(-r, r + 1):
+            ii = i + dy
+            for dx in range(-r, r + 1):
+                jj = j + dx
+                inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+                row = torch.where(inside, b_img * H * W + ii * W + jj, torch.full_like(idx, empty_row))
+                words = table[row]
+                acc += popcount(words & masks).sum(1)
+                acc += past_far * ((words[:, -1] >> 31) & 1).long()  # the last bin, repeated
+        rows = (torch.clamp(i + r, max=H - 1) - torch.clamp(i - r, min=0) + 1)
+        cols = (torch.clamp(j + r, max=W - 1) - torch.clamp(j - r, min=0) + 1)
+        set_n[idx] = acc - 1  # the pixel's own voxel is always set
+        sampled[idx] = rows * cols * D - 1
+    return set_n.view(B, 1, H, W), sampled.view(B, 1, H, W)
+
+
+def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.Tensor | None = None, *,
+             preset: str = "poster", near=None, far=None, bins: int | None = None, window=None,
+             thickness="preset") -> torch.Tensor:
+    r"""Voxel-space ambient occlusion of a batch of depth maps.
+
+    Args:
+        depth: (B, 1, H, W) view-space linear depth; <= 0, NaN, inf = background.
+        normals: (B, 3, H, W) view-space normals. The ``poster`` preset does
+            not use them (its box is not oriented); they are checked if given.
+        K: (3, 3) or (B, 3, 3) intrinsics; unused by ``poster`` (its box is in
+            pixels), checked if given.
+        preset: a name in :data:`PRESETS`; its values fill ``bins`` and ``window``.
+        near, far: the voxel range (numbers or (B,) tensors). Default: each
+            image's own foreground min and max depth. Passing the camera's
+            znear/zfar gives the poster's grid literally.
+        bins: depth bins per pixel, a multiple of 32.
+        window: (pixels, bins) box size, both odd (poster: (7, 33)).
+        thickness: bins filled behind each surface (see
+            :func:`~vsao_torch.voxelize.voxelize_depth`); None = solid.
+
+    Returns:
+        (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
+
+    Math:
+        :math:`A(p) = 1 - N_{set}(p) / N_{sampled}(p)` over the box around p's
+        voxel, p's own voxel excluded (7 x 7 x 33 - 1 = 1616 samples, as the
+        poster counts). Counts are exact integers; the output is piecewise
+        constant in depth, so it carries no useful gradient.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"`preset` must be one of {sorted(PRESETS)}, got {preset!r}")
+    check_depth(depth)
+    if normals is not None:
+        check_normals(normals, depth)
+    if K is not None:
+        check_K(K, depth)
+    cfg = dict(PRESETS[preset])
+    bins = cfg["bins"] if bins is None else bins
+    window = _check_window(cfg["window"] if window is None else window)
+    _check_bins(bins)
+    if near is None or far is None:
+        fit_near, fit_far = fit_depth_range(depth)
+        near = fit_near if near is None else near
+        far = fit_far if far is None else far
+        # Widen a degenerate range (one depth everywhere) so the bins exist.
+        far = torch.as_tensor(far, dtype=torch.float64, device=depth.device)
+        near = torch.as_tensor(near, dtype=torch.float64, device=depth.device)
+        far = torch.where(far > near, far, near * (1 + 1e-6) + 1e-12)
+    k = depth_bins(depth, near, far, bins)
+    voxels = _pack_bins(k, bins, cfg["thickness"] if thickness == "preset" else thickness)
+    set_n, sampled = box_counts(voxels, k, window)
+    occluded = set_n.double() / sampled.clamp(min=1).double()
+    ao = torch.where(k >= 0, 1 - occluded, torch.ones_like(occluded))
+    return ao.to(depth.dtype)
+
+
+class VoxelAO(nn.Module):
+    """Module form of :func:`voxel_ao`; the keyword arguments are fixed at construction.
+
+    Shape:
+        depth (B, 1, H, W), normals (B, 3, H, W) or None, K (3, 3)/(B, 3, 3) or None
+        -> (B, 1, H, W).
+    """
+
+    def __init__(self, preset: str = "poster", **kwargs):
+        super().__init__()
+        if preset not in PRESETS:
+            raise ValueError(f"`preset` must be one of {sorted(PRESETS)}, got {preset!r}")
+        self.preset, self.kwargs = preset, kwargs
+
+    def forward(self, depth, normals=None, K=None):
+        return voxel_ao(depth, normals, K, preset=self.preset, **self.kwargs)
+
+    def extra_repr(self):
+        return f"preset={self.preset!r}" + "".join(f", {k}={v!r}" for k, v in self.kwargs.items())

@@ -1,0 +1,194 @@
+"""The ``vsao`` command: ``vsao demo`` and ``vsao render``."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+__all__ = ["main"]
+
+
+def _progress_bar(desc):
+    from tqdm import tqdm
+
+    bar = tqdm(total=0, desc=desc, unit="px", unit_scale=True, leave=False, file=sys.stderr)
+
+    def update(done, total):
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    return bar, update
+
+
+def _timed(fn, repeats=1):
+    """Median wall time in ms over ``repeats`` runs after one warm-up run."""
+    out = fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append((time.perf_counter() - t) * 1e3)
+    times.sort()
+    return out, times[len(times) // 2]
+
+
+def save_figure(path, depth, normals, ao, ref):
+    """depth | normals | VSAO | reference | |error| strip, one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .io import _atomic
+
+    d = depth[0, 0].numpy()
+    fg = d > 0
+    dv = np.where(fg, d, np.nan)
+    n = normals[0].permute(1, 2, 0).numpy() * 0.5 + 0.5
+    n[~fg] = 1
+    a, r = ao[0, 0].numpy(), ref[0, 0].numpy()
+    panels = [(dv, "depth", "viridis", None), (n, "normals (view)", None, None),
+              (a, "VSAO (poster)", "gray", (0, 1)), (r, "reference (Embree)", "gray", (0, 1)),
+              (np.where(fg, np.abs(a - r), np.nan), "|VSAO - reference|", "magma", (0, 1))]
+    fig, axes = plt.subplots(1, 5, figsize=(17, 3.1))
+    for ax, (img, title, cmap, lim) in zip(axes, panels):
+        kw = {} if lim is None else dict(vmin=lim[0], vmax=lim[1])
+        im = ax.imshow(img, cmap=cmap, **kw)
+        ax.set_title(title)
+        ax.axis("off")
+        if title.startswith("|"):
+            fig.colorbar(im, ax=ax, fraction=0.035)
+    fig.tight_layout()
+    with _atomic(path) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+
+
+def cmd_demo(args) -> int:
+    import torch
+
+    from . import metrics
+    from .ao import voxel_ao
+    from .io import write_ao
+    from .reference import reference_ao
+    from .render import render_gbuffer
+    from .scenes import demo_scene
+
+    torch.set_num_threads(args.threads) if args.threads else None
+    mesh, cam = demo_scene(args.width, args.height)
+    print(f"vsao demo: built-in room-corner scene, {cam.width}x{cam.height}, radius {args.radius}, "
+          f"reference {args.spp} spp, torch threads {torch.get_num_threads()}", file=sys.stderr)
+    gb, t_render = _timed(lambda: render_gbuffer(mesh, cam), repeats=3)
+    ao, t_vsao = _timed(lambda: voxel_ao(gb.depth, gb.normals, gb.K, preset="poster"), repeats=3)
+    bar, update = _progress_bar("reference")
+    t0 = time.perf_counter()
+    ref = reference_ao(mesh, cam, args.radius, spp=args.spp, seed=0, progress=update)
+    t_ref = (time.perf_counter() - t0) * 1e3
+    bar.close()
+    low_spp = max(1, args.spp // 16)
+    low, t_low = _timed(lambda: reference_ao(mesh, cam, args.radius, spp=low_spp, seed=1), repeats=1)
+    fg = gb.depth > 0
+    rows = [("vsao (poster)", t_vsao, metrics.score(ao, ref.ao, fg)),
+            (f"reference {low_spp} spp", t_low, metrics.score(low.ao, ref.ao, fg)),
+            (f"reference {args.spp} spp", t_ref, None)]
+    os.makedirs(args.out, exist_ok=True)
+    fig_path = os.path.join(args.out, "demo.png")
+    save_figure(fig_path, gb.depth, gb.normals, ao, ref.ao)
+    write_ao(os.path.join(args.out, "vsao.png"), ao)
+    write_ao(os.path.join(args.out, "reference.png"), ref.ao)
+    print(f"G-buffer render (pyrender, {cam.width}x{cam.height}): {t_render:.1f} ms; "
+          f"reference mean standard error {ref.mean_stderr:.4f}")
+    print(f"{'method':<22} {'ms':>9} {'SSIM':>7} {'MAE':>7} {'contact MAE':>12}")
+    for name, ms, s in rows:
+        if s is None:
+            print(f"{name:<22} {ms:>9.1f} {'(the reference scored against)':>28}")
+        else:
+            print(f"{name:<22} {ms:>9.1f} {s['ssim']:>7.4f} {s['mae']:>7.4f} {s['contact_mae']:>12.4f}")
+    print(f"wrote {fig_path}, {os.path.join(args.out, 'vsao.png')}, {os.path.join(args.out, 'reference.png')}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    from .camera import load_camera
+    from .io import AO_FORMATS, write_ao
+    from .scenes import as_mesh
+
+    ext = os.path.splitext(args.out)[1].lower()
+    if ext not in AO_FORMATS:
+        raise ValueError(f"--out {args.out}: unsupported extension {ext or '(none)'}; expected one of "
+                         f"{', '.join(AO_FORMATS)}")
+    cam = load_camera(args.camera)
+    mesh = as_mesh(args.mesh)
+    if args.method == "reference":
+        from .reference import reference_ao
+
+        bar, update = _progress_bar("reference")
+        ao = reference_ao(mesh, cam, args.radius, spp=args.spp, seed=args.seed, progress=update).ao
+        bar.close()
+    else:
+        from .ao import voxel_ao
+        from .render import render_gbuffer
+
+        gb = render_gbuffer(mesh, cam)
+        ao = voxel_ao(gb.depth, gb.normals, gb.K, preset=args.preset)
+    write_ao(args.out, ao)
+    print(f"wrote {args.out} ({args.method}, {cam.width}x{cam.height})")
+    return 0
+
+
+def _positive_float(s):
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {s}")
+    return v
+
+
+def _positive_int(s):
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {s}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .ao import PRESETS
+
+    p = argparse.ArgumentParser(prog="vsao", description="Voxel-space ambient occlusion (PyTorch).")
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="render the built-in scene, run VSAO and the Embree reference, "
+                                    "write a figure and print a table")
+    d.add_argument("--out", default="vsao_demo", help="output folder (default: ./vsao_demo)")
+    d.add_argument("--width", type=_positive_int, default=320)
+    d.add_argument("--height", type=_positive_int, default=240)
+    d.add_argument("--radius", type=_positive_float, default=1.0, help="AO radius R, scene units (default 1)")
+    d.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel (default 256)")
+    d.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default: torch's)")
+    d.set_defaults(func=cmd_demo)
+    r = sub.add_parser("render", help="one view of a mesh to one AO file")
+    r.add_argument("mesh", help="mesh or scene file (any format trimesh reads)")
+    r.add_argument("--camera", required=True, help="camera.json (see CONVENTIONS)")
+    r.add_argument("--method", choices=["vsao", "reference"], default="vsao")
+    r.add_argument("--radius", type=_positive_float, default=1.0,
+                   help="AO radius R, scene units (reference; the poster preset's box is fixed in bins)")
+    r.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--preset", choices=sorted(PRESETS), default="poster")
+    r.add_argument("--out", required=True, help="output .png (16-bit), .npy or .exr")
+    r.set_defaults(func=cmd_render)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (FileNotFoundError, ValueError, RuntimeError) as e:
+        print(f"vsao {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

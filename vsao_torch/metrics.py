@@ -1,0 +1,57 @@
+"""Scores of an AO image against a reference, on the same pixels.
+
+``ssim``: scikit-image's SSIM, data_range 1, background set to 1 in both
+images so that only geometry is compared. ``mae``: mean |a - b| over
+foreground pixels. ``contact_mae``: the same over contact pixels, where the
+reference is below 0.9 (creases and contact shadows, where AO matters).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["ssim", "mae", "contact_mae", "score"]
+
+
+def _np(x):
+    if isinstance(x, torch.Tensor):
+        x = x.detach().float().cpu().numpy()
+    return np.squeeze(np.asarray(x, dtype=np.float64))
+
+
+def _prep(ao, ref, mask):
+    a, r = _np(ao), _np(ref)
+    if a.shape != r.shape or a.ndim != 2:
+        raise ValueError(f"expected two (H, W) images of one shape, got {a.shape} and {r.shape}")
+    m = np.ones_like(a, bool) if mask is None else _np(mask).astype(bool)
+    if m.shape != a.shape:
+        raise ValueError(f"`mask` must have shape {a.shape}, got {m.shape}")
+    return a, r, m
+
+
+def ssim(ao, ref, mask=None) -> float:
+    """SSIM (scikit-image, data_range=1, 7x7 window) with background (~mask) set to 1 in both."""
+    from skimage.metrics import structural_similarity
+
+    a, r, m = _prep(ao, ref, mask)
+    a, r = np.where(m, a, 1.0), np.where(m, r, 1.0)
+    win = min(7, *a.shape) if min(a.shape) >= 3 else None
+    if win is None:
+        raise ValueError(f"ssim needs images of at least 3x3 pixels, got {a.shape}")
+    return float(structural_similarity(a, r, data_range=1.0, win_size=win - (1 - win % 2)))
+
+
+def mae(ao, ref, mask=None) -> float:
+    """Mean absolute difference over the mask (foreground); NaN if the mask is empty."""
+    a, r, m = _prep(ao, ref, mask)
+    return float(np.abs(a - r)[m].mean()) if m.any() else float("nan")
+
+
+def contact_mae(ao, ref, mask=None, threshold: float = 0.9) -> float:
+    """MAE over foreground pixels where the reference is below ``threshold``."""
+    a, r, m = _prep(ao, ref, mask)
+    return mae(a, r, m & (r < threshold))
+
+
+def score(ao, ref, mask) -> dict:
+    return {"ssim": ssim(ao, ref, mask), "mae": mae(ao, ref, mask), "contact_mae": contact_mae(ao, ref, mask)}

@@ -1,0 +1,287 @@
+"""G-buffers: linear depth and a rendered view-space normal buffer, from pyrender (headless).
+
+pyrender has no normal pass, so one is added: pyrender's segmentation pass (the
+one pass it runs without multisampling, so every value is the one at the pixel
+centre) with our shader swapped in, writing octahedrally encoded 16-bit normals
+into its 8-bit RGBA target. Depth is pyrender's linearised depth buffer.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .camera import Camera, load_camera
+from .scenes import as_mesh
+
+__all__ = ["GBuffer", "render_gbuffer", "normals_from_depth", "select_gl_platform", "import_pyrender"]
+
+_SHADER_DIR = os.path.join(os.path.dirname(__file__), "shaders")
+_GL_PACKAGES = {
+    "egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0",
+    "osmesa": "libosmesa6",
+}
+
+
+def _egl_works() -> bool:
+    """Initialise an EGL device display, as pyrender does, through ctypes and
+    without importing PyOpenGL (which fixes its platform at first import)."""
+    try:
+        egl = ctypes.CDLL(ctypes.util.find_library("EGL") or "libEGL.so.1")
+    except OSError:
+        return False
+    egl.eglGetProcAddress.restype = ctypes.c_void_p
+    egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+    query = egl.eglGetProcAddress(b"eglQueryDevicesEXT")
+    get_display = egl.eglGetProcAddress(b"eglGetPlatformDisplayEXT")
+    if not query or not get_display:
+        return False
+    query = ctypes.CFUNCTYPE(ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_void_p),
+                             ctypes.POINTER(ctypes.c_int))(query)
+    get_display = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_uint, ctypes.c_void_p, ctypes.c_void_p)(get_display)
+    devices, count = (ctypes.c_void_p * 8)(), ctypes.c_int()
+    if not query(8, devices, ctypes.byref(count)) or count.value < 1:
+        return False
+    egl.eglInitialize.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    egl.eglTerminate.argtypes = [ctypes.c_void_p]
+    dpy = get_display(0x313F, devices[0], None)  # EGL_PLATFORM_DEVICE_EXT
+    major, minor = ctypes.c_int(), ctypes.c_int()
+    if not dpy or not egl.eglInitialize(dpy, ctypes.byref(major), ctypes.byref(minor)):
+        return False
+    egl.eglTerminate(dpy)
+    return True
+
+
+def _osmesa_works() -> bool:
+    name = ctypes.util.find_library("OSMesa")
+    try:
+        ctypes.CDLL(name or "libOSMesa.so.8")
+    except OSError:
+        return False
+    return True
+
+
+def select_gl_platform() -> str:
+    """Pick the headless OpenGL platform and export ``PYOPENGL_PLATFORM``.
+
+    An explicit ``PYOPENGL_PLATFORM`` wins. Otherwise EGL (Mesa's llvmpipe
+    on a machine without a GPU, the vendor driver on one with), then OSMesa.
+    Raises RuntimeError naming the Debian packages to install if neither loads.
+    """
+    chosen = os.environ.get("PYOPENGL_PLATFORM")
+    if chosen:
+        return chosen
+    for platform, works in (("egl", _egl_works), ("osmesa", _osmesa_works)):
+        if works():
+            os.environ["PYOPENGL_PLATFORM"] = platform
+            return platform
+    raise RuntimeError(
+        "no headless OpenGL platform: EGL could not initialise a display and OSMesa is missing. "
+        f"Install EGL with Mesa (apt-get install {_GL_PACKAGES['egl']}) "
+        f"or OSMesa (apt-get install {_GL_PACKAGES['osmesa']}), or run scripts/setup.sh."
+    )
+
+
+def import_pyrender():
+    """Import pyrender 0.1.45 on a headless platform, under NumPy 2.
+
+    pyrender 0.1.45 (its last release) still reads ``np.infty`` in
+    ``Mesh.bounds``, an alias NumPy 2 removed; restore the alias (it was
+    exactly ``np.inf``) before pyrender is used.
+    """
+    select_gl_platform()
+    if not hasattr(np, "infty"):
+        np.infty = np.inf
+    import pyrender
+
+    return pyrender
+
+
+class _NormalProgramCache:
+    """Stands in for pyrender's ShaderProgramCache: every draw gets the normal shader."""
+
+    def __init__(self, pyrender):
+        self._pyrender = pyrender
+        self._programs = {}
+
+    def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+        key = tuple(sorted((defines or {}).items()))
+        if key not in self._programs:
+            self._programs[key] = self._pyrender.shader_program.ShaderProgram(
+                os.path.join(_SHADER_DIR, "normals.vert"), os.path.join(_SHADER_DIR, "normals.frag"),
+                defines=defines)
+        return self._programs[key]
+
+    def clear(self):
+        for p in self._programs.values():
+            p.delete()
+        self._programs = {}
+
+
+def _decode_normals(rgba: np.ndarray) -> np.ndarray:
+    """Invert the shader's octahedral 16-bit encoding: (H, W, 4) uint8 -> (H, W, 3)."""
+    q = rgba.astype(np.float64)
+    e = np.stack([q[..., 0] * 256 + q[..., 1], q[..., 2] * 256 + q[..., 3]], -1) / 65535.0 * 2 - 1
+    z = 1 - np.abs(e[..., 0]) - np.abs(e[..., 1])
+    t = np.clip(-z, 0, None)  # unfold the lower hemisphere
+    x = e[..., 0] - np.copysign(t, e[..., 0])
+    y = e[..., 1] - np.copysign(t, e[..., 1])
+    n = np.stack([x, y, z], -1)
+    return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def _pyrender_mesh(pyrender, mesh, crease_angle_deg):
+    """Both windings of every triangle (pyrender's SEG pass always culls back
+    faces; the copy carries negated normals), normals smoothed except across
+    creases sharper than ``crease_angle_deg``."""
+    import trimesh
+
+    shaded = trimesh.graph.smooth_shade(mesh, angle=math.radians(crease_angle_deg), facet_minarea=None)
+    v = np.asarray(shaded.vertices, np.float32)
+    n = np.asarray(shaded.vertex_normals, np.float32)
+    f = np.asarray(shaded.faces, np.uint32)
+    nv = len(v)
+    prim = pyrender.Primitive(
+        positions=np.concatenate([v, v]), normals=np.concatenate([n, -n]),
+        indices=np.concatenate([f, f[:, ::-1] + nv]), mode=pyrender.constants.GLTF.TRIANGLES)
+    return pyrender.Mesh([prim])
+
+
+@dataclass
+class GBuffer:
+    """Rendered views, batched per the conventions.
+
+    depth: (B, 1, H, W) float32, view-space linear depth, 0 = background.
+    normals: (B, 3, H, W) float32 unit view-space normals (0 on background).
+    K: (B, 3, 3) float32 intrinsics. cam_to_world: (B, 4, 4) float64 poses.
+    """
+
+    depth: torch.Tensor
+    normals: torch.Tensor
+    K: torch.Tensor
+    cam_to_world: torch.Tensor
+    cameras: list
+
+    def to(self, device):
+        return GBuffer(self.depth.to(device), self.normals.to(device), self.K.to(device),
+                       self.cam_to_world.to(device), self.cameras)
+
+
+def _as_cameras(cameras, K, poses, width, height) -> list[Camera]:
+    if cameras is None:
+        if K is None or poses is None or width is None or height is None:
+            raise ValueError("render_gbuffer: give `cameras` (Camera objects or camera.json paths) "
+                             "or all of `K`, `poses`, `width`, `height`")
+        poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+        K = np.asarray(K, np.float64)
+        K = np.broadcast_to(K, (len(poses), 3, 3)) if K.shape == (3, 3) else K.reshape(-1, 3, 3)
+        if len(K) != len(poses):
+            raise ValueError(f"render_gbuffer: `K` has {len(K)} cameras but `poses` has {len(poses)}")
+        return [Camera(width, height, k[0, 0], k[1, 1], k[0, 2], k[1, 2], cam_to_world=p) for k, p in zip(K, poses)]
+    if isinstance(cameras, (Camera, str, os.PathLike)):
+        cameras = [cameras]
+    cams = [load_camera(c) if isinstance(c, (str, os.PathLike)) else c for c in cameras]
+    if not cams:
+        raise ValueError("render_gbuffer: `cameras` is empty")
+    if len({(c.width, c.height) for c in cams}) != 1:
+        raise ValueError("render_gbuffer: all cameras of one batch must share width and height, got "
+                         f"{sorted({(c.width, c.height) for c in cams})}")
+    return cams
+
+
+def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, height=None,
+                   crease_angle: float = 30.0, device=None) -> GBuffer:
+    """Render depth and normal buffers of a scene from one or many cameras.
+
+    Args:
+        scene: a mesh path (anything ``trimesh.load`` reads), ``trimesh.Trimesh``,
+            ``trimesh.Scene`` or list of meshes.
+        cameras: a :class:`Camera`, a camera.json path, or a list of them (same size).
+        K, poses, width, height: instead of ``cameras``: (3, 3) or (B, 3, 3)
+            intrinsics, (B, 4, 4) OpenGL cam_to_world poses and the image size.
+        crease_angle: normals are smoothed across edges whose faces differ by
+            less than this (degrees) and kept sharp across others.
+        device: where the returned tensors go (default CPU).
+
+    Returns:
+        :class:`GBuffer` with depth (B, 1, H, W), normals (B, 3, H, W), K, poses.
+
+    One offscreen renderer serves every view of the call.
+    """
+    cams = _as_cameras(cameras, K, poses, width, height)
+    pyrender = import_pyrender()
+    mesh = as_mesh(scene)
+    w, h = cams[0].width, cams[0].height
+    pscene = pyrender.Scene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
+    node = pscene.add(_pyrender_mesh(pyrender, mesh, crease_angle))
+    try:
+        renderer = pyrender.OffscreenRenderer(w, h)
+    except Exception as e:
+        raise RuntimeError(
+            f"pyrender could not create a {w}x{h} offscreen context on PYOPENGL_PLATFORM="
+            f"{os.environ.get('PYOPENGL_PLATFORM')}: {e}. Install EGL with Mesa "
+            f"(apt-get install {_GL_PACKAGES['egl']}) or OSMesa (apt-get install {_GL_PACKAGES['osmesa']})."
+        ) from e
+    renderer._renderer._program_cache = _NormalProgramCache(pyrender)
+    flags = pyrender.RenderFlags.SEG | pyrender.RenderFlags.RGBA
+    depths, normals = [], []
+    try:
+        cam_node = None
+        for c in cams:
+            pcam = pyrender.IntrinsicsCamera(c.fx, c.fy, c.cx, c.cy, znear=c.znear, zfar=c.zfar)
+            if cam_node is not None:
+                pscene.remove_node(cam_node)
+            cam_node = pscene.add(pcam, pose=c.cam_to_world)
+            rgba, depth = renderer.render(pscene, flags=flags, seg_node_map={node: (0, 0, 0)})
+            depth = np.array(depth, np.float32)
+            n = _decode_normals(np.asarray(rgba))
+            n[depth <= 0] = 0
+            depths.append(depth)
+            normals.append(n)
+    finally:
+        renderer.delete()
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    return GBuffer(
+        depth=torch.from_numpy(np.stack(depths))[:, None].to(dev),
+        normals=torch.from_numpy(np.stack(normals)).permute(0, 3, 1, 2).contiguous().to(dev),
+        K=torch.stack([c.K for c in cams]).to(dev),
+        cam_to_world=torch.from_numpy(np.stack([c.cam_to_world for c in cams])).to(dev),
+        cameras=cams,
+    )
+
+
+def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """View-space normals estimated from depth alone (for RGB-D input), via kornia.
+
+    Args:
+        depth: (B, 1, H, W) linear depth, background <= 0 or non-finite.
+        K: (B, 3, 3) or (3, 3) intrinsics.
+    Returns:
+        (B, 3, H, W) unit normals in OpenGL camera axes, facing the camera;
+        0 on background pixels. Central differences blur across depth edges.
+    """
+    import kornia
+
+    from ._checks import check_depth, check_K
+
+    check_depth(depth)
+    K = check_K(K, depth)
+    valid = torch.isfinite(depth) & (depth > 0)
+    d = torch.where(valid, depth, torch.zeros_like(depth)).float()
+    # kornia works in OpenCV axes (+Y down, +Z forward) with pixel centres at
+    # integers; shifting the principal point by 0.5 matches our u = j + 0.5.
+    Kc = K.float().clone()
+    Kc[:, 0, 2] -= 0.5
+    Kc[:, 1, 2] -= 0.5
+    n = kornia.geometry.depth.depth_to_normals(d, Kc)
+    n = n * torch.tensor([1.0, -1.0, -1.0], device=n.device).view(1, 3, 1, 1)  # OpenCV -> OpenGL
+    from .camera import pixel_rays
+
+    facing_away = (n * pixel_rays(K, *depth.shape[-2:]).to(n)).sum(1, keepdim=True) > 0
+    n = torch.where(facing_away, -n, n)  # face the camera: n . d < 0 along the pixel's ray d
+    return torch.where(valid, n, torch.zeros_like(n)).to(depth.dtype if depth.dtype.is_floating_point else torch.float32)

@@ -1,0 +1,145 @@
+"""Screen-space voxelization: each pixel's depth packed into an int32 bitmask column.
+
+A pixel owns ``bins`` depth bins spanning ``[near, far]`` in equal steps (the
+poster's 128 bins = four 32-bit words). Bin ``k`` is bit ``k % 32`` of word
+``k // 32``; bit 31 is the sign bit, so every shift here either works in
+int64 or masks after shifting (torch ``>>`` on int32 is arithmetic).
+"""
+from __future__ import annotations
+
+import torch
+
+from ._checks import check_depth
+
+__all__ = ["voxelize_depth", "depth_bins", "unpack_voxels", "popcount", "bin_range_masks", "fit_depth_range"]
+
+_LUT16: dict = {}
+
+
+def _lut16(device) -> torch.Tensor:
+    """Popcount of every 16-bit value (uint8, 64 KiB): torch has no popcount op."""
+    if device not in _LUT16:
+        v = torch.arange(65536, dtype=torch.int32)
+        c = torch.zeros(65536, dtype=torch.uint8)
+        for b in range(16):
+            c += ((v >> b) & 1).to(torch.uint8)
+        _LUT16[device] = c.to(device)
+    return _LUT16[device]
+
+
+def popcount(words: torch.Tensor) -> torch.Tensor:
+    """Set bits per int32 word, by two 16-bit table lookups. Returns int32, same shape."""
+    if words.dtype != torch.int32:
+        raise TypeError(f"`words` must be int32, got {words.dtype}")
+    lut = _lut16(words.device)
+    # `& 0xFFFF` after the shift drops the sign bits an arithmetic shift copies in.
+    lo = lut[(words & 0xFFFF).long()]
+    hi = lut[((words >> 16) & 0xFFFF).long()]
+    return lo.to(torch.int32) + hi.to(torch.int32)
+
+
+def _as_int32_bits(x: torch.Tensor) -> torch.Tensor:
+    """int64 values in [0, 2^32) -> int32 with the same 32 bits (two's complement)."""
+    return torch.where(x >= 2**31, x - 2**32, x).to(torch.int32)
+
+
+def _per_image(v, B, device, name) -> torch.Tensor:
+    t = torch.as_tensor(v, dtype=torch.float64, device=device).reshape(-1)
+    if t.numel() not in (1, B):
+        raise ValueError(f"`{name}` must be a number or have one value per image (B = {B}), got {t.numel()} values")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"`{name}` must be finite, got {t.tolist()}")
+    return t.expand(B).reshape(B, 1, 1, 1)
+
+
+def fit_depth_range(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-image (near, far) = min and max of the foreground depths, shape (B,).
+    Images without foreground get (1, 2), an arbitrary valid range."""
+    check_depth(depth)
+    d = depth.detach().double()
+    valid = torch.isfinite(d) & (d > 0)
+    inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
+    near = torch.where(valid, d, inf).amin(dim=(1, 2, 3))
+    far = torch.where(valid, d, -inf).amax(dim=(1, 2, 3))
+    empty = ~valid.any(dim=3).any(dim=2).any(dim=1)
+    near = torch.where(empty, torch.ones_like(near), near)
+    far = torch.where(empty, 2 * torch.ones_like(far), far)
+    return near, far
+
+
+def depth_bins(depth: torch.Tensor, near, far, bins: int = 128) -> torch.Tensor:
+    """Bin index of every pixel: ``k = floor((z - near) / (far - near) * bins)``,
+    with ``z = far`` in the last bin. -1 for background and for depths outside
+    ``[near, far]`` (they are not voxelized). Returns (B, 1, H, W) int64."""
+    check_depth(depth)
+    _check_bins(bins)
+    B = depth.shape[0]
+    near = _per_image(near, B, depth.device, "near")
+    far = _per_image(far, B, depth.device, "far")
+    if (far <= near).any():
+        raise ValueError(f"expected `near` < `far` for every image, got near={near.flatten().tolist()}, "
+                         f"far={far.flatten().tolist()}")
+    z = depth.double()
+    inside = torch.isfinite(z) & (z > 0) & (z >= near) & (z <= far)
+    k = torch.floor((z - near) / (far - near) * bins).clamp(0, bins - 1)
+    return torch.where(inside, k, torch.full_like(k, -1)).long()
+
+
+def _check_bins(bins):
+    if not isinstance(bins, int) or isinstance(bins, bool) or bins < 32 or bins % 32:
+        raise ValueError(f"`bins` must be a positive multiple of 32 (32, 64, 128, ...), got {bins!r}")
+
+
+def voxelize_depth(depth: torch.Tensor, near, far, bins: int = 128, thickness: int | None = 1) -> torch.Tensor:
+    """Pack depth into the screen-space voxel bitmask buffer.
+
+    Args:
+        depth: (B, 1, H, W) view-space linear depth; 0, negative, NaN or inf = background.
+        near, far: the voxel range: numbers, or one value per image (B,).
+        bins: depth bins per pixel, a multiple of 32 (poster: 128).
+        thickness: bins set per pixel, from its surface bin away from the
+            camera: 1 = the visible surface only; ``None`` = solid from the
+            surface to the far end (a height field: what lies behind a depth
+            map is taken as filled).
+
+    Returns:
+        (B, bins // 32, H, W) int32: bit ``k % 32`` of word ``k // 32`` is set
+        for the bins ``k`` the pixel fills (see :func:`depth_bins`).
+    """
+    k = depth_bins(depth, near, far, bins)
+    return _pack_bins(k, bins, thickness)
+
+
+def _pack_bins(k: torch.Tensor, bins: int, thickness: int | None = 1) -> torch.Tensor:
+    """(B, 1, H, W) bin indices (-1 = none) -> (B, bins // 32, H, W) packed words."""
+    if thickness is not None and (not isinstance(thickness, int) or thickness < 1):
+        raise ValueError(f"`thickness` must be a positive number of bins or None (solid), got {thickness!r}")
+    hi = torch.full_like(k, bins - 1) if thickness is None else k + thickness - 1
+    hi = torch.where(k >= 0, hi, torch.full_like(k, -1))  # empty range for background
+    return bin_range_masks(k[:, 0], hi[:, 0], bins).permute(0, 3, 1, 2).contiguous()
+
+
+def unpack_voxels(voxels: torch.Tensor) -> torch.Tensor:
+    """The dense form, for tests: (B, NW, H, W) int32 -> (B, NW * 32, H, W) bool."""
+    if voxels.dtype != torch.int32 or voxels.dim() != 4:
+        raise ValueError(f"`voxels` must be int32 (B, NW, H, W), got {voxels.dtype} {tuple(voxels.shape)}")
+    shifts = torch.arange(32, device=voxels.device, dtype=torch.int32).view(1, 1, 32, 1, 1)
+    bits = ((voxels.unsqueeze(2) >> shifts) & 1).bool()  # (B, NW, 32, H, W); & 1 undoes the sign fill
+    B, NW, _, H, W = bits.shape
+    return bits.reshape(B, NW * 32, H, W)
+
+
+def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int) -> torch.Tensor:
+    """Word masks selecting bins ``lo..hi`` (inclusive, clipped to the column).
+
+    Args:
+        lo, hi: int64 tensors of one shape S.
+    Returns:
+        (*S, bins // 32) int32 masks.
+    """
+    base = torch.arange(0, bins, 32, device=lo.device, dtype=torch.int64)
+    a = (lo.unsqueeze(-1) - base).clamp(0, 32)  # first selected bit in each word
+    b = (hi.unsqueeze(-1) - base + 1).clamp(0, 32)  # one past the last
+    # bits [a, b) in int64, where shifting by 32 is safe: (2^b - 1) - (2^a - 1)
+    m = ((torch.ones_like(b) << b) - 1) - ((torch.ones_like(a) << a) - 1)
+    return _as_int32_bits(torch.where(b > a, m, torch.zeros_like(m)))
