@@ -16,8 +16,9 @@ setup(
         "numpy>=1.24",
         "kornia>=0.7",
         "trimesh>=4.0",
-        # pyrender 0.1.45 (last upstream release) pins PyOpenGL 3.1.0; see README.
-        "pyrender==0.1.45",
+        # The maintained fork (imports as `pyrender`): NumPy 2, current PyOpenGL,
+        # whose OSMesa bindings the headless fallback needs. See README.
+        "pyrender-maintained==1.0.1",
         "embreex>=4.3",
         "scikit-image>=0.22",
         "scipy",

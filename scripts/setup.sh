@@ -32,6 +32,14 @@ if ! "$PY" -c "import torch" 2>/dev/null; then
   "$PY" -m pip install -q torch==2.13.0
 fi
 
-# 3. The package and its test extras (editable, so the checkout is what runs).
+# 3. pyrender: we use the fork `pyrender-maintained`, which installs the same
+#    `pyrender` package folder as upstream `pyrender`. Two distributions owning
+#    one folder break each other on upgrade or uninstall, so upstream goes first.
+if "$PY" -m pip show -q pyrender >/dev/null 2>&1; then
+  echo "setup: replacing upstream 'pyrender' with 'pyrender-maintained' (same import name; see README)" >&2
+  "$PY" -m pip uninstall -y -q pyrender
+fi
+
+# 4. The package and its test extras (editable, so the checkout is what runs).
 "$PY" -m pip install -q -e ".[test]" 2>&1 | grep -v -e "^WARNING: Location" -e "Running pip as the 'root' user" >&2 || true
 "$PY" -c "import vsao_torch, pyrender, embreex" || { echo "setup: install failed" >&2; exit 1; }

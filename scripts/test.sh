@@ -3,5 +3,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-export PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl}
 exec "${PYTHON:-python3}" -m pytest -q tests "$@"

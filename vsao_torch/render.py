@@ -88,11 +88,12 @@ def select_gl_platform() -> str:
 
 
 def import_pyrender():
-    """Import pyrender 0.1.45 on a headless platform, under NumPy 2.
+    """Import pyrender on a headless platform.
 
-    pyrender 0.1.45 (its last release) still reads ``np.infty`` in
-    ``Mesh.bounds``, an alias NumPy 2 removed; restore the alias (it was
-    exactly ``np.inf``) before pyrender is used.
+    The project installs ``pyrender-maintained`` (NumPy 2 ready). Upstream
+    pyrender 0.1.45, if a user brings it, still reads ``np.infty`` in
+    ``Mesh.bounds``, an alias NumPy 2 removed: the alias (exactly ``np.inf``)
+    is restored so that it works too.
     """
     select_gl_platform()
     if not hasattr(np, "infty"):
@@ -172,7 +173,7 @@ class GBuffer:
                        self.cam_to_world.to(device), self.cameras)
 
 
-def _as_cameras(cameras, K, poses, width, height) -> list[Camera]:
+def _as_cameras(cameras, K, poses, width, height, znear, zfar) -> list[Camera]:
     if cameras is None:
         if K is None or poses is None or width is None or height is None:
             raise ValueError("render_gbuffer: give `cameras` (Camera objects or camera.json paths) "
@@ -182,7 +183,7 @@ def _as_cameras(cameras, K, poses, width, height) -> list[Camera]:
         K = np.broadcast_to(K, (len(poses), 3, 3)) if K.shape == (3, 3) else K.reshape(-1, 3, 3)
         if len(K) != len(poses):
             raise ValueError(f"render_gbuffer: `K` has {len(K)} cameras but `poses` has {len(poses)}")
-        return [Camera(width, height, k[0, 0], k[1, 1], k[0, 2], k[1, 2], cam_to_world=p) for k, p in zip(K, poses)]
+        return [Camera(width, height, k[0, 0], k[1, 1], k[0, 2], k[1, 2], znear, zfar, p) for k, p in zip(K, poses)]
     if isinstance(cameras, (Camera, str, os.PathLike)):
         cameras = [cameras]
     cams = [load_camera(c) if isinstance(c, (str, os.PathLike)) else c for c in cameras]
@@ -194,8 +195,8 @@ def _as_cameras(cameras, K, poses, width, height) -> list[Camera]:
     return cams
 
 
-def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, height=None,
-                   crease_angle: float = 30.0, device=None) -> GBuffer:
+def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, height=None, znear: float = 0.05,
+                   zfar: float = 100.0, crease_angle: float = 30.0, device=None) -> GBuffer:
     """Render depth and normal buffers of a scene from one or many cameras.
 
     Args:
@@ -203,7 +204,8 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
             ``trimesh.Scene`` or list of meshes.
         cameras: a :class:`Camera`, a camera.json path, or a list of them (same size).
         K, poses, width, height: instead of ``cameras``: (3, 3) or (B, 3, 3)
-            intrinsics, (B, 4, 4) OpenGL cam_to_world poses and the image size.
+            intrinsics, (B, 4, 4) OpenGL cam_to_world poses, the image size and
+            the clip planes (they bound the 24-bit depth buffer's precision).
         crease_angle: normals are smoothed across edges whose faces differ by
             less than this (degrees) and kept sharp across others.
         device: where the returned tensors go (default CPU).
@@ -213,7 +215,7 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
 
     One offscreen renderer serves every view of the call.
     """
-    cams = _as_cameras(cameras, K, poses, width, height)
+    cams = _as_cameras(cameras, K, poses, width, height, znear, zfar)
     pyrender = import_pyrender()
     mesh = as_mesh(scene)
     w, h = cams[0].width, cams[0].height
@@ -238,6 +240,10 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
                 pscene.remove_node(cam_node)
             cam_node = pscene.add(pcam, pose=c.cam_to_world)
             rgba, depth = renderer.render(pscene, flags=flags, seg_node_map={node: (0, 0, 0)})
+            if rgba.shape[-1] == 3:
+                # OSMesa has no framebuffer objects and pyrender reads back RGB
+                # only; the RGBA bytes are in the context's own buffer (bottom row first).
+                rgba = np.flip(np.asarray(renderer._platform._buffer, np.uint8).reshape(h, w, 4), 0)
             depth = np.array(depth, np.float32)
             n = _decode_normals(np.asarray(rgba))
             n[depth <= 0] = 0

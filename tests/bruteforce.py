@@ -1,0 +1,81 @@
+"""An independent AO ray tracer for cross-checking the Embree reference:
+brute-force Moller-Trumbore in torch (every ray against every triangle), its
+own camera rays, normals and a different sampler (jittered strata). Slow;
+for small meshes and images only."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+
+def _intersect(o, d, v0, e1, e2, tmax):
+    """Nearest t in (0, tmax) per ray over all triangles (inf = none), and the triangle index."""
+    p = torch.linalg.cross(d[:, None], e2[None], dim=-1)
+    det = (e1[None] * p).sum(-1)
+    inv = 1.0 / torch.where(det.abs() < 1e-12, torch.full_like(det, 1e-12), det)
+    s = o[:, None] - v0[None]
+    u = (s * p).sum(-1) * inv
+    q = torch.linalg.cross(s, e1[None].expand_as(s), dim=-1)
+    v = (d[:, None] * q).sum(-1) * inv
+    t = (e2[None] * q).sum(-1) * inv
+    ok = (det.abs() >= 1e-12) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < tmax[:, None])
+    t = torch.where(ok, t, torch.full_like(t, math.inf))
+    return t.min(1)
+
+
+def bruteforce_ao(mesh, camera, radius, strata=32, seed=123, chunk=2048):
+    """AO per pixel with strata x strata jittered cosine-weighted rays. Returns (ao, depth) (H, W) numpy."""
+    g = torch.Generator().manual_seed(seed)
+    tri = torch.tensor(np.asarray(mesh.triangles), dtype=torch.float64)
+    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    fn = torch.linalg.cross(e1, e2, dim=-1)
+    fn = fn / fn.norm(dim=1, keepdim=True).clamp_min(1e-30)
+    H, W = camera.height, camera.width
+    jj, ii = torch.meshgrid(torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64), indexing="xy")
+    x = (jj + 0.5 - camera.cx) / camera.fx
+    y = -(ii + 0.5 - camera.cy) / camera.fy
+    d_cam = torch.stack([x, y, -torch.ones_like(x)], -1).reshape(-1, 3)
+    pose = torch.as_tensor(camera.cam_to_world, dtype=torch.float64)
+    d = d_cam @ pose[:3, :3].T
+    o = pose[:3, 3].expand_as(d)
+    ts, idx = [], []
+    for a in range(0, len(d), chunk):
+        t, k = _intersect(o[a:a + chunk], d[a:a + chunk], v0, e1, e2, torch.full((len(d[a:a + chunk]),), math.inf,
+                                                                                    dtype=torch.float64))
+        ts.append(t)
+        idx.append(k)
+    t, k = torch.cat(ts), torch.cat(idx)
+    hit = torch.isfinite(t)
+    n = fn[k]
+    n = torch.where(((n * d).sum(1) > 0)[:, None], -n, n)
+    x = o + t[:, None] * d
+    ao = torch.ones(len(d), dtype=torch.float64)
+    hits = hit.nonzero().squeeze(1)
+    # jittered strata in [0,1)^2, fresh jitter per pixel
+    sj, si = torch.meshgrid(torch.arange(strata), torch.arange(strata), indexing="xy")
+    base = torch.stack([si.reshape(-1), sj.reshape(-1)], -1).double()
+    eps = 1e-6 * float(np.linalg.norm(mesh.extents))
+    per = max(1, chunk * 4 // (strata * strata))
+    for a in range(0, len(hits), per):
+        px = hits[a:a + per]
+        u = (base[None] + torch.rand(len(px), strata * strata, 2, generator=g, dtype=torch.float64)) / strata
+        r, phi = u[..., 0].sqrt(), 2 * math.pi * u[..., 1]
+        nn = n[px]
+        helper = torch.where(nn[:, :1].abs() < 0.9, torch.tensor([1.0, 0, 0], dtype=torch.float64),
+                             torch.tensor([0, 1.0, 0], dtype=torch.float64))
+        tt = torch.linalg.cross(nn, helper, dim=-1)
+        tt = tt / tt.norm(dim=1, keepdim=True)
+        bb = torch.linalg.cross(nn, tt, dim=-1)
+        w = (r * phi.cos())[..., None] * tt[:, None] + (r * phi.sin())[..., None] * bb[:, None] + \
+            (1 - u[..., 0]).clamp_min(0).sqrt()[..., None] * nn[:, None]
+        org = (x[px] + eps * nn)[:, None].expand_as(w).reshape(-1, 3)
+        w = w.reshape(-1, 3)
+        occ = torch.cat([torch.isfinite(_intersect(org[b:b + chunk], w[b:b + chunk], v0, e1, e2,
+                                                   torch.full((len(w[b:b + chunk]),), float(radius),
+                                                              dtype=torch.float64))[0])
+                         for b in range(0, len(w), chunk)])
+        ao[px] = 1 - occ.reshape(len(px), -1).double().mean(1)
+    depth = torch.where(hit, t, torch.zeros_like(t))
+    return ao.reshape(H, W).numpy(), depth.reshape(H, W).numpy()

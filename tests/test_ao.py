@@ -1,0 +1,112 @@
+import numpy as np
+import pytest
+import torch
+
+from vsao_torch import VoxelAO, voxel_ao
+from vsao_torch.ao import box_counts
+from vsao_torch.voxelize import _pack_bins, depth_bins, unpack_voxels
+
+
+def _oracle_counts(voxels, k, window):
+    """Dense loop oracle of box_counts: explicit voxel volume, padded in depth
+    with empty bins in front and the last bin repeated behind."""
+    P, D = window
+    dense = unpack_voxels(voxels).numpy()  # (B, NB, H, W)
+    B, NB, H, W = dense.shape
+    r, h = P // 2, D // 2
+    vol = np.concatenate([np.zeros((B, h, H, W), bool), dense, np.repeat(dense[:, -1:], h, axis=1)], axis=1)
+    set_n = np.zeros((B, 1, H, W), np.int64)
+    samp = np.zeros_like(set_n)
+    for b in range(B):
+        for i in range(H):
+            for j in range(W):
+                kk = int(k[b, 0, i, j])
+                if kk < 0:
+                    continue
+                i0, i1, j0, j1 = max(i - r, 0), min(i + r, H - 1), max(j - r, 0), min(j + r, W - 1)
+                box = vol[b, kk:kk + D, i0:i1 + 1, j0:j1 + 1]  # bins kk-h..kk+h in padded coordinates
+                set_n[b, 0, i, j] = box.sum() - 1
+                samp[b, 0, i, j] = box.size - 1
+    return set_n, samp
+
+
+@pytest.mark.parametrize("bins,window,thickness", [(64, (3, 9), 1), (128, (7, 33), None), (32, (5, 31), 4),
+                                                   (256, (3, 65), 7)])
+def test_counts_equal_dense_oracle(bins, window, thickness):
+    g = torch.Generator().manual_seed(bins + window[1])
+    depth = torch.rand(2, 1, 8, 10, generator=g) * 3 + 1
+    depth[0, 0, 0, :4] = 0
+    depth[1, 0, 5:, 7:] = float("inf")
+    k = depth_bins(depth, 1.0, 4.0, bins)
+    vox = _pack_bins(k, bins, thickness)
+    s, n = box_counts(vox, k, window)
+    s_o, n_o = _oracle_counts(vox, k, window)
+    assert np.array_equal(s.numpy(), s_o) and np.array_equal(n.numpy(), n_o)
+
+
+def test_poster_plane_value_is_exact():
+    # Fronto-parallel plane, solid behind: each interior box has 49 columns with
+    # 17 set bins (own + 16 behind): A = 1 - (49 * 17 - 1) / (7 * 7 * 33 - 1).
+    depth = torch.full((1, 1, 20, 20), 2.0)
+    depth[0, 0, 0, 0] = 1.0  # fixes the range so the plane sits mid-column
+    depth[0, 0, -1, -1] = 3.0
+    ao = voxel_ao(depth, preset="poster")
+    assert ao[0, 0, 5:15, 5:15].allclose(torch.tensor(1 - 832 / 1616, dtype=torch.float32), atol=0, rtol=0)
+
+
+def test_background_is_one_and_range_and_dtype():
+    g = torch.Generator().manual_seed(0)
+    for dt in (torch.float32, torch.float64, torch.float16, torch.bfloat16):
+        depth = (torch.rand(2, 1, 12, 16, generator=g) * 2 + 1).to(dt)
+        depth[:, :, :3] = 0
+        ao = voxel_ao(depth)
+        assert ao.dtype == dt
+        assert (ao[:, :, :3] == 1).all()
+        assert torch.isfinite(ao.float()).all() and ao.min() >= 0 and ao.max() <= 1
+
+
+def test_batch_equals_items():
+    g = torch.Generator().manual_seed(1)
+    depth = torch.rand(3, 1, 10, 12, generator=g) + 1
+    full = voxel_ao(depth)
+    for b in range(3):
+        assert torch.equal(full[b:b + 1], voxel_ao(depth[b:b + 1]))
+
+
+def test_module_matches_function_and_validates():
+    depth = torch.rand(1, 1, 9, 9) + 1
+    assert torch.equal(VoxelAO()(depth), voxel_ao(depth))
+    assert "poster" in repr(VoxelAO())
+    with pytest.raises(ValueError, match="preset"):
+        voxel_ao(depth, preset="nope")
+    with pytest.raises(ValueError, match="window"):
+        voxel_ao(depth, window=(4, 33))
+    with pytest.raises(ValueError, match="normals"):
+        voxel_ao(depth, torch.zeros(1, 2, 9, 9))
+    with pytest.raises(ValueError, match="K"):
+        voxel_ao(depth, None, torch.eye(4))
+
+
+def test_all_background_and_single_pixel():
+    assert (voxel_ao(torch.zeros(2, 1, 5, 5)) == 1).all()
+    d = torch.zeros(1, 1, 5, 5)
+    d[0, 0, 2, 2] = 3.0
+    ao = voxel_ao(d)
+    assert torch.isfinite(ao).all() and 0 <= ao[0, 0, 2, 2] <= 1
+
+
+def test_voxel_ao_on_real_render_darkens_creases(bunny_on_floor):
+    from vsao_torch import render_gbuffer
+
+    scene, cam = bunny_on_floor
+    gb = render_gbuffer(scene, cam(64, 48))
+    ao = voxel_ao(gb.depth, gb.normals, gb.K)
+    fg = gb.depth > 0
+    assert fg.sum() > 500 and ao[fg].std() > 0.01  # not constant on a real scene
+    assert (ao[~fg] == 1).all()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_matches_cpu():
+    depth = torch.rand(2, 1, 16, 16) + 1
+    assert torch.equal(voxel_ao(depth.cuda()).cpu(), voxel_ao(depth))

@@ -1,0 +1,109 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from vsao_torch import Camera, look_at, normals_from_depth, render_gbuffer, save_camera
+from vsao_torch.reference import EmbreeScene, primary_hits
+from vsao_torch.render import import_pyrender
+from vsao_torch.scenes import demo_scene
+
+
+def test_pyrender_mesh_bounds_under_numpy2():
+    # pyrender 0.1.45 reads np.infty (removed in NumPy 2) in Mesh.bounds.
+    pyrender = import_pyrender()
+    box = trimesh.creation.box((1, 2, 3))
+    assert np.allclose(pyrender.Mesh.from_trimesh(box).bounds, box.bounds)
+
+
+def test_depth_matches_embree_primary_hits():
+    mesh, cam = demo_scene(96, 72)
+    gb = render_gbuffer(mesh, cam)
+    d_embree, _, _ = primary_hits(EmbreeScene(mesh), cam)
+    d = gb.depth[0, 0].numpy()
+    both = (d > 0) & (d_embree > 0)
+    assert both.sum() > 0.6 * d.size
+    # Silhouettes may differ by a pixel's coverage rule; nowhere else.
+    assert ((d > 0) != (d_embree > 0)).mean() < 0.01
+    rel = np.abs(d - d_embree)[both] / d_embree[both]
+    assert np.median(rel) < 1e-4 and np.quantile(rel, 0.99) < 1e-3
+
+
+def _sphere_view(w=128, h=96):
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=1.0)
+    cam = Camera.from_fov(w, h, 45, look_at((0.3, 0.5, 3.0), (0, 0, 0)), znear=0.5, zfar=10)
+    return sphere, cam
+
+
+def test_normal_buffer_on_sphere_under_one_degree():
+    sphere, cam = _sphere_view()
+    gb = render_gbuffer(sphere, cam)
+    # Analytic normals: intersect each pixel ray with the true unit sphere.
+    from vsao_torch.camera import pixel_rays
+
+    d = pixel_rays(cam.K.double(), cam.height, cam.width)[0].permute(1, 2, 0).numpy()
+    V = np.linalg.inv(cam.cam_to_world)
+    c = V[:3, 3]  # sphere centre in view space
+    a, b, cc = (d * d).sum(-1), -2 * (d * c).sum(-1), c @ c - 1
+    disc = b * b - 4 * a * cc
+    t = (-b - np.sqrt(np.clip(disc, 0, None))) / (2 * a)
+    n_true = (t[..., None] * d - c)
+    fg = (gb.depth[0, 0].numpy() > 0) & (disc > 0)
+    # Leave out the rim, where a mesh and a sphere disagree about coverage.
+    rim = np.abs((n_true * d).sum(-1)) / np.linalg.norm(d, axis=-1) < 0.2
+    n = gb.normals[0].permute(1, 2, 0).numpy().astype(np.float64)
+    cosang = np.clip((n * n_true).sum(-1), -1, 1)[fg & ~rim]
+    ang = np.degrees(np.arccos(cosang))
+    assert len(ang) > 3000
+    assert ang.max() < 1.0, ang.max()
+    assert np.allclose(np.linalg.norm(n[fg], axis=-1), 1, atol=1e-4)
+
+
+def test_batch_of_cameras_and_camera_files(tmp_path):
+    mesh, cam = demo_scene(48, 36)
+    cam2 = Camera(48, 36, cam.fx, cam.fy, cam.cx, cam.cy, cam.znear, cam.zfar,
+                  look_at((2.0, 2.5, 3.5), (0, 0.5, 0)))
+    path = tmp_path / "cam.json"
+    save_camera(cam2, path)
+    gb = render_gbuffer(mesh, [cam, str(path)])
+    assert gb.depth.shape == (2, 1, 36, 48) and gb.normals.shape == (2, 3, 36, 48) and gb.K.shape == (2, 3, 3)
+    one = render_gbuffer(mesh, cam2)
+    assert torch.equal(gb.depth[1:], one.depth) and torch.equal(gb.normals[1:], one.normals)
+    gk = render_gbuffer(mesh, K=cam.K, poses=np.stack([cam.cam_to_world]), width=48, height=36,
+                        znear=cam.znear, zfar=cam.zfar)
+    assert torch.equal(gk.depth, gb.depth[:1])
+    with pytest.raises(ValueError, match="width and height"):
+        render_gbuffer(mesh, [cam, Camera.from_fov(10, 10)])
+
+
+def test_normals_from_depth_match_rendered_on_planes():
+    mesh, cam = demo_scene(96, 72)
+    gb = render_gbuffer(mesh, cam)
+    n = normals_from_depth(gb.depth, gb.K)
+    fg = gb.depth[0, 0] > 0
+    # interior of flat regions: rendered normals equal to their 3x3 neighbours
+    cos = (n * gb.normals).sum(1)[0][fg]
+    assert torch.quantile(cos, 0.5) > np.cos(np.radians(0.5))
+    assert (n[0, :, ~fg] == 0).all()
+
+
+def test_osmesa_fallback_renders_the_same_depth(tmp_path):
+    code = ("import numpy as np, torch; from vsao_torch import render_gbuffer, demo_scene; "
+            "m, c = demo_scene(48, 36); g = render_gbuffer(m, c); "
+            f"np.save({str(tmp_path / 'd.npy')!r}, g.depth.numpy()); np.save({str(tmp_path / 'n.npy')!r}, g.normals.numpy())")
+    env = dict(os.environ, PYOPENGL_PLATFORM="osmesa")
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=120)
+    mesh, cam = demo_scene(48, 36)
+    gb = render_gbuffer(mesh, cam)
+    d, n = gb.depth.numpy(), gb.normals.numpy()
+    d_os, n_os = np.load(tmp_path / "d.npy"), np.load(tmp_path / "n.npy")
+    fg = (d > 0) & (d_os > 0)
+    assert ((d > 0) != (d_os > 0)).mean() < 0.01
+    assert np.allclose(d_os[fg], d[fg], rtol=1e-4)
+    cos = (n * n_os).sum(1)[fg[:, 0]]
+    assert np.median(cos) > 0.99999
