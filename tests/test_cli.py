@@ -1,0 +1,90 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from vsao_torch import save_camera
+from vsao_torch.io import read_ao, write_ao
+from vsao_torch.scenes import pybullet_data_path
+
+
+def _vsao(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "vsao_torch", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_demo_writes_figure_and_prints_table(tmp_path):
+    r = _vsao("demo", "--out", str(tmp_path / "out"), "--width", "80", "--height", "60", "--spp", "32")
+    assert r.returncode == 0, r.stderr
+    for f in ("demo.png", "vsao.png", "reference.png"):
+        assert (tmp_path / "out" / f).stat().st_size > 0
+    assert "SSIM" in r.stdout and "vsao (poster)" in r.stdout
+    ao = read_ao(tmp_path / "out" / "vsao.png")
+    assert ao.shape == (60, 80) and 0 <= ao.min() and ao.max() <= 1
+
+
+@pytest.mark.parametrize("method", ["vsao", "reference"])
+@pytest.mark.parametrize("ext", [".png", ".npy", ".exr"])
+def test_render_unseen_mesh_both_methods(tmp_path, bunny_on_floor, method, ext):
+    _, cam_at = bunny_on_floor
+    cam = cam_at(40, 30)
+    save_camera(cam, tmp_path / "cam.json")
+    out = tmp_path / f"ao{ext}"
+    r = _vsao("render", pybullet_data_path("bunny.obj"), "--camera", str(tmp_path / "cam.json"),
+              "--method", method, "--radius", "0.5", "--spp", "16", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    ao = read_ao(out)
+    assert ao.shape == (30, 40) and ao.dtype == np.float32
+    assert (ao >= 0).all() and (ao <= 1).all() and (ao < 1).any()
+    assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp-")]
+
+
+def test_render_errors_name_the_file(tmp_path):
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps({"width": 10}))
+    r = _vsao("render", str(tmp_path / "missing.obj"), "--camera", str(cam), "--out", str(tmp_path / "a.png"))
+    assert r.returncode == 2 and "camera file" in r.stderr and "missing key" in r.stderr and "fx" in r.stderr
+    good = tmp_path / "good.json"
+    from vsao_torch import Camera
+
+    save_camera(Camera.from_fov(8, 6), good)
+    r = _vsao("render", str(tmp_path / "missing.obj"), "--camera", str(good), "--out", str(tmp_path / "a.png"))
+    assert r.returncode == 2 and "missing.obj" in r.stderr
+    bad_mesh = tmp_path / "bad.obj"
+    bad_mesh.write_text("this is not a mesh\n")
+    r = _vsao("render", str(bad_mesh), "--camera", str(good), "--out", str(tmp_path / "a.png"))
+    assert r.returncode == 2 and "bad.obj" in r.stderr
+    r = _vsao("render", str(bad_mesh), "--camera", str(good), "--out", str(tmp_path / "a.jpg"))
+    assert r.returncode == 2 and "a.jpg" in r.stderr
+    assert not (tmp_path / "a.png").exists()
+
+
+@pytest.mark.parametrize("patch,key", [({"fx": 0}, "fx"), ({"cam_to_world": [[0] * 4] * 4}, "cam_to_world"),
+                                        ({"znear": 5, "zfar": 1}, "znear")])
+def test_bad_camera_values_name_file_and_key(tmp_path, patch, key):
+    from vsao_torch import Camera, load_camera
+
+    d = Camera.from_fov(8, 6).to_dict() | patch
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=rf"c\.json.*{key}"):
+        load_camera(p)
+
+
+def test_writers_are_atomic_and_follow_formats(tmp_path):
+    ao = np.linspace(0, 1, 12, dtype=np.float32).reshape(3, 4)
+    for ext in (".png", ".npy", ".exr"):
+        write_ao(tmp_path / f"a{ext}", ao)
+        tol = 0.5 / 65535 if ext == ".png" else 0
+        assert np.abs(read_ao(tmp_path / f"a{ext}") - ao).max() <= tol
+    from PIL import Image
+
+    assert Image.open(tmp_path / "a.png").mode.startswith("I;16")
+    (tmp_path / "keep.png").write_bytes(b"old")
+    with pytest.raises(ValueError):
+        write_ao(tmp_path / "keep.png", np.zeros((2, 2, 2)))
+    assert (tmp_path / "keep.png").read_bytes() == b"old"
+    assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp-")]
