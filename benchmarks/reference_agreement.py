@@ -54,6 +54,8 @@ def main():
     ap.add_argument("--width", type=int, default=48)
     ap.add_argument("--height", type=int, default=36)
     ap.add_argument("--strata", type=int, default=32, help="brute-force rays per pixel = strata^2")
+    ap.add_argument("--meshes", nargs="+", default=["bunny.obj", "teddy2_VHACD_CHs.obj"],
+                    help="pybullet_data meshes (also known: duck.obj); brute force costs minutes per mesh")
     a = ap.parse_args()
     results = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores", "scenes": [],
                "analytic": []}
@@ -61,9 +63,10 @@ def main():
         print(f"analytic {name:<28} exact {exact:.3f}  reference {got:.5f}  |err| {abs(got - exact):.5f}  "
               f"reported stderr {se:.5f}")
         results["analytic"].append(dict(case=name, exact=exact, reference=got, abs_error=abs(got - exact), stderr=se))
-    views = [("bunny.obj", (2.2, -2.6, 1.6), 0.5), ("teddy2_VHACD_CHs.obj", (-2.0, -2.4, 1.2), 0.5),
-             ("duck.obj", (2.4, 2.0, 1.4), 0.5)]
-    for name, eye, radius in views:
+    eyes = {"bunny.obj": (2.2, -2.6, 1.6), "teddy2_VHACD_CHs.obj": (-2.0, -2.4, 1.2), "duck.obj": (2.4, 2.0, 1.4)}
+    radius = 0.5
+    for name in a.meshes:
+        eye = eyes.get(name, (2.2, -2.6, 1.6))
         scene = on_floor(name)
         cam = Camera.from_fov(a.width, a.height, 50, look_at(eye, (0, 0, 0), up=(0, 0, 1)))
         t = time.time()

@@ -107,3 +107,38 @@ def test_osmesa_fallback_renders_the_same_depth(tmp_path):
     assert np.allclose(d_os[fg], d[fg], rtol=1e-4)
     cos = (n * n_os).sum(1)[fg[:, 0]]
     assert np.median(cos) > 0.99999
+
+
+def test_real_scene_samurai_monastery_depth_matches_embree():
+    from vsao_torch import as_mesh
+    from vsao_torch.scenes import pybullet_data_path
+
+    mesh = as_mesh(pybullet_data_path("samurai_monastry.obj"))
+    assert len(mesh.faces) > 100_000
+    c = mesh.bounds.mean(0)
+    cam = Camera.from_fov(80, 60, 60, look_at(c + np.array([30.0, 20.0, 40.0]), c + np.array([0, -5, 0])),
+                          znear=1.0, zfar=500.0)
+    gb = render_gbuffer(mesh, cam)
+    d_embree, _, n_embree = primary_hits(EmbreeScene(mesh), cam)
+    d = gb.depth[0, 0].numpy()
+    both = (d > 0) & (d_embree > 0)
+    assert both.mean() > 0.5
+    assert ((d > 0) != (d_embree > 0)).mean() < 0.02
+    rel = np.abs(d - d_embree)[both] / d_embree[both]
+    assert np.median(rel) < 1e-4
+    # rendered (crease-aware smooth) normals agree with Embree's face normals on most pixels
+    n_view = n_embree @ np.linalg.inv(cam.cam_to_world)[:3, :3].T
+    cos = (gb.normals[0].permute(1, 2, 0).numpy() * n_view).sum(-1)[both]
+    assert np.median(cos) > np.cos(np.radians(2))
+
+
+def test_crease_normals_sharp_on_box_smooth_on_sphere():
+    from vsao_torch.render import crease_normals
+
+    box = trimesh.creation.box((1, 2, 3))
+    pos, n = crease_normals(box, 30.0)
+    assert np.allclose(n, np.repeat(box.face_normals, 3, axis=0), atol=1e-12)
+    sphere = trimesh.creation.icosphere(3)
+    pos, n = crease_normals(sphere, 30.0)
+    radial = pos / np.linalg.norm(pos, axis=1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip((n * radial).sum(1), -1, 1))).max() < 0.5

@@ -107,7 +107,8 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         preset: a name in :data:`PRESETS`; its values fill ``bins`` and ``window``.
         near, far: the voxel range (numbers or (B,) tensors). Default: each
             image's own foreground min and max depth. Passing the camera's
-            znear/zfar gives the poster's grid literally.
+            znear/zfar gives the poster's grid literally. Pixels whose depth
+            lies outside ``[near, far]`` are not voxelized and get 1, like background.
         bins: depth bins per pixel, a multiple of 32.
         window: (pixels, bins) box size, both odd (poster: (7, 33)).
         thickness: bins filled behind each surface (see

@@ -19,7 +19,7 @@ import torch
 from .camera import Camera, load_camera
 from .scenes import as_mesh
 
-__all__ = ["GBuffer", "render_gbuffer", "normals_from_depth", "select_gl_platform", "import_pyrender"]
+__all__ = ["GBuffer", "render_gbuffer", "normals_from_depth", "crease_normals", "select_gl_platform", "import_pyrender"]
 
 _SHADER_DIR = os.path.join(os.path.dirname(__file__), "shaders")
 _GL_PACKAGES = {
@@ -136,20 +136,49 @@ def _decode_normals(rgba: np.ndarray) -> np.ndarray:
     return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
 
 
+def crease_normals(mesh, crease_angle_deg: float = 30.0):
+    """Per-corner normals, smooth across edges and sharp across creases.
+
+    A corner of face f at vertex v gets the area-weighted sum of the normals
+    of the faces around v (vertices merged by position) that differ from f's
+    normal by less than ``crease_angle_deg``. Returns (positions (3F, 3),
+    normals (3F, 3)) for an unindexed triangle list.
+    """
+    v = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces, np.int64)
+    tri = v[f]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
+    fn_unit = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    tol = 1e-9 * max(float(np.linalg.norm(np.ptp(v, axis=0))), 1e-12)
+    _, vid = np.unique(np.round(v / tol).astype(np.int64), axis=0, return_inverse=True)
+    corner_v = vid.reshape(-1)[f.reshape(-1)]  # merged vertex of each corner
+    corner_f = np.repeat(np.arange(len(f)), 3)
+    order = np.argsort(corner_v, kind="stable")
+    count = np.bincount(corner_v)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    reps = count[corner_v]  # each corner pairs with every corner at its vertex
+    i = np.repeat(np.arange(len(corner_v)), reps)
+    first = np.repeat(np.cumsum(reps) - reps, reps)
+    j = order[start[corner_v[i]] + (np.arange(len(i)) - first)]
+    fi, fj = corner_f[i], corner_f[j]
+    keep = np.einsum("ij,ij->i", fn_unit[fi], fn_unit[fj]) >= math.cos(math.radians(crease_angle_deg))
+    n = np.zeros((len(corner_v), 3))
+    for c in range(3):
+        n[:, c] = np.bincount(i[keep], weights=fn[fj[keep], c], minlength=len(corner_v))
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(norm > 0, n / np.maximum(norm, 1e-300), fn_unit[corner_f])
+    return tri.reshape(-1, 3), n
+
+
 def _pyrender_mesh(pyrender, mesh, crease_angle_deg):
     """Both windings of every triangle (pyrender's SEG pass always culls back
-    faces; the copy carries negated normals), normals smoothed except across
-    creases sharper than ``crease_angle_deg``."""
-    import trimesh
-
-    shaded = trimesh.graph.smooth_shade(mesh, angle=math.radians(crease_angle_deg), facet_minarea=None)
-    v = np.asarray(shaded.vertices, np.float32)
-    n = np.asarray(shaded.vertex_normals, np.float32)
-    f = np.asarray(shaded.faces, np.uint32)
-    nv = len(v)
+    faces; the copy carries negated normals), with :func:`crease_normals`."""
+    pos, n = crease_normals(mesh, crease_angle_deg)
+    pos, n = pos.astype(np.float32), n.astype(np.float32)
+    idx = np.arange(len(pos), dtype=np.uint32).reshape(-1, 3)
     prim = pyrender.Primitive(
-        positions=np.concatenate([v, v]), normals=np.concatenate([n, -n]),
-        indices=np.concatenate([f, f[:, ::-1] + nv]), mode=pyrender.constants.GLTF.TRIANGLES)
+        positions=np.concatenate([pos, pos]), normals=np.concatenate([n, -n]),
+        indices=np.concatenate([idx, idx[:, ::-1] + len(pos)]), mode=pyrender.constants.GLTF.TRIANGLES)
     return pyrender.Mesh([prim])
 
 
