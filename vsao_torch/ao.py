@@ -69,26 +69,35 @@ def box_counts(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):
         i, j = rem // W, rem % W
         k = bins_idx.reshape(-1)[idx]
         lo, hi = k - D // 2, k + D // 2
-        masks = bin_range_masks(lo, hi, bins)  # (N, NW)
-        # Pixel-major rows plus one all-empty row for neighbours off the image.
-        table = torch.cat([voxels.permute(0, 2, 3, 1).reshape(-1, NW),
-                           torch.zeros(1, NW, dtype=torch.int32, device=voxels.device)])
+        # Only the words the depth window touches: at most (D - 2) // 32 + 2.
+        nt = min(NW, (D - 2) // 32 + 2)
+        w_first = lo.clamp(min=0) // 32
+        w_last = hi.clamp(max=bins - 1) // 32
+        w = w_first[:, None] + torch.arange(nt, device=idx.device)  # (N, nt)
+        touched = w <= w_last[:, None]
+        w = w.clamp(max=NW - 1)
+        masks = bin_range_masks(lo, hi, bins).gather(1, w)
+        masks = torch.where(touched, masks, torch.zeros_like(masks))  # a clamped repeat counts nothing
+        # Pixel-major words plus one all-empty row for neighbours off the image.
+        table = torch.cat([voxels.permute(0, 2, 3, 1).reshape(-1),
+                           torch.zeros(NW, dtype=torch.int32, device=voxels.device)])
         empty_row = B * H * W
-        acc = torch.zeros(idx.numel(), dtype=torch.int64, device=voxels.device)
-        past_far = torch.clamp(hi - (bins - 1), min=0)
+        acc = torch.zeros(idx.numel(), dtype=torch.int32, device=voxels.device)
+        past_far = torch.clamp(hi - (bins - 1), min=0).to(torch.int32)
+        any_past_far = bool((past_far > 0).any())
         r = P // 2
         for dy in range(-r, r + 1):
             ii = i + dy
             for dx in range(-r, r + 1):
                 jj = j + dx
                 inside = (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
-                row = torch.where(inside, b_img * H * W + ii * W + jj, torch.full_like(idx, empty_row))
-                words = table[row]
-                acc += popcount(words & masks).sum(1)
-                acc += past_far * ((words[:, -1] >> 31) & 1).long()  # the last bin, repeated
+                row = torch.where(inside, b_img * H * W + ii * W + jj, torch.full_like(idx, empty_row)) * NW
+                acc += popcount(table[row[:, None] + w] & masks).sum(1, dtype=torch.int32)
+                if any_past_far:  # bins past the last repeat the column's last bin
+                    acc += past_far * ((table[row + NW - 1] >> 31) & 1)
         rows = (torch.clamp(i + r, max=H - 1) - torch.clamp(i - r, min=0) + 1)
         cols = (torch.clamp(j + r, max=W - 1) - torch.clamp(j - r, min=0) + 1)
-        set_n[idx] = acc - 1  # the pixel's own voxel is always set
+        set_n[idx] = acc.long() - 1  # the pixel's own voxel is always set
         sampled[idx] = rows * cols * D - 1
     return set_n.view(B, 1, H, W), sampled.view(B, 1, H, W)
 

@@ -17,12 +17,12 @@ _LUT16: dict = {}
 
 
 def _lut16(device) -> torch.Tensor:
-    """Popcount of every 16-bit value (uint8, 64 KiB): torch has no popcount op."""
+    """Popcount of every 16-bit value (int32, 256 KiB): torch has no popcount op."""
     if device not in _LUT16:
         v = torch.arange(65536, dtype=torch.int32)
-        c = torch.zeros(65536, dtype=torch.uint8)
+        c = torch.zeros(65536, dtype=torch.int32)
         for b in range(16):
-            c += ((v >> b) & 1).to(torch.uint8)
+            c += (v >> b) & 1
         _LUT16[device] = c.to(device)
     return _LUT16[device]
 
@@ -32,10 +32,12 @@ def popcount(words: torch.Tensor) -> torch.Tensor:
     if words.dtype != torch.int32:
         raise TypeError(f"`words` must be int32, got {words.dtype}")
     lut = _lut16(words.device)
+    flat = words.reshape(-1)
     # `& 0xFFFF` after the shift drops the sign bits an arithmetic shift copies in.
-    lo = lut[(words & 0xFFFF).long()]
-    hi = lut[((words >> 16) & 0xFFFF).long()]
-    return lo.to(torch.int32) + hi.to(torch.int32)
+    # index_select takes the int32 halves as they are (no int64 copy).
+    lo = lut.index_select(0, flat & 0xFFFF)
+    hi = lut.index_select(0, (flat >> 16) & 0xFFFF)
+    return (lo + hi).view(words.shape)
 
 
 def _as_int32_bits(x: torch.Tensor) -> torch.Tensor:
