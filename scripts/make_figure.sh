@@ -3,7 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=$(mktemp -d)
-vsao demo --out "$out" | tee "$out/table.txt"
+vsao demo --out "$out" | grep -v "^wrote " | tee "$out/table.txt"
 mkdir -p docs
 cp "$out/demo.png" docs/demo.png
 { echo "# vsao demo, $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores, $(date -u +%F)"; cat "$out/table.txt"; } > docs/demo_table.txt

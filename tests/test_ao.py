@@ -110,3 +110,12 @@ def test_voxel_ao_on_real_render_darkens_creases(bunny_on_floor):
 def test_cuda_matches_cpu():
     depth = torch.rand(2, 1, 16, 16) + 1
     assert torch.equal(voxel_ao(depth.cuda()).cpu(), voxel_ao(depth))
+
+
+def test_torch_compile_traces_and_matches():
+    # aot_eager exercises dynamo tracing and AOT autograd without inductor's
+    # minute-long C++ build on CPU; graph breaks (nonzero, .any()) are expected.
+    torch._dynamo.reset()
+    depth = torch.rand(2, 1, 12, 12, generator=torch.Generator().manual_seed(5)) + 1
+    compiled = torch.compile(voxel_ao, backend="aot_eager")
+    assert torch.equal(compiled(depth), voxel_ao(depth))
