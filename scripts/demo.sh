@@ -3,4 +3,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec vsao demo "$@"
+exec "${PYTHON:-python3}" -m vsao_torch demo "$@"
