@@ -121,7 +121,8 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         bins: depth bins per pixel, a multiple of 32.
         window: (pixels, bins) box size, both odd (poster: (7, 33)).
         thickness: bins filled behind each surface (see
-            :func:`~vsao_torch.voxelize.voxelize_depth`); None = solid.
+            :func:`~vsao_torch.voxelize.voxelize_depth`); None = solid;
+            default: the preset's (``poster``: solid).
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
