@@ -7,6 +7,16 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 
+# pip, quiet: its full output only if it fails; this machine's index warnings dropped.
+pip_install() {
+  local log; log=$(mktemp)
+  if ! "$PY" -m pip install -q "$@" >"$log" 2>&1; then
+    cat "$log" >&2; rm -f "$log"; return 1
+  fi
+  grep -v -e "^WARNING: Location" -e "Running pip as the 'root' user" "$log" >&2 || true
+  rm -f "$log"
+}
+
 # 1. Debian GL: EGL + Mesa (llvmpipe) is the headless default; OSMesa the fallback.
 GL_PKGS="libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1 libosmesa6"
 missing=""
@@ -29,7 +39,7 @@ fi
 #    never resolves a bare `torch` to a CUDA build of several GB.
 if ! "$PY" -c "import torch" 2>/dev/null; then
   echo "setup: installing torch==2.13.0" >&2
-  "$PY" -m pip install -q torch==2.13.0
+  pip_install torch==2.13.0
 fi
 
 # 3. pyrender: we use the fork `pyrender-maintained`, which installs the same
@@ -38,8 +48,10 @@ fi
 if "$PY" -m pip show -q pyrender >/dev/null 2>&1; then
   echo "setup: replacing upstream 'pyrender' with 'pyrender-maintained' (same import name; see README)" >&2
   "$PY" -m pip uninstall -y -q pyrender
+  # if the fork was there too, upstream's uninstall took the shared files with it
+  pip_install --force-reinstall --no-deps pyrender-maintained==1.0.1
 fi
 
 # 4. The package and its test extras (editable, so the checkout is what runs).
-"$PY" -m pip install -q -e ".[test]" 2>&1 | grep -v -e "^WARNING: Location" -e "Running pip as the 'root' user" >&2 || true
+pip_install -e ".[test]"
 "$PY" -c "import vsao_torch, pyrender, embreex" || { echo "setup: install failed" >&2; exit 1; }
