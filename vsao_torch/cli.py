@@ -77,7 +77,8 @@ def cmd_demo(args) -> int:
     from .render import render_gbuffer
     from .scenes import demo_scene
 
-    torch.set_num_threads(args.threads) if args.threads else None
+    if args.threads:
+        torch.set_num_threads(args.threads)
     mesh, cam = demo_scene(args.width, args.height)
     print(f"vsao demo: built-in room-corner scene, {cam.width}x{cam.height}, radius {args.radius}, "
           f"reference {args.spp} spp, torch threads {torch.get_num_threads()}", file=sys.stderr)
