@@ -23,17 +23,33 @@ popcount table over the result. Only foreground pixels are computed.
 """
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ._checks import check_depth, check_K, check_normals
 from .voxelize import _check_bins, _pack_bins, bin_range_masks, depth_bins, fit_depth_range, popcount
 
-__all__ = ["voxel_ao", "VoxelAO", "PRESETS", "box_counts"]
+__all__ = ["voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range"]
 
-#: Named settings. ``poster``: the poster's 128 bins and 7 x 7 x 33 box.
+#: Named settings.
+#:
+#: ``poster``: the poster's unoriented box count: 128 bins, 7 x 7 x 33 box,
+#: solid behind each surface. Kept as the baseline.
+#:
+#: ``fast``, ``balanced``, ``accurate``: oriented, world-scaled voxel AO (see
+#: :func:`voxel_ao`): ``directions`` cosine-distributed rays per pixel marched
+#: in ``steps`` through the packed voxels to ``radius``, bins of
+#: ``radius / bins_per_radius``, ``thickness`` (in units of radius) filled
+#: behind depth-only surfaces, and an edge-aware 5x5 blur that merges the 16
+#: per-pixel rotations of the direction set.
 PRESETS = {
     "poster": dict(bins=128, window=(7, 33), thickness=None),
+    "fast": dict(directions=6, steps=6, bins_per_radius=12, thickness=0.5, blur=True),
+    "balanced": dict(directions=12, steps=10, bins_per_radius=24, thickness=0.5, blur=True),
+    "accurate": dict(directions=24, steps=16, bins_per_radius=48, thickness=0.5, blur=True),
 }
 
 
@@ -102,36 +118,207 @@ def box_counts(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):
     return set_n.view(B, 1, H, W), sampled.view(B, 1, H, W)
 
 
+# 4x4 ordered-dither ranks: neighbouring pixels get far-apart rotations, and
+# any 4x4 block holds each of the 16 exactly once.
+_BAYER4 = ((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5))
+_GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
+
+
+def _tangent_frames(n):
+    """Orthonormal (t, b) for unit normals (N, 3) (Duff et al. 2017)."""
+    s = torch.where(n[:, 2] >= 0, 1.0, -1.0).to(n)
+    a = -1.0 / (s + n[:, 2])
+    bxy = n[:, 0] * n[:, 1] * a
+    t = torch.stack([1 + s * n[:, 0] ** 2 * a, s * bxy, -s * n[:, 0]], 1)
+    b = torch.stack([bxy, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
+    return t, b
+
+
+def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, max_bins: int = 1024):
+    """Voxel range and bin count that model only what the image needs.
+
+    The range spans the foreground depths (0.1 % and 99.9 % quantiles, so a
+    few stray pixels do not stretch it) widened by ``radius`` on both sides,
+    since rays reach that far. Bins are ``radius / bins_per_radius`` deep,
+    rounded up to a multiple of 32 and capped at ``max_bins`` (then coarser).
+    Returns (near (B,), far (B,), bins).
+    """
+    z = depth.detach().double().flatten(1)
+    near, far = [], []
+    for row in z:
+        fg = row[torch.isfinite(row) & (row > 0)]
+        if fg.numel() == 0:
+            near.append(1.0)
+            far.append(2.0)
+            continue
+        q = torch.quantile(fg, torch.tensor([0.001, 0.999], dtype=fg.dtype, device=fg.device)) if fg.numel() > 1 \
+            else fg.repeat(2)
+        near.append(max(float(q[0]) - radius, float(q[0]) * 1e-3))
+        far.append(float(q[1]) + radius)
+    near_t = torch.tensor(near, dtype=torch.float64, device=depth.device)
+    far_t = torch.tensor(far, dtype=torch.float64, device=depth.device)
+    need = math.ceil(float((far_t - near_t).max()) / (radius / bins_per_radius))
+    bins = int(min(max_bins, max(32, -(-need // 32) * 32)))
+    return near_t, far_t, bins
+
+
+def _oriented_ao(voxels, near, far, depth, normals, K, radius, directions, steps):
+    """Accessibility of every foreground pixel by marching cosine-distributed
+    rays through the packed voxels. Returns (B, 1, H, W) float64, NaN on background."""
+    B, NW, H, W = voxels.shape
+    bins = NW * 32
+    dev = depth.device
+    z = depth.double()
+    fg = (torch.isfinite(z) & (z > 0)).reshape(-1)
+    idx = fg.nonzero().squeeze(1)
+    out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=dev)
+    if idx.numel() == 0:
+        return out.view(B, 1, H, W)
+    b_img, rem = idx // (H * W), idx % (H * W)
+    i, j = rem // W, rem % W
+    Kd = K.double()
+    fx, fy, cx, cy = Kd[b_img, 0, 0], Kd[b_img, 1, 1], Kd[b_img, 0, 2], Kd[b_img, 1, 2]
+    zz = z.reshape(-1)[idx]
+    x = torch.stack([(j + 0.5 - cx) / fx * zz, -(i + 0.5 - cy) / fy * zz, -zz], 1)  # view-space position
+    view = -x / x.norm(dim=1, keepdim=True)
+    n = normals.double().permute(0, 2, 3, 1).reshape(-1, 3)[idx]
+    n_len = n.norm(dim=1, keepdim=True)
+    n = torch.where(n_len > 1e-6, n / n_len.clamp_min(1e-30), view)  # no normal: face the camera
+    n = torch.where((n * view).sum(1, keepdim=True) < 0, -n, n)
+    near_b, bin_size = near[b_img], ((far - near) / bins)[b_img]
+    # Start the rays above the surface, far enough that no point on them is
+    # in the bin of the surface under it, as a pixel column stores it (at the
+    # pixel centre, up to half a pixel diagonal away). A lift h along n puts a
+    # point h * rz / (n . r) >= h * rz in depth in front of the surface on its
+    # own pixel ray (r: unit ray, rz = depth / distance); across 0.71 pixel a
+    # plane's depth moves by 0.71 * (depth / fx) * |n_xy| / n_z.
+    n_z = n[:, 2].abs().clamp(min=0.05)
+    slope = (1 - n[:, 2] ** 2).clamp(min=0).sqrt() / n_z
+    eps = ((1.05 * bin_size + 0.71 * (zz / fx) * slope) / (zz / x.norm(dim=1))).clamp(max=0.25 * radius)
+    o = x + eps[:, None] * n
+    t_axis, b_axis = _tangent_frames(n)
+    bayer = torch.tensor(_BAYER4, dtype=torch.float64, device=dev)
+    rot = 2 * math.pi * (bayer[i % 4, j % 4] + 0.5) / 16
+    jitter = (bayer[(i + 2) % 4, (j + 1) % 4] + 0.5) / 16
+    ts = radius * (torch.arange(steps, device=dev, dtype=torch.float64)[None] + jitter[:, None]) / steps  # (N, S)
+    table = torch.cat([voxels.permute(0, 2, 3, 1).reshape(-1), torch.zeros(NW, dtype=torch.int32, device=dev)])
+    empty = B * H * W
+    b_start = torch.floor((-o[:, 2] - near_b) / bin_size)
+    span = 64  # bins tested per step at most: 3 words
+    word_off = torch.arange(3, device=dev)
+    visible = torch.zeros(idx.numel(), dtype=torch.float64, device=dev)
+    for m in range(directions):
+        # Fibonacci disk -> cosine-distributed hemisphere (Malley's method).
+        r = math.sqrt((m + 0.5) / directions)
+        phi = m * _GOLDEN_ANGLE + rot
+        w = (r * torch.cos(phi))[:, None] * t_axis + (r * torch.sin(phi))[:, None] * b_axis + \
+            math.sqrt(max(0.0, 1 - r * r)) * n
+        q = o[:, None, :] + ts[..., None] * w[:, None, :]  # (N, S, 3)
+        qz = -q[..., 2]
+        in_front = qz > 1e-9
+        qz_safe = torch.where(in_front, qz, torch.ones_like(qz))
+        jj = torch.floor(fx[:, None] * q[..., 0] / qz_safe + cx[:, None])
+        ii = torch.floor(cy[:, None] - fy[:, None] * q[..., 1] / qz_safe)
+        inside = in_front & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+        bq = torch.floor((qz - near_b[:, None]) / bin_size[:, None])
+        prev = torch.cat([b_start[:, None], bq[:, :-1]], 1)
+        lo = torch.minimum(prev, bq)
+        hi = torch.maximum(prev, bq)
+        lo = torch.maximum(lo, hi - (span - 1)).clamp(min=0)
+        inside = inside & (hi >= 0) & (lo <= bins - 1)
+        lo, hi = lo.long(), hi.long().clamp(max=bins - 1)
+        row = torch.where(inside, b_img[:, None] * (H * W) + ii.long().clamp(0, H - 1) * W + jj.long().clamp(0, W - 1),
+                          torch.full_like(lo, empty))
+        words = (lo // 32)[..., None] + word_off
+        masks = bin_range_masks(lo, hi, bins, words.clamp(max=NW - 1))
+        masks = torch.where(words <= NW - 1, masks, torch.zeros_like(masks))
+        hit = (popcount(table[row[..., None] * NW + words.clamp(max=NW - 1)] & masks).sum(-1) > 0) & inside
+        visible += (~hit.any(1)).double()
+    out[idx] = visible / directions
+    return out.view(B, 1, H, W)
+
+
+def _edge_aware_blur(ao, depth, normals, radius):
+    """5x5 blur with taps (1, 2, 2, 2, 1) / 8 per axis, which weighs every
+    residue mod 4 equally and so averages out the 4x4 rotation pattern;
+    taps across depth edges (|dz| >> radius / 4) or creases (normals apart)
+    are dropped. NaN (background) never contributes."""
+    B, _, H, W = ao.shape
+    tap = torch.tensor([1.0, 2, 2, 2, 1], dtype=torch.float64, device=ao.device) / 8
+    z = depth.double()
+    n = normals.double()
+    valid = torch.isfinite(ao)
+    a0 = torch.where(valid, ao, torch.zeros_like(ao))
+    pad = (2, 2, 2, 2)
+    ap = F.pad(a0, pad)
+    vp = F.pad(valid.double(), pad)
+    zp = F.pad(torch.where(valid, z, torch.zeros_like(z)), pad)
+    np_ = F.pad(n, pad)
+    acc = torch.zeros_like(a0)
+    wsum = torch.zeros_like(a0)
+    sigma = radius / 4
+    for dy in range(5):
+        for dx in range(5):
+            sl = (slice(None), slice(None), slice(dy, dy + H), slice(dx, dx + W))
+            w = tap[dy] * tap[dx] * vp[sl]
+            w = w * torch.exp(-((zp[sl] - z) / sigma) ** 2)
+            w = w * ((np_[sl] * n).sum(1, keepdim=True).clamp(min=0) ** 8)
+            acc += w * ap[sl]
+            wsum += w
+    return torch.where(valid, acc / wsum.clamp_min(1e-12), ao)
+
+
 def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.Tensor | None = None, *,
-             preset: str = "poster", near=None, far=None, bins: int | None = None, window=None,
-             thickness="preset") -> torch.Tensor:
+             radius: float | None = None, preset: str = "poster", near=None, far=None, bins: int | None = None,
+             window=None, thickness="preset", voxels: torch.Tensor | None = None,
+             directions: int | None = None, steps: int | None = None) -> torch.Tensor:
     r"""Voxel-space ambient occlusion of a batch of depth maps.
 
     Args:
         depth: (B, 1, H, W) view-space linear depth; <= 0, NaN, inf = background.
-        normals: (B, 3, H, W) view-space normals. The ``poster`` preset does
-            not use them (its box is not oriented); they are checked if given.
-        K: (3, 3) or (B, 3, 3) intrinsics; unused by ``poster`` (its box is in
-            pixels), checked if given.
-        preset: a name in :data:`PRESETS`; its values fill ``bins`` and ``window``.
-        near, far: the voxel range (numbers or (B,) tensors). Default: each
-            image's own foreground min and max depth. Passing the camera's
-            znear/zfar gives the poster's grid literally. Pixels whose depth
-            lies outside ``[near, far]`` are not voxelized and get 1, like background.
-        bins: depth bins per pixel, a multiple of 32.
-        window: (pixels, bins) box size, both odd (poster: (7, 33)).
-        thickness: bins filled behind each surface (see
-            :func:`~vsao_torch.voxelize.voxelize_depth`); None = solid;
-            default: the preset's (``poster``: solid).
+        normals: (B, 3, H, W) view-space normals. The oriented presets need
+            them (estimated from depth with kornia when None); ``poster``
+            ignores them.
+        K: (3, 3) or (B, 3, 3) intrinsics; needed by the oriented presets.
+        radius: AO radius R in scene units; needed by the oriented presets
+            (``poster``'s box is fixed in pixels and bins).
+        preset: a name in :data:`PRESETS`.
+        near, far: the voxel range (numbers or (B,) tensors). Default for
+            ``poster``: each image's foreground min and max; for the
+            oriented presets: :func:`fit_voxel_range`. Pass the camera's
+            znear/zfar for the poster's grid literally.
+        bins: depth bins per pixel, a multiple of 32 (default: the preset's,
+            or for oriented presets from R and the range).
+        window: ``poster`` only: (pixels, bins) box size, both odd.
+        thickness: what is filled behind each visible surface of depth-only
+            input: bins for ``poster``, scene units for the oriented presets
+            (default 0.5 R); None = solid to the far end.
+        voxels: (B, NW, H, W) int32 voxels made elsewhere, e.g. by
+            :func:`~vsao_torch.voxelize.voxelize_mesh` (all layers of a
+            mesh); then ``near`` and ``far`` must be the ones they were made with.
+        directions, steps: override the preset's ray count and steps per ray.
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
 
     Math:
-        :math:`A(p) = 1 - N_{set}(p) / N_{sampled}(p)` over the box around p's
-        voxel, p's own voxel excluded (7 x 7 x 33 - 1 = 1616 samples, as the
-        poster counts). Counts are exact integers; the output is piecewise
-        constant in depth, so it carries no useful gradient.
+        ``poster``: :math:`A(p) = 1 - N_{set}(p) / N_{sampled}(p)` over the
+        7 x 7 x 33 box around p's voxel, p's own voxel excluded (1616 samples).
+
+        Oriented presets estimate the AO integral of the conventions,
+        :math:`A_R(x) = \frac{1}{\pi}\int_\Omega (1 - V_R(x, \omega))\,(\omega\cdot n)\,d\omega`,
+        by Monte Carlo with M cosine-distributed directions (pdf
+        :math:`\omega\cdot n/\pi` cancels the cosine, so each direction
+        weighs 1/M): :math:`A \approx \frac{1}{M}\sum_m (1 - V_m)`. The
+        visibility :math:`V_m` is read from the voxels: the ray from x
+        (lifted one bin plus a pixel's slope off the surface, so an open
+        plane never sees itself and gives exactly 1) is cut into S steps up
+        to R; each step projects to a pixel column and covers a bin range,
+        and the ray is blocked when popcount(column words & range mask) > 0
+        at any step. The cubic count of the poster becomes a count along the
+        rays inside the hemisphere, which is why open surfaces read 1 and
+        creases darken like the reference. Counts are integers, so there is
+        no useful gradient.
     """
     if preset not in PRESETS:
         raise ValueError(f"`preset` must be one of {sorted(PRESETS)}, got {preset!r}")
@@ -139,12 +326,17 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
     if normals is not None:
         check_normals(normals, depth)
     if K is not None:
-        check_K(K, depth)
+        K = check_K(K, depth)
     cfg = dict(PRESETS[preset])
+    if "window" not in cfg:
+        return _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thickness, voxels,
+                                  directions, steps, preset)
     bins = cfg["bins"] if bins is None else bins
     window = _check_window(cfg["window"] if window is None else window)
     _check_bins(bins)
     if near is None or far is None:
+        if voxels is not None:
+            raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
         fit_near, fit_far = fit_depth_range(depth)
         near = fit_near if near is None else near
         far = fit_far if far is None else far
@@ -152,12 +344,75 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         far = torch.as_tensor(far, dtype=torch.float64, device=depth.device)
         near = torch.as_tensor(near, dtype=torch.float64, device=depth.device)
         far = torch.where(far > near, far, near * (1 + 1e-6) + 1e-12)
+    if voxels is not None:
+        bins = _check_voxels(voxels, depth)
     k = depth_bins(depth, near, far, bins)
-    voxels = _pack_bins(k, bins, cfg["thickness"] if thickness == "preset" else thickness)
-    set_n, sampled = box_counts(voxels, k, window)
+    if voxels is None:
+        voxels = _pack_bins(k, bins, cfg["thickness"] if thickness == "preset" else thickness)
+    set_n, sampled = box_counts(voxels | _pack_bins(k, bins, 1), k, window)
     occluded = set_n.double() / sampled.clamp(min=1).double()
     ao = torch.where(k >= 0, 1 - occluded, torch.ones_like(occluded))
     return ao.to(depth.dtype)
+
+
+def _check_voxels(voxels, depth) -> int:
+    B, _, H, W = depth.shape
+    if not isinstance(voxels, torch.Tensor) or voxels.dtype != torch.int32 or voxels.dim() != 4 \
+            or voxels.shape[0] != B or voxels.shape[2:] != (H, W):
+        got = f"{voxels.dtype} {tuple(voxels.shape)}" if isinstance(voxels, torch.Tensor) else type(voxels).__name__
+        raise ValueError(f"`voxels` must be int32 of shape (B, NW, H, W) = ({B}, NW, {H}, {W}), got {got}")
+    if voxels.device != depth.device:
+        raise ValueError(f"`voxels` is on {voxels.device} but depth is on {depth.device}")
+    return voxels.shape[1] * 32
+
+
+def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thickness, voxels, directions, steps,
+                       preset):
+    if K is None:
+        raise ValueError(f"preset {preset!r} needs `K`, the (3, 3) or (B, 3, 3) intrinsics")
+    if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not math.isfinite(radius) or radius <= 0:
+        raise ValueError(f"preset {preset!r} needs `radius`, a positive AO distance in scene units; got {radius!r}")
+    radius = float(radius)
+    directions = cfg["directions"] if directions is None else directions
+    steps = cfg["steps"] if steps is None else steps
+    for name, v in (("directions", directions), ("steps", steps)):
+        if not isinstance(v, int) or v < 1:
+            raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+    if normals is None:
+        from .render import normals_from_depth
+
+        normals = normals_from_depth(depth, K)
+    if voxels is not None:
+        if near is None or far is None:
+            raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
+        bins = _check_voxels(voxels, depth)
+    else:
+        if near is None or far is None:
+            fit_near, fit_far, fit_bins = fit_voxel_range(depth, radius, cfg["bins_per_radius"])
+            near = fit_near if near is None else near
+            far = fit_far if far is None else far
+            bins = fit_bins if bins is None else bins
+        elif bins is None:
+            span = float(torch.as_tensor(far, dtype=torch.float64).max() - torch.as_tensor(near, dtype=torch.float64).min())
+            bins = int(min(1024, max(32, -(-math.ceil(span / (radius / cfg["bins_per_radius"])) // 32) * 32)))
+    _check_bins(bins)
+    B = depth.shape[0]
+    near_t = torch.as_tensor(near, dtype=torch.float64, device=depth.device).reshape(-1).expand(B).contiguous()
+    far_t = torch.as_tensor(far, dtype=torch.float64, device=depth.device).reshape(-1).expand(B).contiguous()
+    if voxels is None:
+        k = depth_bins(depth, near_t, far_t, bins)
+        th = radius * cfg["thickness"] if thickness == "preset" else thickness
+        if th is None:
+            t_bins = None
+        else:
+            if not isinstance(th, (int, float)) or th <= 0:
+                raise ValueError(f"`thickness` must be a positive distance in scene units or None, got {th!r}")
+            t_bins = max(1, math.ceil(float(th) / float(((far_t - near_t) / bins).min())))
+        voxels = _pack_bins(k, bins, t_bins)
+    ao = _oriented_ao(voxels, near_t, far_t, depth, normals, K, radius, directions, steps)
+    if cfg.get("blur"):
+        ao = _edge_aware_blur(ao, depth, normals, radius)
+    return torch.where(torch.isnan(ao), torch.ones_like(ao), ao).clamp(0, 1).to(depth.dtype)
 
 
 class VoxelAO(nn.Module):

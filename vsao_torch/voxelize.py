@@ -11,7 +11,8 @@ import torch
 
 from ._checks import check_depth
 
-__all__ = ["voxelize_depth", "depth_bins", "unpack_voxels", "popcount", "bin_range_masks", "fit_depth_range"]
+__all__ = ["voxelize_depth", "voxelize_mesh", "depth_bins", "unpack_voxels", "popcount", "bin_range_masks",
+           "fit_depth_range"]
 
 _LUT16: dict = {}
 
@@ -131,17 +132,97 @@ def unpack_voxels(voxels: torch.Tensor) -> torch.Tensor:
     return bits.reshape(B, NW * 32, H, W)
 
 
-def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int) -> torch.Tensor:
+def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int, words: torch.Tensor | None = None) -> torch.Tensor:
     """Word masks selecting bins ``lo..hi`` (inclusive, clipped to the column).
 
     Args:
         lo, hi: int64 tensors of one shape S.
+        words: optional int64 (*S, T) word indices: the masks of just those
+            words (cheaper than all ``bins // 32`` when a range spans few).
     Returns:
-        (*S, bins // 32) int32 masks.
+        (*S, bins // 32) int32 masks, or (*S, T) with ``words``.
     """
-    base = torch.arange(0, bins, 32, device=lo.device, dtype=torch.int64)
+    if words is None:
+        base = torch.arange(0, bins, 32, device=lo.device, dtype=torch.int64)
+    else:
+        base = words * 32
     a = (lo.unsqueeze(-1) - base).clamp(0, 32)  # first selected bit in each word
-    b = (hi.unsqueeze(-1) - base + 1).clamp(0, 32)  # one past the last
+    b = (hi.clamp(max=bins - 1).unsqueeze(-1) - base + 1).clamp(0, 32)  # one past the last
     # bits [a, b) in int64, where shifting by 32 is safe: (2^b - 1) - (2^a - 1)
     m = ((torch.ones_like(b) << b) - 1) - ((torch.ones_like(a) << a) - 1)
     return _as_int32_bits(torch.where(b > a, m, torch.zeros_like(m)))
+
+
+def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False, max_layers: int = 32):
+    """Multi-layer voxelization of a mesh: every surface crossing along each
+    pixel's ray sets its bin (what the poster's single-pass GPU voxelization
+    does), found with Embree by re-tracing past each hit.
+
+    Args:
+        mesh: a path, trimesh mesh/scene, or :class:`~vsao_torch.reference.EmbreeScene`.
+        cameras: a :class:`~vsao_torch.camera.Camera` or a list (one size).
+        near, far: the voxel range (numbers or one per camera).
+        bins: a multiple of 32.
+        solid: also fill the bins between each entry crossing and the next
+            exit (parity along the ray, as in Eisemann and Decoret's solid
+            voxelization); meant for closed meshes.
+        max_layers: crossings followed per ray.
+
+    Returns:
+        (B, bins // 32, H, W) int32 voxels (bin 0 nearest the camera).
+    """
+    import numpy as np
+
+    from .camera import Camera, pixel_rays
+    from .reference import EmbreeScene
+
+    _check_bins(bins)
+    scene = mesh if isinstance(mesh, EmbreeScene) else EmbreeScene(mesh)
+    cams = [cameras] if isinstance(cameras, Camera) else list(cameras)
+    B = len(cams)
+    near_t = _per_image(near, B, "cpu", "near").flatten()
+    far_t = _per_image(far, B, "cpu", "far").flatten()
+    out = []
+    for b, cam in enumerate(cams):
+        H, W = cam.height, cam.width
+        d_cam = pixel_rays(cam.K.double(), H, W)[0].permute(1, 2, 0).reshape(-1, 3).numpy()
+        R, o = cam.cam_to_world[:3, :3], cam.cam_to_world[:3, 3]
+        d = d_cam @ R.T  # d_cam.z = -1: ray parameter t is view depth
+        step = 1e-6 * scene.scale
+        t_prev = np.zeros(len(d))
+        alive = np.ones(len(d), bool)
+        hits = []
+        for _ in range(max_layers):
+            ids = np.flatnonzero(alive)
+            if not len(ids):
+                break
+            t, _ng = scene.intersect(o + (t_prev[ids] + step)[:, None] * d[ids], d[ids])
+            ok = np.isfinite(t)
+            t_abs = np.full(len(d), np.nan)
+            t_abs[ids[ok]] = t_prev[ids[ok]] + step + t[ok]
+            hits.append(t_abs)
+            t_prev[ids[ok]] = t_abs[ids[ok]]
+            alive[ids[~ok]] = False
+        z = torch.from_numpy(np.stack(hits) if hits else np.full((1, len(d)), np.nan))  # (L, H*W)
+        k = torch.floor((z - near_t[b]) / (far_t[b] - near_t[b]) * bins)
+        inside = torch.isfinite(z) & (k >= 0) & (k < bins)
+        kk = torch.where(torch.isfinite(k), k, torch.full_like(k, -1)).long()
+        if solid:
+            # pair crossings (entry, exit) along the ray and fill between them
+            L = kk.shape[0] // 2 * 2
+            lo, hi = kk[0:L:2], kk[1:L:2]
+            valid = torch.isfinite(z[0:L:2]) & torch.isfinite(z[1:L:2])
+            lo = torch.where(valid, lo.clamp(min=0), torch.full_like(lo, 1))
+            hi = torch.where(valid, hi, torch.zeros_like(hi))  # empty where a pair is incomplete
+            masks = bin_range_masks(lo, hi, bins)
+            # a lone last crossing (open mesh) still marks its own bin
+            last = kk[L:] if kk.shape[0] > L else kk[:0]
+            masks = torch.cat([masks, bin_range_masks(last, torch.where(last >= 0, last, last - 1), bins)])
+        else:
+            masks = bin_range_masks(torch.where(inside, kk, torch.ones_like(kk)),
+                                    torch.where(inside, kk, torch.zeros_like(kk)), bins)
+        words = masks[0]
+        for m in masks[1:]:
+            words = words | m
+        out.append(words.T.reshape(bins // 32, H, W))
+    return torch.stack(out)
