@@ -203,7 +203,6 @@ def _oriented_ao(voxels, near, far, depth, normals, K, radius, directions, steps
     ts = radius * (torch.arange(steps, device=dev, dtype=torch.float64)[None] + jitter[:, None]) / steps  # (N, S)
     table = torch.cat([voxels.permute(0, 2, 3, 1).reshape(-1), torch.zeros(NW, dtype=torch.int32, device=dev)])
     empty = B * H * W
-    b_start = torch.floor((-o[:, 2] - near_b) / bin_size)
     span = 64  # bins tested per step at most: 3 words
     word_off = torch.arange(3, device=dev)
     visible = torch.zeros(idx.numel(), dtype=torch.float64, device=dev)
@@ -221,9 +220,12 @@ def _oriented_ao(voxels, near, far, depth, normals, K, radius, directions, steps
         ii = torch.floor(cy[:, None] - fy[:, None] * q[..., 1] / qz_safe)
         inside = in_front & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
         bq = torch.floor((qz - near_b[:, None]) / bin_size[:, None])
-        prev = torch.cat([b_start[:, None], bq[:, :-1]], 1)
-        lo = torch.minimum(prev, bq)
-        hi = torch.maximum(prev, bq)
+        # A step covers the depths from halfway back to the previous point
+        # (the ray origin for the first) to this point, in this point's column.
+        prev_z = torch.cat([-o[:, 2:3], qz[:, :-1]], 1)
+        b_half = torch.floor((0.5 * (prev_z + qz) - near_b[:, None]) / bin_size[:, None])
+        lo = torch.minimum(b_half, bq)
+        hi = torch.maximum(b_half, bq)
         lo = torch.maximum(lo, hi - (span - 1)).clamp(min=0)
         inside = inside & (hi >= 0) & (lo <= bins - 1)
         lo, hi = lo.long(), hi.long().clamp(max=bins - 1)
