@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -34,8 +35,8 @@ def _timed(fn, repeats=1):
     return out, times[len(times) // 2]
 
 
-def save_figure(path, depth, normals, ao, ref):
-    """depth | normals | VSAO | reference | |error| strip, one PNG."""
+def save_figure(path, depth, normals, poster, ao, ref):
+    """depth | normals | VSAO poster | VSAO accurate | reference | |error| strip, one PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -51,9 +52,10 @@ def save_figure(path, depth, normals, ao, ref):
     n[~fg] = 1
     a, r = ao[0, 0].numpy(), ref[0, 0].numpy()
     panels = [(dv, "depth", "viridis", None), (n, "normals (view)", None, None),
-              (a, "VSAO (poster)", "gray", (0, 1)), (r, "reference (Embree)", "gray", (0, 1)),
-              (np.where(fg, np.abs(a - r), np.nan), "|VSAO - reference|", "magma", (0, 1))]
-    fig, axes = plt.subplots(1, 5, figsize=(17, 3.1))
+              (poster[0, 0].numpy(), "VSAO poster", "gray", (0, 1)), (a, "VSAO accurate", "gray", (0, 1)),
+              (r, "reference (Embree)", "gray", (0, 1)),
+              (np.where(fg, np.abs(a - r), np.nan), "|accurate - reference|", "magma", (0, 0.5))]
+    fig, axes = plt.subplots(1, 6, figsize=(20, 3.1))
     for ax, (img, title, cmap, lim) in zip(axes, panels):
         kw = {} if lim is None else dict(vmin=lim[0], vmax=lim[1])
         im = ax.imshow(img, cmap=cmap, **kw)
@@ -65,6 +67,20 @@ def save_figure(path, depth, normals, ao, ref):
     with _atomic(path) as tmp:
         fig.savefig(tmp, dpi=80, format="png")
     plt.close(fig)
+
+
+def _vsao_with_mesh_layers(mesh, cam, gb, radius, preset):
+    """VSAO over every surface layer of the mesh (Embree multi-hit voxelization)."""
+    from .ao import PRESETS, fit_voxel_range, voxel_ao
+    from .voxelize import voxelize_mesh
+
+    cfg = PRESETS[preset]
+    near, far, bins = fit_voxel_range(gb.depth, radius, cfg["bins_per_radius"])
+    # interiors filled from entry to exit; open surfaces get the preset's
+    # thickness, as depth-only input gets behind its visible surface
+    t_bins = max(1, math.ceil(cfg["thickness"] * radius / float(((far - near) / bins).min())))
+    vox = voxelize_mesh(mesh, cam, near, far, bins, solid=True, thickness=t_bins)
+    return voxel_ao(gb.depth, gb.normals, gb.K, radius=radius, preset=preset, voxels=vox, near=near, far=far)
 
 
 def cmd_demo(args) -> int:
@@ -83,7 +99,12 @@ def cmd_demo(args) -> int:
     print(f"vsao demo: built-in room-corner scene, {cam.width}x{cam.height}, radius {args.radius}, "
           f"reference {args.spp} spp, torch threads {torch.get_num_threads()}", file=sys.stderr)
     gb, t_render = _timed(lambda: render_gbuffer(mesh, cam), repeats=3)
-    ao, t_vsao = _timed(lambda: voxel_ao(gb.depth, gb.normals, gb.K, preset="poster"), repeats=3)
+    d, n, K = gb.depth, gb.normals, gb.K
+    runs = {"vsao poster": lambda: voxel_ao(d, n, K, preset="poster")}
+    for p in ("fast", "balanced", "accurate"):
+        runs[f"vsao {p}"] = lambda p=p: voxel_ao(d, n, K, radius=args.radius, preset=p)
+    runs["vsao accurate, mesh"] = lambda: _vsao_with_mesh_layers(mesh, cam, gb, args.radius, "accurate")
+    results = {name: _timed(fn, repeats=3 if name == "vsao poster" else 1) for name, fn in runs.items()}
     bar, update = _progress_bar("reference")
     t0 = time.perf_counter()
     ref = reference_ao(mesh, cam, args.radius, spp=args.spp, seed=0, progress=update)
@@ -92,17 +113,18 @@ def cmd_demo(args) -> int:
     low_spp = max(1, args.spp // 16)
     low, t_low = _timed(lambda: reference_ao(mesh, cam, args.radius, spp=low_spp, seed=1), repeats=1)
     fg = gb.depth > 0
-    rows = [("vsao (poster)", t_vsao, metrics.score(ao, ref.ao, fg)),
-            (f"reference {low_spp} spp", t_low, metrics.score(low.ao, ref.ao, fg)),
-            (f"reference {args.spp} spp", t_ref, None)]
+    rows = [(name, ms, metrics.score(ao, ref.ao, fg)) for name, (ao, ms) in results.items()]
+    rows += [(f"reference {low_spp} spp", t_low, metrics.score(low.ao, ref.ao, fg)),
+             (f"reference {args.spp} spp", t_ref, None)]
+    ao = results["vsao accurate"][0]
     os.makedirs(args.out, exist_ok=True)
     fig_path = os.path.join(args.out, "demo.png")
-    save_figure(fig_path, gb.depth, gb.normals, ao, ref.ao)
+    save_figure(fig_path, gb.depth, gb.normals, results["vsao poster"][0], ao, ref.ao)
     write_ao(os.path.join(args.out, "vsao.png"), ao)
     write_ao(os.path.join(args.out, "reference.png"), ref.ao)
     print(f"G-buffer render (pyrender, {cam.width}x{cam.height}): {t_render:.1f} ms; "
           f"reference mean standard error {ref.mean_stderr:.4f}")
-    print(f"{'method':<22} {'ms':>9} {'SSIM':>7} {'MAE':>7} {'contact MAE':>12}")
+    print(f"{'method':<22} {'ms':>9} {'SSIM':>7} {'MAE':>7} {'contact MAE':>12}   (R = {args.radius})")
     for name, ms, s in rows:
         if s is None:
             print(f"{name:<22} {ms:>9.1f} {'(the reference scored against)':>28}")
@@ -134,7 +156,11 @@ def cmd_render(args) -> int:
         from .render import render_gbuffer
 
         gb = render_gbuffer(mesh, cam)
-        ao = voxel_ao(gb.depth, gb.normals, gb.K, preset=args.preset)
+        if args.preset == "poster" or args.layers == "depth":
+            kw = {} if args.preset == "poster" else dict(radius=args.radius)
+            ao = voxel_ao(gb.depth, gb.normals, gb.K, preset=args.preset, **kw)
+        else:
+            ao = _vsao_with_mesh_layers(mesh, cam, gb, args.radius, args.preset)
     write_ao(args.out, ao)
     print(f"wrote {args.out} ({args.method}, {cam.width}x{cam.height})")
     return 0
@@ -173,10 +199,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--camera", required=True, help="camera.json (see CONVENTIONS)")
     r.add_argument("--method", choices=["vsao", "reference"], default="vsao")
     r.add_argument("--radius", type=_positive_float, default=1.0,
-                   help="AO radius R, scene units (reference; the poster preset's box is fixed in bins)")
+                   help="AO radius R, scene units (all but the poster preset, whose box is fixed in bins)")
     r.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--preset", choices=sorted(PRESETS), default="poster")
+    r.add_argument("--preset", choices=[p for p in PRESETS if not p.startswith("_")], default="balanced",
+                   help="VSAO preset (default balanced; see README)")
+    r.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
+                   help="voxelize every surface layer of the mesh (default) or only the rendered depth")
     r.add_argument("--out", required=True, help="output .png (16-bit), .npy or .exr")
     r.set_defaults(func=cmd_render)
     return p

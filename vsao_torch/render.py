@@ -291,14 +291,19 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
 
 
 def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """View-space normals estimated from depth alone (for RGB-D input), via kornia.
+    """View-space normals estimated from depth alone (for RGB-D input).
 
     Args:
         depth: (B, 1, H, W) linear depth, background <= 0 or non-finite.
         K: (B, 3, 3) or (3, 3) intrinsics.
     Returns:
         (B, 3, H, W) unit normals in OpenGL camera axes, facing the camera;
-        0 on background pixels. Central differences blur across depth edges.
+        0 on background pixels.
+
+    Points come from kornia's ``depth_to_3d_v2``. Each tangent is the
+    one-sided difference (forward or backward) with the smaller depth step
+    whose neighbour is foreground, so normals stay exact up to silhouettes and
+    creases instead of mixing both sides as central differences do.
     """
     import kornia
 
@@ -313,10 +318,23 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     Kc = K.float().clone()
     Kc[:, 0, 2] -= 0.5
     Kc[:, 1, 2] -= 0.5
-    n = kornia.geometry.depth.depth_to_normals(d, Kc)
-    n = n * torch.tensor([1.0, -1.0, -1.0], device=n.device).view(1, 3, 1, 1)  # OpenCV -> OpenGL
+    p = kornia.geometry.depth.depth_to_3d_v2(d[:, 0], Kc).permute(0, 3, 1, 2)  # (B, 3, H, W), OpenCV
+    p = p * torch.tensor([1.0, -1.0, -1.0], device=p.device).view(1, 3, 1, 1)  # -> OpenGL
+
+    def tangent(dim):
+        n = p.shape[dim]
+        fwd = torch.cat([p.narrow(dim, 1, n - 1) - p.narrow(dim, 0, n - 1), torch.zeros_like(p.narrow(dim, 0, 1))], dim)
+        bwd = torch.cat([torch.zeros_like(p.narrow(dim, 0, 1)), p.narrow(dim, 1, n - 1) - p.narrow(dim, 0, n - 1)], dim)
+        v = valid.float()
+        ok_f = torch.cat([v.narrow(dim, 1, n - 1), torch.zeros_like(v.narrow(dim, 0, 1))], dim) > 0
+        ok_b = torch.cat([torch.zeros_like(v.narrow(dim, 0, 1)), v.narrow(dim, 0, n - 1)], dim) > 0
+        use_f = ok_f & (~ok_b | (fwd[:, 2:3].abs() <= bwd[:, 2:3].abs()))
+        return torch.where(use_f, fwd, torch.where(ok_b, bwd, torch.zeros_like(fwd)))
+
+    n = torch.linalg.cross(tangent(3), tangent(2), dim=1)
+    n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-30)
     from .camera import pixel_rays
 
     facing_away = (n * pixel_rays(K, *depth.shape[-2:]).to(n)).sum(1, keepdim=True) > 0
     n = torch.where(facing_away, -n, n)  # face the camera: n . d < 0 along the pixel's ray d
-    return torch.where(valid, n, torch.zeros_like(n)).to(depth.dtype if depth.dtype.is_floating_point else torch.float32)
+    return torch.where(valid, n, torch.zeros_like(n)).to(depth.dtype)

@@ -60,3 +60,73 @@ def demo_scene(width: int = 320, height: int = 240) -> tuple[trimesh.Trimesh, Ca
     mesh = trimesh.util.concatenate(parts)
     cam = Camera.from_fov(width, height, 55.0, look_at((3.2, 3.0, 4.2), (-0.6, 0.5, -0.8)), znear=0.1, zfar=30.0)
     return mesh, cam
+
+
+def _box(extents, center):
+    return trimesh.creation.box(extents, trimesh.transformations.translation_matrix(center))
+
+
+def _floor(size=8.0, y=0.0):
+    return _box((size, 0.1, size), (0, y - 0.05, 0))
+
+
+def _orbit(target, distance, azimuths_deg, elevation_deg, width, height, fov=55.0):
+    """Cameras on a circle around ``target`` (Y up), one per azimuth."""
+    t = np.asarray(target, float)
+    cams = []
+    for az in azimuths_deg:
+        a, e = np.radians(az), np.radians(elevation_deg)
+        eye = t + distance * np.array([np.cos(e) * np.sin(a), np.sin(e), np.cos(e) * np.cos(a)])
+        cams.append(Camera.from_fov(width, height, fov, look_at(eye, t), znear=0.05 * distance,
+                                    zfar=10.0 * distance))
+    return cams
+
+
+def _y_up(mesh):
+    """pybullet meshes are Z-up; the suite is Y-up."""
+    return mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0)))
+
+
+def _on_floor(mesh, size):
+    """Scale a mesh to ``size`` across, stand it on y = 0 and add a floor."""
+    mesh = mesh.copy()
+    mesh.apply_translation(-mesh.bounds.mean(0))
+    mesh.apply_scale(size / max(mesh.extents))
+    mesh.apply_translation((0, -mesh.bounds[0, 1], 0))
+    return trimesh.util.concatenate([mesh, _floor(4 * size)])
+
+
+def scene_suite(width: int = 240, height: int = 180):
+    """The evaluation suite: (name, mesh, cameras, radius) per scene, three
+    views each. By convention views 0 and 1 may be used for tuning and view 2
+    is held out."""
+    out = []
+
+    def add(name, mesh, target, dist, elev, radius, az=(30, 135, 250)):
+        out.append((name, mesh, _orbit(target, dist, az, elev, width, height), radius))
+
+    add("open_plane", _floor(40.0), (0, 0, 0), 6.0, 35, 1.0)
+    add("box_on_plane", trimesh.util.concatenate([_floor(), _box((1, 1, 1), (0, 0.5, 0))]), (0, 0.4, 0), 4.0, 30, 0.8)
+    add("sphere_on_plane", trimesh.util.concatenate([_floor(), trimesh.creation.icosphere(4, radius=0.7)
+                                                     .apply_translation((0, 0.7, 0))]), (0, 0.5, 0), 4.0, 25, 0.8)
+    corner = [_floor(), _box((4, 3, 0.1), (0, 1.5, -2.05)), _box((0.1, 3, 4), (-2.05, 1.5, 0))]
+    add("room_corner", trimesh.util.concatenate(corner), (-1, 0.8, -1), 4.5, 30, 1.0, az=(45, 20, 70))
+    stairs = [_floor()] + [_box((2.0, 0.25 * (k + 1), 0.5), (0, 0.125 * (k + 1), -0.5 * k)) for k in range(6)]
+    add("stairs", trimesh.util.concatenate(stairs), (0, 0.7, -1.2), 4.5, 30, 0.6, az=(40, 320, 80))
+    rng = np.random.default_rng(7)
+    blocks = [_floor(12)] + [_box((0.8, h, 0.8), (1.2 * i, h / 2, 1.2 * k))
+                             for i in range(-2, 3) for k in range(-2, 3) for h in [float(rng.uniform(0.5, 2.5))]]
+    add("city_block", trimesh.util.concatenate(blocks), (0, 0.5, 0), 6.5, 40, 1.0)
+    torus = trimesh.creation.torus(0.8, 0.3, major_sections=64, minor_sections=32).apply_transform(
+        trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0))).apply_translation((0, 0.3, 0))
+    add("torus_on_plane", trimesh.util.concatenate([_floor(), torus]), (0, 0.2, 0), 3.5, 40, 0.6)
+    add("samurai_monastery", as_mesh(pybullet_data_path("samurai_monastry.obj")), (-7, 4, 0), 55.0, 35, 4.0,
+        az=(30, 120, 210))  # already Y-up
+    add("kiva_shelf", _on_floor(_y_up(as_mesh(pybullet_data_path("kiva_shelf", "meshes", "pod_lowres.stl"))), 2.4),
+        (0, 1.1, 0), 3.5, 20, 0.4)
+    stadium = trimesh.util.concatenate([as_mesh(pybullet_data_path("roboschool", "models_outdoor", "stadium", f))
+                                        for f in ("part0.obj", "part1.obj", "part2.obj")])
+    add("stadium", _y_up(stadium), (0, 0, 0), 40.0, 30, 3.0)
+    add("husky_robot", _on_floor(_y_up(as_mesh(pybullet_data_path("husky", "meshes", "base_link.stl"))), 1.2),
+        (0, 0.2, 0), 2.0, 30, 0.3)
+    return out

@@ -153,7 +153,8 @@ def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int, words: torch.
     return _as_int32_bits(torch.where(b > a, m, torch.zeros_like(m)))
 
 
-def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False, max_layers: int = 32):
+def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False, max_layers: int = 32,
+                  thickness: int = 1):
     """Multi-layer voxelization of a mesh: every surface crossing along each
     pixel's ray sets its bin (what the poster's single-pass GPU voxelization
     does), found with Embree by re-tracing past each hit.
@@ -163,10 +164,14 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
         cameras: a :class:`~vsao_torch.camera.Camera` or a list (one size).
         near, far: the voxel range (numbers or one per camera).
         bins: a multiple of 32.
-        solid: also fill the bins between each entry crossing and the next
-            exit (parity along the ray, as in Eisemann and Decoret's solid
-            voxelization); meant for closed meshes.
+        solid: also fill the bins from each entry crossing (a face turned to
+            the camera) to the next exit behind it, as Eisemann and Decoret's
+            solid voxelization fills interiors; needs outward normals. Open
+            surfaces, with no exit behind them, keep ``thickness``.
         max_layers: crossings followed per ray.
+        thickness: bins set from each crossing away from the camera: 1 marks
+            the crossing only; more gives thin surfaces a depth that stepped
+            rays cannot skip.
 
     Returns:
         (B, bins // 32, H, W) int32 voxels (bin 0 nearest the camera).
@@ -177,6 +182,8 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
     from .reference import EmbreeScene
 
     _check_bins(bins)
+    if not isinstance(thickness, int) or isinstance(thickness, bool) or thickness < 1:
+        raise ValueError(f"`thickness` must be a positive number of bins, got {thickness!r}")
     scene = mesh if isinstance(mesh, EmbreeScene) else EmbreeScene(mesh)
     cams = [cameras] if isinstance(cameras, Camera) else list(cameras)
     B = len(cams)
@@ -191,36 +198,39 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
         step = 1e-6 * scene.scale
         t_prev = np.zeros(len(d))
         alive = np.ones(len(d), bool)
-        hits = []
+        hits, enters = [], []
         for _ in range(max_layers):
             ids = np.flatnonzero(alive)
             if not len(ids):
                 break
-            t, _ng = scene.intersect(o + (t_prev[ids] + step)[:, None] * d[ids], d[ids])
+            t, ng = scene.intersect(o + (t_prev[ids] + step)[:, None] * d[ids], d[ids])
             ok = np.isfinite(t)
             t_abs = np.full(len(d), np.nan)
             t_abs[ids[ok]] = t_prev[ids[ok]] + step + t[ok]
+            enter = np.zeros(len(d), bool)
+            enter[ids[ok]] = np.einsum("ij,ij->i", ng[ok], d[ids[ok]]) < 0  # faces the camera: the ray enters
             hits.append(t_abs)
+            enters.append(enter)
             t_prev[ids[ok]] = t_abs[ids[ok]]
             alive[ids[~ok]] = False
         z = torch.from_numpy(np.stack(hits) if hits else np.full((1, len(d)), np.nan))  # (L, H*W)
+        entry = torch.from_numpy(np.stack(enters) if enters else np.zeros((1, len(d)), bool))
         k = torch.floor((z - near_t[b]) / (far_t[b] - near_t[b]) * bins)
-        inside = torch.isfinite(z) & (k >= 0) & (k < bins)
-        kk = torch.where(torch.isfinite(k), k, torch.full_like(k, -1)).long()
+        hit = torch.isfinite(z)
+        kk = torch.where(hit, k, torch.full_like(k, -1)).long()
+        hi = kk + thickness - 1
         if solid:
-            # pair crossings (entry, exit) along the ray and fill between them
-            L = kk.shape[0] // 2 * 2
-            lo, hi = kk[0:L:2], kk[1:L:2]
-            valid = torch.isfinite(z[0:L:2]) & torch.isfinite(z[1:L:2])
-            lo = torch.where(valid, lo.clamp(min=0), torch.full_like(lo, 1))
-            hi = torch.where(valid, hi, torch.zeros_like(hi))  # empty where a pair is incomplete
-            masks = bin_range_masks(lo, hi, bins)
-            # a lone last crossing (open mesh) still marks its own bin
-            last = kk[L:] if kk.shape[0] > L else kk[:0]
-            masks = torch.cat([masks, bin_range_masks(last, torch.where(last >= 0, last, last - 1), bins)])
-        else:
-            masks = bin_range_masks(torch.where(inside, kk, torch.ones_like(kk)),
-                                    torch.where(inside, kk, torch.zeros_like(kk)), bins)
+            # From each entry to the next exit behind it (outward normals);
+            # an entry with no exit behind it (an open surface) keeps `thickness`.
+            next_exit = torch.full_like(kk[0], -1)
+            for layer in range(kk.shape[0] - 1, -1, -1):
+                is_exit = hit[layer] & ~entry[layer]
+                hi[layer] = torch.where(entry[layer] & (next_exit >= 0), next_exit, hi[layer])
+                hi[layer] = torch.where(is_exit, kk[layer], hi[layer])
+                next_exit = torch.where(is_exit, kk[layer], next_exit)
+        lo = torch.where(hit, kk.clamp(min=0), torch.ones_like(kk))
+        hi = torch.where(hit & (hi >= 0), hi, torch.zeros_like(hi))  # empty for misses
+        masks = bin_range_masks(lo, hi, bins)
         words = masks[0]
         for m in masks[1:]:
             words = words | m

@@ -1,0 +1,160 @@
+"""Score every VSAO preset and variant against a high-spp Embree reference on
+the scene suite (vsao_torch.scenes.scene_suite): SSIM, foreground MAE and
+contact MAE per scene and view, means over the tuning views (0, 1) and the
+held-out view (2) reported apart.
+
+    python benchmarks/accuracy_suite.py [--spp 1024] [--width 240 --height 180] [--out benchmarks/results]
+
+References are cached under OUT/cache (delete it to recompute). Writes
+accuracy_suite.json, accuracy_suite.md and accuracy_grid.png to OUT.
+"""
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vsao_torch import render_gbuffer, reference_ao, score, voxel_ao
+from vsao_torch.ao import PRESETS
+from vsao_torch.io import _atomic, atomic_write_text
+from vsao_torch.reference import EmbreeScene
+from vsao_torch.cli import _vsao_with_mesh_layers
+from vsao_torch.scenes import scene_suite
+
+HELD_OUT = {2}
+
+
+def methods(gb, cam, radius, escene):
+    """name -> callable returning AO (1, 1, H, W)."""
+    d, n, K = gb.depth, gb.normals, gb.K
+
+    def mesh_layers(preset):
+        return _vsao_with_mesh_layers(escene, cam, gb, radius, preset)
+
+    return {
+        "poster": lambda: voxel_ao(d, n, K, preset="poster"),
+        "fast": lambda: voxel_ao(d, n, K, radius=radius, preset="fast"),
+        "balanced": lambda: voxel_ao(d, n, K, radius=radius, preset="balanced"),
+        "accurate": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate"),
+        "accurate, no blur": lambda: _no_blur(d, n, K, radius),
+        "accurate, camera near/far": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate",
+                                                      near=cam.znear, far=cam.zfar),
+        "accurate, mesh layers": lambda: mesh_layers("accurate"),
+        "fast, mesh layers": lambda: mesh_layers("fast"),
+    }
+
+
+def _no_blur(d, n, K, radius):
+    PRESETS["_accurate_no_blur"] = dict(PRESETS["accurate"], blur=False)
+    try:
+        return voxel_ao(d, n, K, radius=radius, preset="_accurate_no_blur")
+    finally:
+        del PRESETS["_accurate_no_blur"]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    ap.add_argument("--spp", type=int, default=1024)
+    ap.add_argument("--width", type=int, default=240)
+    ap.add_argument("--height", type=int, default=180)
+    ap.add_argument("--scenes", nargs="*", default=None, help="names to run (default: all)")
+    a = ap.parse_args()
+    cache = os.path.join(a.out, "cache")
+    os.makedirs(cache, exist_ok=True)
+    suite = [s for s in scene_suite(a.width, a.height) if not a.scenes or s[0] in a.scenes]
+    rows, grid = [], []
+    bar = tqdm(total=sum(len(c) for _, _, c, _ in suite), desc="views", file=sys.stderr)
+    for name, mesh, cams, radius in suite:
+        escene = EmbreeScene(mesh)
+        gbs = render_gbuffer(mesh, cams)
+        for v, cam in enumerate(cams):
+            key = os.path.join(cache, f"{name}_v{v}_{a.width}x{a.height}_R{radius}_spp{a.spp}.npy")
+            if os.path.exists(key):
+                ref = torch.from_numpy(np.load(key))
+            else:
+                ref = reference_ao(escene, cam, radius, spp=a.spp, seed=1000 + v).ao
+                with _atomic(key) as tmp:
+                    np.save(tmp, ref.numpy())
+            gb = type(gbs)(gbs.depth[v:v + 1], gbs.normals[v:v + 1], gbs.K[v:v + 1], gbs.cam_to_world[v:v + 1],
+                           [cam])
+            fg = gb.depth > 0
+            for method, fn in methods(gb, cam, radius, escene).items():
+                t = time.perf_counter()
+                ao = fn()
+                ms = (time.perf_counter() - t) * 1e3
+                s = score(ao, ref, fg)
+                rows.append(dict(scene=name, view=v, held_out=v in HELD_OUT, method=method, ms=ms, **s))
+                if v == 2:
+                    grid.append((name, method, ao[0, 0].numpy(), ref[0, 0].numpy()))
+            bar.update(1)
+    bar.close()
+    names = list(dict.fromkeys(r["method"] for r in rows))
+
+    def mean(method, held, key):
+        vals = [r[key] for r in rows if r["method"] == method and r["held_out"] == held and np.isfinite(r[key])]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    summary = {m: {("held_out" if h else "tuning"): {k: mean(m, h, k) for k in ("ssim", "mae", "contact_mae", "ms")}
+                   for h in (False, True)} for m in names}
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
+    atomic_write_text(os.path.join(a.out, "accuracy_suite.json"),
+                      json.dumps(dict(machine=machine, spp=a.spp, size=[a.width, a.height], rows=rows,
+                                      summary=summary), indent=1))
+    md = [f"Suite at {a.width}x{a.height}, reference {a.spp} spp (Embree); {machine}.", "",
+          "| method | SSIM tuning | SSIM held-out | MAE tuning | MAE held-out | contact MAE held-out | ms (mean) |",
+          "|---|---|---|---|---|---|---|"]
+    for m in names:
+        t, h = summary[m]["tuning"], summary[m]["held_out"]
+        md.append(f"| {m} | {t['ssim']:.4f} | {h['ssim']:.4f} | {t['mae']:.4f} | {h['mae']:.4f} | "
+                  f"{h['contact_mae']:.4f} | {(t['ms'] + h['ms']) / 2:.0f} |")
+    md += ["", "Per scene (held-out view 2), SSIM / MAE:", "",
+           "| scene | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for scene in dict.fromkeys(r["scene"] for r in rows):
+        cells = []
+        for m in names:
+            r = [x for x in rows if x["scene"] == scene and x["method"] == m and x["view"] == 2]
+            cells.append(f"{r[0]['ssim']:.3f} / {r[0]['mae']:.3f}" if r else "-")
+        md.append(f"| {scene} | " + " | ".join(cells) + " |")
+    atomic_write_text(os.path.join(a.out, "accuracy_suite.md"), "\n".join(md) + "\n")
+    print("\n".join(md))
+    _figure(grid, names, os.path.join(a.out, "accuracy_grid.png"))
+
+
+def _figure(grid, names, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = list(dict.fromkeys(g[0] for g in grid))
+    cols = ["reference"] + [m for m in names if m in ("poster", "fast", "balanced", "accurate",
+                                                       "accurate, no blur", "accurate, mesh layers")]
+    fig, axes = plt.subplots(len(scenes), len(cols), figsize=(2.2 * len(cols), 1.75 * len(scenes)))
+    axes = np.atleast_2d(axes)
+    for r, scene in enumerate(scenes):
+        for c, col in enumerate(cols):
+            ax = axes[r, c]
+            hit = [g for g in grid if g[0] == scene and (g[1] == col or (col == "reference" and g[1] == "poster"))]
+            if hit:
+                img = hit[0][3] if col == "reference" else hit[0][2]
+                ax.imshow(img, cmap="gray", vmin=0, vmax=1)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(col, fontsize=8)
+            if c == 0:
+                ax.set_ylabel(scene, fontsize=7)
+    fig.tight_layout()
+    with _atomic(path) as tmp:
+        fig.savefig(tmp, dpi=70, format="png")
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
