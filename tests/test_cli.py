@@ -21,20 +21,21 @@ def test_demo_writes_figure_and_prints_table(tmp_path):
     assert r.returncode == 0, r.stderr
     for f in ("demo.png", "vsao.png", "reference.png"):
         assert (tmp_path / "out" / f).stat().st_size > 0
-    assert "SSIM" in r.stdout and "vsao (poster)" in r.stdout
+    assert "SSIM" in r.stdout and "vsao poster" in r.stdout and "vsao accurate" in r.stdout
     ao = read_ao(tmp_path / "out" / "vsao.png")
     assert ao.shape == (60, 80) and 0 <= ao.min() and ao.max() <= 1
 
 
-@pytest.mark.parametrize("method", ["vsao", "reference"])
+@pytest.mark.parametrize("method,extra", [("vsao", []), ("vsao", ["--preset", "poster"]),
+                                          ("vsao", ["--layers", "depth", "--preset", "fast"]), ("reference", [])])
 @pytest.mark.parametrize("ext", [".png", ".npy", ".exr"])
-def test_render_unseen_mesh_both_methods(tmp_path, bunny_on_floor, method, ext):
+def test_render_unseen_mesh_both_methods(tmp_path, bunny_on_floor, method, extra, ext):
     _, cam_at = bunny_on_floor
     cam = cam_at(40, 30)
     save_camera(cam, tmp_path / "cam.json")
     out = tmp_path / f"ao{ext}"
     r = _vsao("render", pybullet_data_path("bunny.obj"), "--camera", str(tmp_path / "cam.json"),
-              "--method", method, "--radius", "0.5", "--spp", "16", "--out", str(out))
+              "--method", method, "--radius", "0.5", "--spp", "16", "--out", str(out), *extra)
     assert r.returncode == 0, r.stderr
     ao = read_ao(out)
     assert ao.shape == (30, 40) and ao.dtype == np.float32

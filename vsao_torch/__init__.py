@@ -4,22 +4,22 @@ Data flow, one module a stage, each usable alone:
 render (G-buffers) -> voxelize (packed bitmask voxels) -> ao (VSAO) ->
 reference (Embree ray tracing) -> metrics (SSIM, MAE) -> cli.
 """
-from .ao import PRESETS, VoxelAO, box_counts, voxel_ao
+from .ao import PRESETS, VoxelAO, box_counts, fit_voxel_range, voxel_ao
 from .camera import Camera, load_camera, look_at, pixel_rays, save_camera
 from .metrics import contact_mae, mae, score, ssim
 from .reference import ReferenceAO, reference_ao
 from .render import GBuffer, normals_from_depth, render_gbuffer
-from .scenes import as_mesh, demo_scene
-from .voxelize import depth_bins, popcount, unpack_voxels, voxelize_depth
+from .scenes import as_mesh, demo_scene, scene_suite
+from .voxelize import depth_bins, popcount, unpack_voxels, voxelize_depth, voxelize_mesh
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "voxel_ao", "VoxelAO", "PRESETS", "box_counts",
-    "voxelize_depth", "depth_bins", "unpack_voxels", "popcount",
+    "voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range",
+    "voxelize_depth", "voxelize_mesh", "depth_bins", "unpack_voxels", "popcount",
     "render_gbuffer", "normals_from_depth", "GBuffer",
     "reference_ao", "ReferenceAO",
     "ssim", "mae", "contact_mae", "score",
     "Camera", "load_camera", "save_camera", "look_at", "pixel_rays",
-    "as_mesh", "demo_scene",
+    "as_mesh", "demo_scene", "scene_suite",
 ]
