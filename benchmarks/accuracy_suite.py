@@ -19,11 +19,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vsao_torch import render_gbuffer, reference_ao, score, voxel_ao
-from vsao_torch.ao import PRESETS
+from vsao_torch import mesh_voxel_ao, render_gbuffer, reference_ao, score, voxel_ao
 from vsao_torch.io import _atomic, atomic_write_text
 from vsao_torch.reference import EmbreeScene
-from vsao_torch.cli import _vsao_with_mesh_layers
 from vsao_torch.scenes import scene_suite
 
 HELD_OUT = {2}
@@ -34,27 +32,19 @@ def methods(gb, cam, radius, escene):
     d, n, K = gb.depth, gb.normals, gb.K
 
     def mesh_layers(preset):
-        return _vsao_with_mesh_layers(escene, cam, gb, radius, preset)
+        return mesh_voxel_ao(escene, cam, d, n, K, radius, preset)
 
     return {
         "poster": lambda: voxel_ao(d, n, K, preset="poster"),
         "fast": lambda: voxel_ao(d, n, K, radius=radius, preset="fast"),
         "balanced": lambda: voxel_ao(d, n, K, radius=radius, preset="balanced"),
         "accurate": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate"),
-        "accurate, no blur": lambda: _no_blur(d, n, K, radius),
+        "accurate, no blur": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate", blur=False),
         "accurate, camera near/far": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate",
                                                       near=cam.znear, far=cam.zfar),
         "accurate, mesh layers": lambda: mesh_layers("accurate"),
         "fast, mesh layers": lambda: mesh_layers("fast"),
     }
-
-
-def _no_blur(d, n, K, radius):
-    PRESETS["_accurate_no_blur"] = dict(PRESETS["accurate"], blur=False)
-    try:
-        return voxel_ao(d, n, K, radius=radius, preset="_accurate_no_blur")
-    finally:
-        del PRESETS["_accurate_no_blur"]
 
 
 def main():

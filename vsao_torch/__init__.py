@@ -4,7 +4,7 @@ Data flow, one module a stage, each usable alone:
 render (G-buffers) -> voxelize (packed bitmask voxels) -> ao (VSAO) ->
 reference (Embree ray tracing) -> metrics (SSIM, MAE) -> cli.
 """
-from .ao import PRESETS, VoxelAO, box_counts, fit_voxel_range, voxel_ao
+from .ao import PRESETS, VoxelAO, box_counts, fit_voxel_range, mesh_voxel_ao, voxel_ao
 from .camera import Camera, load_camera, look_at, pixel_rays, save_camera
 from .metrics import contact_mae, mae, score, ssim
 from .reference import ReferenceAO, reference_ao
@@ -15,7 +15,7 @@ from .voxelize import depth_bins, popcount, unpack_voxels, voxelize_depth, voxel
 __version__ = "0.1.0"
 
 __all__ = [
-    "voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range",
+    "voxel_ao", "mesh_voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range",
     "voxelize_depth", "voxelize_mesh", "depth_bins", "unpack_voxels", "popcount",
     "render_gbuffer", "normals_from_depth", "GBuffer",
     "reference_ao", "ReferenceAO",

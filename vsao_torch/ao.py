@@ -32,7 +32,7 @@ from torch import nn
 from ._checks import check_depth, check_K, check_normals
 from .voxelize import _check_bins, _pack_bins, bin_range_masks, depth_bins, fit_depth_range, popcount
 
-__all__ = ["voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range"]
+__all__ = ["voxel_ao", "mesh_voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range"]
 
 #: Named settings.
 #:
@@ -283,7 +283,7 @@ def _edge_aware_blur(ao, depth, normals, radius):
 def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.Tensor | None = None, *,
              radius: float | None = None, preset: str = "poster", near=None, far=None, bins: int | None = None,
              window=None, thickness="preset", voxels: torch.Tensor | None = None,
-             directions: int | None = None, steps: int | None = None) -> torch.Tensor:
+             directions: int | None = None, steps: int | None = None, blur: bool | None = None) -> torch.Tensor:
     r"""Voxel-space ambient occlusion of a batch of depth maps.
 
     Args:
@@ -309,6 +309,8 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
             :func:`~vsao_torch.voxelize.voxelize_mesh` (all layers of a
             mesh); then ``near`` and ``far`` must be the ones they were made with.
         directions, steps: override the preset's ray count and steps per ray.
+        blur: override the preset's edge-aware blur (False shows the raw
+            rotated-pattern estimate).
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
@@ -341,6 +343,8 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         K = check_K(K, depth)
     cfg = dict(PRESETS[preset])
     if "window" not in cfg:
+        if blur is not None:
+            cfg["blur"] = bool(blur)
         return _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thickness, voxels,
                                   directions, steps, preset)
     bins = cfg["bins"] if bins is None else bins
@@ -425,6 +429,29 @@ def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thicknes
     if cfg.get("blur"):
         ao = _edge_aware_blur(ao, depth, normals, radius)
     return torch.where(torch.isnan(ao), torch.ones_like(ao), ao).clamp(0, 1).to(depth.dtype)
+
+
+def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str = "accurate") -> torch.Tensor:
+    """:func:`voxel_ao` over every surface layer of a mesh: the range fitted
+    to ``depth``, :func:`~vsao_torch.voxelize.voxelize_mesh` with interiors
+    filled from entry to exit and the preset's thickness behind open surfaces
+    (as depth-only input gets behind its visible one), then the preset.
+
+    Args:
+        mesh: a path, trimesh mesh/scene or EmbreeScene; cameras: the views of
+            ``depth`` (B of them); depth, normals, K: their G-buffer.
+    """
+    from .voxelize import voxelize_mesh
+
+    cfg = PRESETS.get(preset, {})
+    if "bins_per_radius" not in cfg:
+        raise ValueError(f"`preset` must be an oriented preset (fast, balanced, accurate), got {preset!r}")
+    if not isinstance(radius, (int, float)) or not radius > 0:
+        raise ValueError(f"`radius` must be a positive distance in scene units, got {radius!r}")
+    near, far, bins = fit_voxel_range(depth, float(radius), cfg["bins_per_radius"])
+    t_bins = max(1, math.ceil(cfg["thickness"] * radius / float(((far - near) / bins).min())))
+    vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins).to(depth.device)
+    return voxel_ao(depth, normals, K, radius=radius, preset=preset, voxels=vox, near=near, far=far)
 
 
 class VoxelAO(nn.Module):

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -69,25 +68,11 @@ def save_figure(path, depth, normals, poster, ao, ref):
     plt.close(fig)
 
 
-def _vsao_with_mesh_layers(mesh, cam, gb, radius, preset):
-    """VSAO over every surface layer of the mesh (Embree multi-hit voxelization)."""
-    from .ao import PRESETS, fit_voxel_range, voxel_ao
-    from .voxelize import voxelize_mesh
-
-    cfg = PRESETS[preset]
-    near, far, bins = fit_voxel_range(gb.depth, radius, cfg["bins_per_radius"])
-    # interiors filled from entry to exit; open surfaces get the preset's
-    # thickness, as depth-only input gets behind its visible surface
-    t_bins = max(1, math.ceil(cfg["thickness"] * radius / float(((far - near) / bins).min())))
-    vox = voxelize_mesh(mesh, cam, near, far, bins, solid=True, thickness=t_bins)
-    return voxel_ao(gb.depth, gb.normals, gb.K, radius=radius, preset=preset, voxels=vox, near=near, far=far)
-
-
 def cmd_demo(args) -> int:
     import torch
 
     from . import metrics
-    from .ao import voxel_ao
+    from .ao import mesh_voxel_ao, voxel_ao
     from .io import write_ao
     from .reference import reference_ao
     from .render import render_gbuffer
@@ -103,7 +88,7 @@ def cmd_demo(args) -> int:
     runs = {"vsao poster": lambda: voxel_ao(d, n, K, preset="poster")}
     for p in ("fast", "balanced", "accurate"):
         runs[f"vsao {p}"] = lambda p=p: voxel_ao(d, n, K, radius=args.radius, preset=p)
-    runs["vsao accurate, mesh"] = lambda: _vsao_with_mesh_layers(mesh, cam, gb, args.radius, "accurate")
+    runs["vsao accurate, mesh"] = lambda: mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, args.radius, "accurate")
     results = {name: _timed(fn, repeats=3 if name == "vsao poster" else 1) for name, fn in runs.items()}
     bar, update = _progress_bar("reference")
     t0 = time.perf_counter()
@@ -152,7 +137,7 @@ def cmd_render(args) -> int:
         ao = reference_ao(mesh, cam, args.radius, spp=args.spp, seed=args.seed, progress=update).ao
         bar.close()
     else:
-        from .ao import voxel_ao
+        from .ao import mesh_voxel_ao, voxel_ao
         from .render import render_gbuffer
 
         gb = render_gbuffer(mesh, cam)
@@ -160,7 +145,7 @@ def cmd_render(args) -> int:
             kw = {} if args.preset == "poster" else dict(radius=args.radius)
             ao = voxel_ao(gb.depth, gb.normals, gb.K, preset=args.preset, **kw)
         else:
-            ao = _vsao_with_mesh_layers(mesh, cam, gb, args.radius, args.preset)
+            ao = mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, args.radius, args.preset)
     write_ao(args.out, ao)
     print(f"wrote {args.out} ({args.method}, {cam.width}x{cam.height})")
     return 0
