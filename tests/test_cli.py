@@ -84,6 +84,9 @@ def test_writers_are_atomic_and_follow_formats(tmp_path):
     from PIL import Image
 
     assert Image.open(tmp_path / "a.png").mode.startswith("I;16")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "a.png").stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
     (tmp_path / "keep.png").write_bytes(b"old")
     with pytest.raises(ValueError):
         write_ao(tmp_path / "keep.png", np.zeros((2, 2, 2)))
