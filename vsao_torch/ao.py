@@ -206,7 +206,12 @@ def _march(idx, table, near, far, bins, NW, B, H, W, z, normals, K, radius, dire
     # plane's depth moves by 0.71 * (depth / fx) * |n_xy| / n_z.
     n_z = n[:, 2].abs().clamp(min=0.05)
     slope = (1 - n[:, 2] ** 2).clamp(min=0).sqrt() / n_z
-    eps = ((1.05 * bin_size + 0.71 * (zz / fx) * slope) / (zz / x.norm(dim=1))).clamp(max=0.25 * radius)
+    # The slope part is capped at R / 4 (grazing views); the bin part never
+    # is: where the 1024-bin cap makes bins deeper than R, a ray must still
+    # leave its own bin, and then sees nothing nearer than a bin.
+    rz = zz / x.norm(dim=1)
+    bin_lift = 1.05 * bin_size / rz
+    eps = torch.maximum((bin_lift + 0.71 * (zz / fx) * slope / rz).clamp(max=0.25 * radius), bin_lift)
     o = x + eps[:, None] * n
     t_axis, b_axis = _tangent_frames(n)
     bayer = torch.tensor(_BAYER4, dtype=torch.float64, device=dev)
@@ -398,6 +403,12 @@ def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thicknes
         from .render import normals_from_depth
 
         normals = normals_from_depth(depth, K)
+    B = depth.shape[0]
+    if voxels is None and near is None and far is None and B > 1:
+        # Each image gets its own fitted range and bin count, so that a batch
+        # gives exactly what its images give one by one.
+        return torch.cat([_voxel_ao_oriented(depth[b:b + 1], normals[b:b + 1], K[b:b + 1], radius, cfg, None, None,
+                                             bins, thickness, None, directions, steps, preset) for b in range(B)])
     if voxels is not None:
         if near is None or far is None:
             raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
@@ -412,7 +423,6 @@ def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thicknes
             span = float(torch.as_tensor(far, dtype=torch.float64).max() - torch.as_tensor(near, dtype=torch.float64).min())
             bins = int(min(1024, max(32, -(-math.ceil(span / (radius / cfg["bins_per_radius"])) // 32) * 32)))
     _check_bins(bins)
-    B = depth.shape[0]
     near_t = torch.as_tensor(near, dtype=torch.float64, device=depth.device).reshape(-1).expand(B).contiguous()
     far_t = torch.as_tensor(far, dtype=torch.float64, device=depth.device).reshape(-1).expand(B).contiguous()
     if voxels is None:
