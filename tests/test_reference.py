@@ -69,7 +69,13 @@ def test_agrees_with_independent_tracer(bunny_on_floor):
     assert mae(r.ao, ao_b, fg) <= 0.01
 
 
-@pytest.mark.parametrize("kw,msg", [(dict(radius=0.0), "radius"), (dict(radius=-1.0), "radius"),
+def test_radius_zero_is_unoccluded():
+    cam = Camera.from_fov(12, 10, 80, look_at((0.5, 0.2, 0.3), (0, -2, 0)))
+    r = reference_ao(trimesh.creation.box((4, 4, 4)), cam, radius=0.0, spp=16)
+    assert (r.ao == 1).all() and (r.stderr == 0).all()
+
+
+@pytest.mark.parametrize("kw,msg", [(dict(radius=float("nan")), "radius"), (dict(radius=-1.0), "radius"),
                                      (dict(spp=0), "spp"), (dict(spp=8, replicates=3), "replicates")])
 def test_bad_arguments_name_themselves(kw, msg):
     args = dict(radius=1.0, spp=8) | kw

@@ -68,7 +68,7 @@ def test_extreme_depth_ranges(preset, near, ratio):
 
 
 @pytest.mark.parametrize("preset", ["fast", "accurate"])
-@pytest.mark.parametrize("radius", [1e-9, 1e-4, 1e6])
+@pytest.mark.parametrize("radius", [0.0, 1e-9, 1e-4, 1e6])
 def test_radius_extremes(preset, radius):
     # below a pixel's footprint, and far larger than the scene
     noise = torch.rand(1, 1, 8, 10, generator=torch.Generator().manual_seed(1)) + 1
@@ -78,6 +78,8 @@ def test_radius_extremes(preset, radius):
     _check(ao, ramp)
     if radius < 1e-6:
         assert (ao == 1).all()  # a smooth surface has nothing within a billionth of a unit
+    if radius == 0:
+        assert (_run(noise, preset, radius=0.0) == 1).all()
 
 
 @pytest.mark.parametrize("preset", ["fast", "balanced"])

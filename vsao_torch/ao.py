@@ -391,9 +391,12 @@ def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thicknes
                        preset):
     if K is None:
         raise ValueError(f"preset {preset!r} needs `K`, the (3, 3) or (B, 3, 3) intrinsics")
-    if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not math.isfinite(radius) or radius <= 0:
-        raise ValueError(f"preset {preset!r} needs `radius`, a positive AO distance in scene units; got {radius!r}")
+    if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not math.isfinite(radius) or radius < 0:
+        raise ValueError(f"preset {preset!r} needs `radius`, a non-negative AO distance in scene units; "
+                         f"got {radius!r}")
     radius = float(radius)
+    if radius == 0:  # nothing lies within distance 0
+        return torch.ones_like(depth)
     directions = cfg["directions"] if directions is None else directions
     steps = cfg["steps"] if steps is None else steps
     for name, v in (("directions", directions), ("steps", steps)):
@@ -456,8 +459,10 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
     cfg = PRESETS.get(preset, {})
     if "bins_per_radius" not in cfg:
         raise ValueError(f"`preset` must be an oriented preset (fast, balanced, accurate), got {preset!r}")
-    if not isinstance(radius, (int, float)) or not radius > 0:
-        raise ValueError(f"`radius` must be a positive distance in scene units, got {radius!r}")
+    if not isinstance(radius, (int, float)) or not radius >= 0:
+        raise ValueError(f"`radius` must be a non-negative distance in scene units, got {radius!r}")
+    if radius == 0:
+        return voxel_ao(depth, normals, K, radius=0.0, preset=preset)
     near, far, bins = fit_voxel_range(depth, float(radius), cfg["bins_per_radius"])
     t_bins = max(1, math.ceil(cfg["thickness"] * radius / float(((far - near) / bins).min())))
     vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins).to(depth.device)

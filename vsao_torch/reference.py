@@ -97,8 +97,8 @@ def _frames(n):
 
 
 def _check_args(radius, spp, replicates):
-    if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
-        raise ValueError(f"`radius` must be a positive finite distance in scene units, got {radius!r}")
+    if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius >= 0):
+        raise ValueError(f"`radius` must be a non-negative finite distance in scene units, got {radius!r}")
     if not isinstance(spp, int) or spp < 1:
         raise ValueError(f"`spp` must be an integer >= 1, got {spp!r}")
     if replicates is not None and (not isinstance(replicates, int) or replicates < 1 or spp % replicates):
@@ -157,7 +157,8 @@ def reference_ao(mesh, camera, radius: float, spp: int = 256, seed: int = 0, *, 
                 lx, ly, lz = rad * np.cos(phi), rad * np.sin(phi), np.sqrt(np.clip(1 - u[..., 0], 0, 1))
                 dirs = (lx[..., None] * t[:, None] + ly[..., None] * bt[:, None] + lz[..., None] * n_fg[a:b, None])
                 o = np.broadcast_to(org[:, None], dirs.shape).reshape(-1, 3)
-                occ = scene.occluded(o, dirs.reshape(-1, 3), np.full(o.shape[0], radius))
+                occ = (scene.occluded(o, dirs.reshape(-1, 3), np.full(o.shape[0], radius)) if radius > 0
+                       else np.zeros(o.shape[0], bool))  # nothing lies within distance 0
                 rep_means[a:b, r] = 1 - occ.reshape(b - a, n_rep).mean(1)
             if progress is not None:
                 progress(done + b, total)
