@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ._checks import check_depth, check_K, check_normals
+from .camera import tangent_frames
 from .voxelize import _check_bins, _pack_bins, bin_range_masks, depth_bins, fit_depth_range, popcount
 
 __all__ = ["voxel_ao", "mesh_voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range"]
@@ -124,16 +125,6 @@ _BAYER4 = ((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5))
 _GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
 
 
-def _tangent_frames(n):
-    """Orthonormal (t, b) for unit normals (N, 3) (Duff et al. 2017)."""
-    s = torch.where(n[:, 2] >= 0, 1.0, -1.0).to(n)
-    a = -1.0 / (s + n[:, 2])
-    bxy = n[:, 0] * n[:, 1] * a
-    t = torch.stack([1 + s * n[:, 0] ** 2 * a, s * bxy, -s * n[:, 0]], 1)
-    b = torch.stack([bxy, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
-    return t, b
-
-
 def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, max_bins: int = 1024):
     """Voxel range and bin count that model only what the image needs.
 
@@ -157,9 +148,18 @@ def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, 
         far.append(float(q[1]) + radius)
     near_t = torch.tensor(near, dtype=torch.float64, device=depth.device)
     far_t = torch.tensor(far, dtype=torch.float64, device=depth.device)
-    need = math.ceil(float((far_t - near_t).max()) / (radius / bins_per_radius))
-    bins = int(min(max_bins, max(32, -(-need // 32) * 32)))
-    return near_t, far_t, bins
+    return near_t, far_t, _bins_for_span(float((far_t - near_t).max()), radius, bins_per_radius, max_bins)
+
+
+def _bins_for_span(span: float, radius: float, bins_per_radius: float, max_bins: int = 1024) -> int:
+    """Bins of depth radius / bins_per_radius over ``span``: a multiple of 32 in [32, max_bins]."""
+    need = math.ceil(span / (radius / bins_per_radius))
+    return int(min(max_bins, max(32, -(-need // 32) * 32)))
+
+
+def _thickness_bins(thickness: float, near, far, bins: int) -> int:
+    """A thickness in scene units as a whole number of bins (at least one)."""
+    return max(1, math.ceil(float(thickness) / float(((far - near) / bins).min())))
 
 
 def _oriented_ao(voxels, near, far, depth, normals, K, radius, directions, steps):
@@ -213,7 +213,7 @@ def _march(idx, table, near, far, bins, NW, B, H, W, z, normals, K, radius, dire
     bin_lift = 1.05 * bin_size / rz
     eps = torch.maximum((bin_lift + 0.71 * (zz / fx) * slope / rz).clamp(max=0.25 * radius), bin_lift)
     o = x + eps[:, None] * n
-    t_axis, b_axis = _tangent_frames(n)
+    t_axis, b_axis = tangent_frames(n)
     bayer = torch.tensor(_BAYER4, dtype=torch.float64, device=dev)
     rot = 2 * math.pi * (bayer[i % 4, j % 4] + 0.5) / 16
     jitter = (bayer[(i + 2) % 4, (j + 1) % 4] + 0.5) / 16
@@ -424,7 +424,7 @@ def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thicknes
             bins = fit_bins if bins is None else bins
         elif bins is None:
             span = float(torch.as_tensor(far, dtype=torch.float64).max() - torch.as_tensor(near, dtype=torch.float64).min())
-            bins = int(min(1024, max(32, -(-math.ceil(span / (radius / cfg["bins_per_radius"])) // 32) * 32)))
+            bins = _bins_for_span(span, radius, cfg["bins_per_radius"])
     _check_bins(bins)
     near_t = torch.as_tensor(near, dtype=torch.float64, device=depth.device).reshape(-1).expand(B).contiguous()
     far_t = torch.as_tensor(far, dtype=torch.float64, device=depth.device).reshape(-1).expand(B).contiguous()
@@ -436,7 +436,7 @@ def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thicknes
         else:
             if not isinstance(th, (int, float)) or th <= 0:
                 raise ValueError(f"`thickness` must be a positive distance in scene units or None, got {th!r}")
-            t_bins = max(1, math.ceil(float(th) / float(((far_t - near_t) / bins).min())))
+            t_bins = _thickness_bins(th, near_t, far_t, bins)
         voxels = _pack_bins(k, bins, t_bins)
     ao = _oriented_ao(voxels, near_t, far_t, depth, normals, K, radius, directions, steps)
     if cfg.get("blur"):
@@ -464,7 +464,7 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
     if radius == 0:
         return voxel_ao(depth, normals, K, radius=0.0, preset=preset)
     near, far, bins = fit_voxel_range(depth, float(radius), cfg["bins_per_radius"])
-    t_bins = max(1, math.ceil(cfg["thickness"] * radius / float(((far - near) / bins).min())))
+    t_bins = _thickness_bins(cfg["thickness"] * radius, near, far, bins)
     vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins).to(depth.device)
     return voxel_ao(depth, normals, K, radius=radius, preset=preset, voxels=vox, near=near, far=far)
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-__all__ = ["Camera", "load_camera", "save_camera", "look_at", "pixel_rays"]
+__all__ = ["Camera", "load_camera", "save_camera", "look_at", "pixel_rays", "world_rays", "tangent_frames"]
 
 _KEYS = ("width", "height", "fx", "fy", "cx", "cy", "znear", "zfar", "cam_to_world")
 
@@ -139,3 +139,25 @@ def pixel_rays(K: torch.Tensor, height: int, width: int) -> torch.Tensor:
     y = -(v[None, :, None] - cy[:, None, None]) / fy[:, None, None]
     x, y = torch.broadcast_tensors(x, y)
     return torch.stack([x, y, -torch.ones_like(x)], dim=1)
+
+
+def world_rays(camera: Camera):
+    """World-space rays through every pixel centre, for ray tracing.
+
+    Returns (origin (3,), directions (H * W, 3)) as float64 numpy, row-major
+    pixels; directions are not unit: their camera-space z is -1, so a hit at
+    ray parameter t lies at view depth t.
+    """
+    d_cam = pixel_rays(camera.K.double(), camera.height, camera.width)[0].permute(1, 2, 0).reshape(-1, 3).numpy()
+    return camera.cam_to_world[:3, 3], d_cam @ camera.cam_to_world[:3, :3].T
+
+
+def tangent_frames(n: torch.Tensor):
+    """Orthonormal tangents (t, b) completing unit normals n (N, 3) to a frame
+    (Duff et al. 2017, branchless)."""
+    s = torch.where(n[:, 2] >= 0, 1.0, -1.0).to(n)
+    a = -1.0 / (s + n[:, 2])
+    bxy = n[:, 0] * n[:, 1] * a
+    t = torch.stack([1 + s * n[:, 0] ** 2 * a, s * bxy, -s * n[:, 0]], 1)
+    b = torch.stack([bxy, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
+    return t, b

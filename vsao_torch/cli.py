@@ -187,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="AO radius R, scene units (all but the poster preset, whose box is fixed in bins)")
     r.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--preset", choices=[p for p in PRESETS if not p.startswith("_")], default="balanced",
+    r.add_argument("--preset", choices=list(PRESETS), default="balanced",
                    help="VSAO preset (default balanced; see README)")
     r.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
                    help="voxelize every surface layer of the mesh (default) or only the rendered depth")

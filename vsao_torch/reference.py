@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .camera import Camera, pixel_rays
+from .camera import Camera, tangent_frames, world_rays
 from .scenes import as_mesh
 
 __all__ = ["reference_ao", "primary_hits", "ReferenceAO", "EmbreeScene"]
@@ -71,9 +71,7 @@ class ReferenceAO:
 def primary_hits(scene: EmbreeScene, camera: Camera):
     """Trace one ray per pixel centre. Returns (depth (H, W), points (H, W, 3)
     world, normals (H, W, 3) world, unit, facing the camera; NaN where missed)."""
-    d_cam = pixel_rays(camera.K.double(), camera.height, camera.width)[0].permute(1, 2, 0).numpy()
-    R, o = camera.cam_to_world[:3, :3], camera.cam_to_world[:3, 3]
-    d_world = d_cam.reshape(-1, 3) @ R.T  # d_cam.z = -1, so the hit's t is its view depth
+    o, d_world = world_rays(camera)  # the hit's t is its view depth
     origins = np.broadcast_to(o, d_world.shape)
     t, ng = scene.intersect(origins, d_world)
     hit = np.isfinite(t)
@@ -84,16 +82,6 @@ def primary_hits(scene: EmbreeScene, camera: Camera):
     ng[~hit] = np.nan
     H, W = camera.height, camera.width
     return np.where(hit, t, 0.0).reshape(H, W), pts.reshape(H, W, 3), ng.reshape(H, W, 3)
-
-
-def _frames(n):
-    """Orthonormal tangents (t, b) for unit normals n (N, 3) (Duff et al. 2017)."""
-    s = np.where(n[:, 2] >= 0, 1.0, -1.0)
-    a = -1.0 / (s + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t = np.stack([1 + s * n[:, 0] ** 2 * a, s * b, -s * n[:, 0]], 1)
-    bb = np.stack([b, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
-    return t, bb
 
 
 def _check_args(radius, spp, replicates):
@@ -149,7 +137,7 @@ def reference_ao(mesh, camera, radius: float, spp: int = 256, seed: int = 0, *, 
         step = max(1, rays_per_chunk // spp)
         for a in range(0, len(fg), step):
             b = min(a + step, len(fg))
-            t, bt = _frames(n_fg[a:b])
+            t, bt = (x.numpy() for x in tangent_frames(torch.from_numpy(n_fg[a:b])))
             org = p_fg[a:b] + eps * n_fg[a:b]
             for r in range(replicates):
                 u = (sets[r][None] + shifts[a:b, r][:, None]) % 1.0  # (n, n_rep, 2)

@@ -178,7 +178,7 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
     """
     import numpy as np
 
-    from .camera import Camera, pixel_rays
+    from .camera import Camera, world_rays
     from .reference import EmbreeScene
 
     _check_bins(bins)
@@ -192,9 +192,7 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
     out = []
     for b, cam in enumerate(cams):
         H, W = cam.height, cam.width
-        d_cam = pixel_rays(cam.K.double(), H, W)[0].permute(1, 2, 0).reshape(-1, 3).numpy()
-        R, o = cam.cam_to_world[:3, :3], cam.cam_to_world[:3, 3]
-        d = d_cam @ R.T  # d_cam.z = -1: ray parameter t is view depth
+        o, d = world_rays(cam)  # ray parameter t is view depth
         step = 1e-6 * scene.scale
         t_prev = np.zeros(len(d))
         alive = np.ones(len(d), bool)
