@@ -8,9 +8,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from vsao_torch import voxel_ao, voxelize_depth
+from vsao_torch.peers import PEERS
 from vsao_torch.voxelize import depth_bins, unpack_voxels
 
 PRESETS = ["poster", "fast", "balanced", "accurate"]
+# Every operator: the VSAO presets and the screen-space peers.
+OPERATORS = PRESETS + list(PEERS)
 K_DEFAULT = torch.tensor([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]])
 SPECIAL = [0.0, -1.0, float("nan"), float("inf"), -float("inf"), 1e-45, 1e-6, 1e7]
 
@@ -19,6 +22,8 @@ def _run(depth, preset, K=None, normals=None, radius=1.0, **kw):
     H, W = depth.shape[-2:]
     if K is None:
         K = torch.tensor([[max(W, 1) * 1.2, 0, W / 2], [0, max(W, 1) * 1.2, H / 2], [0, 0, 1]])
+    if preset in PEERS:
+        return PEERS[preset](depth, normals, K, radius=radius, **kw)
     extra = {} if preset == "poster" else dict(radius=radius)
     return voxel_ao(depth, normals, K, preset=preset, **extra, **kw)
 
@@ -34,22 +39,22 @@ def _check(ao, depth):
 depth_values = st.one_of(st.sampled_from(SPECIAL), st.floats(1e-3, 1e3, allow_nan=False))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(1, 5), st.integers(1, 6), st.lists(depth_values, min_size=36, max_size=36),
-       st.sampled_from(PRESETS))
+       st.sampled_from(OPERATORS))
 def test_any_depth_map_gives_finite_ao_in_range(h, w, values, preset):
     depth = torch.tensor(values[: h * w], dtype=torch.float32).view(1, 1, h, w)
     _check(_run(depth, preset), depth)
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("preset", OPERATORS)
 @pytest.mark.parametrize("shape", [(1, 1), (1, 7), (7, 1), (3, 3)])
 def test_tiny_images(preset, shape):
     depth = torch.full((1, 1, *shape), 2.0)
     _check(_run(depth, preset), depth)
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("preset", OPERATORS)
 def test_all_background_single_pixel_and_one_depth(preset):
     for depth in (torch.zeros(1, 1, 6, 8), torch.full((1, 1, 6, 8), float("nan"))):
         assert (_run(depth, preset) == 1).all()
@@ -59,7 +64,7 @@ def test_all_background_single_pixel_and_one_depth(preset):
     _check(_run(torch.full((2, 1, 6, 8), 3.0), preset), torch.full((2, 1, 6, 8), 3.0))
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("preset", OPERATORS)
 @pytest.mark.parametrize("near,ratio", [(1e-6, 10.0), (1e-3, 1e7), (1.0, 1e7), (1e4, 2.0)])
 def test_extreme_depth_ranges(preset, near, ratio):
     g = torch.Generator().manual_seed(0)
@@ -67,7 +72,7 @@ def test_extreme_depth_ranges(preset, near, ratio):
     _check(_run(depth, preset, radius=near), depth)
 
 
-@pytest.mark.parametrize("preset", ["fast", "accurate"])
+@pytest.mark.parametrize("preset", ["fast", "accurate"] + list(PEERS))
 @pytest.mark.parametrize("radius", [0.0, 1e-9, 1e-4, 1e6])
 def test_radius_extremes(preset, radius):
     # below a pixel's footprint, and far larger than the scene
@@ -82,7 +87,7 @@ def test_radius_extremes(preset, radius):
         assert (_run(noise, preset, radius=0.0) == 1).all()
 
 
-@pytest.mark.parametrize("preset", ["fast", "balanced"])
+@pytest.mark.parametrize("preset", ["fast", "balanced"] + list(PEERS))
 def test_bad_normals_stay_finite(preset):
     depth = torch.rand(1, 1, 6, 8, generator=torch.Generator().manual_seed(2)) + 1
     for n in (torch.zeros(1, 3, 6, 8), torch.full((1, 3, 6, 8), float("nan")), torch.full((1, 3, 6, 8), 7.0),
@@ -91,7 +96,7 @@ def test_bad_normals_stay_finite(preset):
         _check(_run(depth, preset, normals=n.contiguous()), depth)
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("preset", OPERATORS)
 def test_dtypes_follow_input_and_agree_with_float32(preset):
     g = torch.Generator().manual_seed(3)
     d32 = torch.rand(1, 1, 10, 12, generator=g) * 2 + 1
@@ -104,7 +109,7 @@ def test_dtypes_follow_input_and_agree_with_float32(preset):
         assert (out.float() - ref).abs().mean() < tol / 2 and (out.float() - ref).abs().max() <= 1
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("preset", OPERATORS)
 def test_layouts_and_batch(preset):
     g = torch.Generator().manual_seed(4)
     depth = torch.rand(3, 1, 9, 11, generator=g) + 1
@@ -121,11 +126,12 @@ def test_layouts_and_batch(preset):
     assert torch.equal(_run(nc, preset, normals=normals), _run(nc.contiguous(), preset, normals=normals))
 
 
-def test_batch_of_64():
+@pytest.mark.parametrize("preset", ["fast"] + list(PEERS))
+def test_batch_of_64(preset):
     depth = torch.rand(64, 1, 6, 7, generator=torch.Generator().manual_seed(5)) + 1
-    out = _run(depth, "fast")
+    out = _run(depth, preset)
     _check(out, depth)
-    assert torch.equal(out[17:18], _run(depth[17:18], "fast"))
+    assert torch.equal(out[17:18], _run(depth[17:18], preset))
 
 
 @pytest.mark.parametrize("bins", [32, 64, 128, 256, 1024])
@@ -164,12 +170,40 @@ def test_validation_names_argument(kw, msg):
         voxel_ao(depth, args.pop("normals"), args.pop("K"), **args)
 
 
+@pytest.mark.parametrize("name", list(PEERS))
+@pytest.mark.parametrize("kw,msg", [
+    (dict(depth=torch.ones(2, 8)), r"`depth` must have shape \(B, 1, H, W\)"),
+    (dict(depth=torch.ones(1, 1, 4, 4, dtype=torch.int32)), r"`depth` must be a float tensor"),
+    (dict(K=None), r"needs `K`"),
+    (dict(K=torch.eye(4)), r"`K` must have shape"),
+    (dict(normals=torch.ones(1, 3, 4, 5)), r"`normals` must have shape"),
+    (dict(radius=-1.0), r"`radius`"),
+    (dict(radius=float("inf")), r"`radius`"),
+    (dict(radius="1"), r"`radius`"),
+])
+def test_peer_validation_names_argument(name, kw, msg):
+    args = dict(depth=torch.ones(1, 1, 4, 4), normals=None, K=torch.eye(3), radius=1.0) | kw
+    depth = args.pop("depth")
+    with pytest.raises((ValueError, TypeError), match=msg):
+        PEERS[name](depth, args.pop("normals"), args.pop("K"), **args)
+
+
+@pytest.mark.parametrize("name,kw,msg", [
+    ("ssao", dict(samples=0), "`samples`"), ("hbao", dict(directions=0), "`directions`"),
+    ("gtao", dict(steps=-1), "`steps`"), ("gtao", dict(falloff=2.0), "`falloff`"),
+    ("vbao", dict(directions=1.5), "`directions`"), ("vbao", dict(thickness=-1.0), "`thickness`"),
+])
+def test_peer_sample_counts_validated(name, kw, msg):
+    with pytest.raises(ValueError, match=msg):
+        PEERS[name](torch.ones(1, 1, 4, 4), None, torch.eye(3), radius=1.0, **kw)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_device_mismatch_and_cuda_agreement():
     depth = torch.rand(1, 1, 8, 8) + 1
     with pytest.raises(ValueError, match="`K` is on"):
         voxel_ao(depth, None, torch.eye(3).cuda(), radius=1.0, preset="fast")
-    for preset in PRESETS:
+    for preset in OPERATORS:
         cpu = _run(depth, preset, K=K_DEFAULT)
         gpu = _run(depth.cuda(), preset, K=K_DEFAULT.cuda()).cpu()
         assert (cpu - gpu).abs().max() < 1e-5

@@ -41,3 +41,18 @@ def check_K(K, depth, name: str = "K") -> torch.Tensor:
     if K.device != depth.device:
         raise ValueError(f"`{name}` is on {K.device} but depth is on {depth.device}; put both on one device")
     return K.expand(B, 3, 3)
+
+
+def check_radius(radius, who: str) -> float:
+    """A finite, non-negative AO distance in scene units, as a float."""
+    import math
+
+    if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not math.isfinite(radius) or radius < 0:
+        raise ValueError(f"{who} needs `radius`, a non-negative AO distance in scene units; got {radius!r}")
+    return float(radius)
+
+
+def check_count(value, name: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"`{name}` must be a positive integer, got {value!r}")
+    return value

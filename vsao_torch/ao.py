@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ._checks import check_depth, check_K, check_normals
+from ._checks import check_count, check_depth, check_K, check_normals, check_radius
 from .camera import tangent_frames
 from .voxelize import _check_bins, _pack_bins, bin_range_masks, depth_bins, fit_depth_range, popcount
 
@@ -125,6 +125,13 @@ _BAYER4 = ((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5))
 _GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
 
 
+def _pixel_noise(i, j):
+    """Two per-pixel offsets in (0, 1) from the 4x4 ordered pattern: a rotation
+    of the direction set and a jitter of the step positions."""
+    bayer = torch.tensor(_BAYER4, dtype=torch.float64, device=i.device)
+    return (bayer[i % 4, j % 4] + 0.5) / 16, (bayer[(i + 2) % 4, (j + 1) % 4] + 0.5) / 16
+
+
 def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, max_bins: int = 1024):
     """Voxel range and bin count that model only what the image needs.
 
@@ -183,9 +190,11 @@ def _oriented_ao(voxels, near, far, depth, normals, K, radius, directions, steps
 _CHUNK = 4096
 
 
-def _march(idx, table, near, far, bins, NW, B, H, W, z, normals, K, radius, directions, steps):
-    """Visible fraction of the rays of the foreground pixels ``idx`` (flat indices)."""
-    dev = z.device
+def _pixel_frame(idx, H, W, z, normals, K):
+    """Per foreground pixel (flat indices ``idx``): image index, row, column,
+    intrinsics, view-space position x, unit view vector (toward the camera)
+    and the unit normal turned toward the camera (a missing normal faces it).
+    All float64; shared by the VSAO march and the screen-space peers."""
     b_img, rem = idx // (H * W), idx % (H * W)
     i, j = rem // W, rem % W
     Kd = K.double()
@@ -197,6 +206,13 @@ def _march(idx, table, near, far, bins, NW, B, H, W, z, normals, K, radius, dire
     n_len = n.norm(dim=1, keepdim=True)
     n = torch.where(n_len > 1e-6, n / n_len.clamp_min(1e-30), view)  # no normal: face the camera
     n = torch.where((n * view).sum(1, keepdim=True) < 0, -n, n)
+    return b_img, i, j, fx, fy, cx, cy, zz, x, view, n
+
+
+def _march(idx, table, near, far, bins, NW, B, H, W, z, normals, K, radius, directions, steps):
+    """Visible fraction of the rays of the foreground pixels ``idx`` (flat indices)."""
+    dev = z.device
+    b_img, i, j, fx, fy, cx, cy, zz, x, view, n = _pixel_frame(idx, H, W, z, normals, K)
     near_b, bin_size = near[b_img], ((far - near) / bins)[b_img]
     # Start the rays above the surface, far enough that no point on them is
     # in the bin of the surface under it, as a pixel column stores it (at the
@@ -214,9 +230,8 @@ def _march(idx, table, near, far, bins, NW, B, H, W, z, normals, K, radius, dire
     eps = torch.maximum((bin_lift + 0.71 * (zz / fx) * slope / rz).clamp(max=0.25 * radius), bin_lift)
     o = x + eps[:, None] * n
     t_axis, b_axis = tangent_frames(n)
-    bayer = torch.tensor(_BAYER4, dtype=torch.float64, device=dev)
-    rot = 2 * math.pi * (bayer[i % 4, j % 4] + 0.5) / 16
-    jitter = (bayer[(i + 2) % 4, (j + 1) % 4] + 0.5) / 16
+    rot, jitter = _pixel_noise(i, j)
+    rot = 2 * math.pi * rot
     ts = radius * (torch.arange(steps, device=dev, dtype=torch.float64)[None] + jitter[:, None]) / steps  # (N, S)
     empty = B * H * W
     span = 64  # bins tested per step at most: 3 words
@@ -391,17 +406,13 @@ def _voxel_ao_oriented(depth, normals, K, radius, cfg, near, far, bins, thicknes
                        preset):
     if K is None:
         raise ValueError(f"preset {preset!r} needs `K`, the (3, 3) or (B, 3, 3) intrinsics")
-    if not isinstance(radius, (int, float)) or isinstance(radius, bool) or not math.isfinite(radius) or radius < 0:
-        raise ValueError(f"preset {preset!r} needs `radius`, a non-negative AO distance in scene units; "
-                         f"got {radius!r}")
-    radius = float(radius)
+    radius = check_radius(radius, f"preset {preset!r}")
     if radius == 0:  # nothing lies within distance 0
         return torch.ones_like(depth)
     directions = cfg["directions"] if directions is None else directions
     steps = cfg["steps"] if steps is None else steps
-    for name, v in (("directions", directions), ("steps", steps)):
-        if not isinstance(v, int) or v < 1:
-            raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+    check_count(directions, "directions")
+    check_count(steps, "steps")
     if normals is None:
         from .render import normals_from_depth
 
