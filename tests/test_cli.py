@@ -27,7 +27,9 @@ def test_demo_writes_figure_and_prints_table(tmp_path):
 
 
 @pytest.mark.parametrize("method,extra", [("vsao", []), ("vsao", ["--preset", "poster"]),
-                                          ("vsao", ["--layers", "depth", "--preset", "fast"]), ("reference", [])])
+                                          ("vsao", ["--layers", "depth", "--preset", "fast", "--directions", "4"]),
+                                          ("reference", []), ("ssao", ["--samples", "8"]), ("hbao", []),
+                                          ("gtao", ["--directions", "2", "--steps", "4"]), ("vbao", [])])
 @pytest.mark.parametrize("ext", [".png", ".npy", ".exr"])
 def test_render_unseen_mesh_both_methods(tmp_path, bunny_on_floor, method, extra, ext):
     _, cam_at = bunny_on_floor
@@ -63,6 +65,35 @@ def test_render_errors_name_the_file(tmp_path):
     assert not (tmp_path / "a.png").exists()
 
 
+def test_render_rejects_counts_a_method_does_not_take(tmp_path):
+    from vsao_torch import Camera
+
+    save_camera(Camera.from_fov(8, 6), tmp_path / "c.json")
+    r = _vsao("render", pybullet_data_path("bunny.obj"), "--camera", str(tmp_path / "c.json"), "--method", "ssao",
+              "--steps", "3", "--out", str(tmp_path / "a.png"))
+    assert r.returncode == 2 and "--method ssao does not take --steps" in r.stderr
+    assert not (tmp_path / "a.png").exists()
+
+
+def test_bench_runs_and_writes_tables(tmp_path):
+    """A tiny trade and cost run (one scene, 64x48, low reference spp): the
+    files exist and every method family has points scored against the reference."""
+    out = tmp_path / "b"
+    r = _vsao("bench", "--out", str(out), "--scenes", "box_on_plane", "--sizes", "64x48", "--ref-spp", "64",
+              "--repeats", "1", "--skip-cost")
+    assert r.returncode == 0, r.stderr
+    data = json.loads((out / "trade.json").read_text())
+    fams = {row["family"] for row in data["rows"]}
+    assert fams == {"vsao", "vsao mesh", "ssao", "hbao", "gtao", "vbao", "embree"}
+    assert all(0 < row["ssim"] <= 1 and row["ms"] > 0 for row in data["rows"])
+    assert "Xeon" in data["machine"] or "cores" in data["machine"]
+    assert (out / "trade_pareto.png").stat().st_size > 0 and "SSIM >= 0.95" in (out / "trade.md").read_text()
+    r = _vsao("bench", "--out", str(out), "--scenes", "nowhere", "--sizes", "64x48", "--skip-cost")
+    assert r.returncode == 2 and "nowhere" in r.stderr
+    r = _vsao("bench", "--sizes", "64by48")
+    assert r.returncode == 2 and "64by48" in r.stderr
+
+
 @pytest.mark.parametrize("patch,key", [({"fx": 0}, "fx"), ({"cam_to_world": [[0] * 4] * 4}, "cam_to_world"),
                                         ({"znear": 5, "zfar": 1}, "znear")])
 def test_bad_camera_values_name_file_and_key(tmp_path, patch, key):
@@ -92,3 +123,18 @@ def test_writers_are_atomic_and_follow_formats(tmp_path):
         write_ao(tmp_path / "keep.png", np.zeros((2, 2, 2)))
     assert (tmp_path / "keep.png").read_bytes() == b"old"
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp-")]
+
+
+def test_cost_study_measures_time_and_memory(tmp_path):
+    from vsao_torch.bench import cost_figure, cost_tables, run_cost
+
+    rows, meta = run_cost(str(tmp_path), sizes=[(48, 36), (96, 72)], bins=(32, 64), radii=(0.5, 1.0),
+                          base_size=(48, 36), repeats=1, progress=False)
+    assert {r["axis"] for r in rows} == {"resolution", "bins", "radius"}
+    assert all(r["ms"] > 0 and r["peak_mib"] >= 0 for r in rows)
+    big = [r for r in rows if r["axis"] == "resolution" and r["family"] == "vsao" and r["size"] == "96x72"]
+    small = [r for r in rows if r["axis"] == "resolution" and r["family"] == "vsao" and r["size"] == "48x36"]
+    assert big[0]["fg_px"] > 3 * small[0]["fg_px"]
+    assert "Against bins" in cost_tables(rows, meta)
+    cost_figure(rows, str(tmp_path / "cost.png"))
+    assert (tmp_path / "cost.png").stat().st_size > 0 and (tmp_path / "cost.json").exists()

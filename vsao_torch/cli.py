@@ -1,4 +1,4 @@
-"""The ``vsao`` command: ``vsao demo`` and ``vsao render``."""
+"""The ``vsao`` command: ``vsao demo``, ``vsao render`` and ``vsao bench``."""
 from __future__ import annotations
 
 import argparse
@@ -119,11 +119,25 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _sample_counts(args, allowed):
+    """--directions/--steps/--samples given on the command line, checked against what the method takes."""
+    given = {k: getattr(args, k) for k in ("directions", "steps", "samples") if getattr(args, k) is not None}
+    extra = sorted(set(given) - set(allowed))
+    if extra:
+        what = f"--method {args.method}" + (f" --preset {args.preset}" if args.method == "vsao" else "")
+        takes = ", ".join(f"--{a}" for a in allowed) or "none (with --layers mesh use the preset)"
+        raise ValueError(f"{what} does not take --{extra[0]}; it takes {takes}")
+    return given
+
+
 def cmd_render(args) -> int:
     from .camera import load_camera
     from .io import AO_FORMATS, write_ao
+    from .peers import PEERS
     from .scenes import as_mesh
 
+    if args.method not in ("vsao", "reference") and args.method not in PEERS:
+        raise ValueError(f"--method {args.method}: unknown")
     ext = os.path.splitext(args.out)[1].lower()
     if ext not in AO_FORMATS:
         raise ValueError(f"--out {args.out}: unsupported extension {ext or '(none)'}; expected one of "
@@ -136,19 +150,33 @@ def cmd_render(args) -> int:
         bar, update = _progress_bar("reference")
         ao = reference_ao(mesh, cam, args.radius, spp=args.spp, seed=args.seed, progress=update).ao
         bar.close()
+    elif args.method in PEERS:
+        from .render import render_gbuffer
+
+        counts = _sample_counts(args, ("samples",) if args.method == "ssao" else ("directions", "steps"))
+        gb = render_gbuffer(mesh, cam)
+        ao = PEERS[args.method](gb.depth, gb.normals, gb.K, radius=args.radius, **counts)
     else:
         from .ao import mesh_voxel_ao, voxel_ao
         from .render import render_gbuffer
 
         gb = render_gbuffer(mesh, cam)
+        counts = _sample_counts(args, () if args.preset == "poster" or args.layers == "mesh"
+                                else ("directions", "steps"))
         if args.preset == "poster" or args.layers == "depth":
             kw = {} if args.preset == "poster" else dict(radius=args.radius)
-            ao = voxel_ao(gb.depth, gb.normals, gb.K, preset=args.preset, **kw)
+            ao = voxel_ao(gb.depth, gb.normals, gb.K, preset=args.preset, **kw, **counts)
         else:
             ao = mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, args.radius, args.preset)
     write_ao(args.out, ao)
     print(f"wrote {args.out} ({args.method}, {cam.width}x{cam.height})")
     return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import run
+
+    return run(args)
 
 
 def _positive_float(s):
@@ -182,7 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="one view of a mesh to one AO file")
     r.add_argument("mesh", help="mesh or scene file (any format trimesh reads)")
     r.add_argument("--camera", required=True, help="camera.json (see CONVENTIONS)")
-    r.add_argument("--method", choices=["vsao", "reference"], default="vsao")
+    r.add_argument("--method", choices=["vsao", "reference", "ssao", "hbao", "gtao", "vbao"], default="vsao",
+                   help="vsao (default), the Embree reference, or a screen-space peer")
     r.add_argument("--radius", type=_positive_float, default=1.0,
                    help="AO radius R, scene units (all but the poster preset, whose box is fixed in bins)")
     r.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
@@ -191,8 +220,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="VSAO preset (default balanced; see README)")
     r.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
                    help="voxelize every surface layer of the mesh (default) or only the rendered depth")
+    r.add_argument("--directions", type=_positive_int, default=None,
+                   help="directions (hbao) or slices (gtao, vbao) per pixel; rays for vsao --layers depth")
+    r.add_argument("--steps", type=_positive_int, default=None, help="samples per direction / slice side / ray")
+    r.add_argument("--samples", type=_positive_int, default=None, help="kernel points per pixel (ssao)")
     r.add_argument("--out", required=True, help="output .png (16-bit), .npy or .exr")
     r.set_defaults(func=cmd_render)
+    b = sub.add_parser("bench", help="the speed/accuracy trade of every method against ray tracing "
+                                     "(tables, JSON and Pareto plots)")
+    from .bench import add_arguments
+
+    add_arguments(b)
+    b.set_defaults(func=cmd_bench)
     return p
 
 
