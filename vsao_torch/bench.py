@@ -8,9 +8,10 @@ Two studies:
   held-out view 2) and per resolution, every setting of every method family
   (VSAO presets, bins and mesh layers; SSAO, HBAO, GTAO, VBAO sample counts;
   Embree at 1 ... 256 spp) -> time, SSIM, MAE, contact MAE. Output: all
-  points as JSON, a Pareto plot (time vs SSIM, log time, one curve per family)
-  per scene and resolution, and for SSIM targets the fastest setting of each
-  family that reaches them.
+  points as JSON (``trade.json``), Pareto plots (time vs SSIM, log time, one
+  curve per family: ``trade_pareto.png`` per scene and resolution,
+  ``trade_pareto_mean.png`` the means over scenes), and for SSIM targets the
+  fastest setting of each family that reaches them (``trade.md``).
 - **cost**: time and peak memory of the default setting of each family
   against resolution, bins and radius, on the built-in scene.
 
@@ -100,6 +101,17 @@ def _rss_bytes():
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+def _trim_heap():
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: the measure is then a lower bound
+        pass
+
+
 def peak_memory(fn, device="cpu") -> float:
     """Peak extra memory of one run of ``fn``, MiB (see the module docstring)."""
     if str(device).startswith("cuda"):
@@ -109,6 +121,7 @@ def peak_memory(fn, device="cpu") -> float:
         fn()
         torch.cuda.synchronize()
         return (torch.cuda.max_memory_allocated() - base) / 2**20
+    _trim_heap()  # give freed heap pages back, or reused pages would hide the run's allocations
     base = _rss_bytes()
     peak = [base]
     stop = threading.Event()
@@ -269,9 +282,51 @@ _STYLE = {"vsao": ("C0", "o"), "vsao mesh": ("C9", "D"), "ssao": ("C1", "v"), "h
           "gtao": ("C3", "s"), "vbao": ("C4", "P"), "embree": ("k", "x")}
 
 
-def pareto_figure(rows, path):
-    """One panel per (scene, size) plus the mean over scenes per size:
-    time (log) vs SSIM, one curve per family, each family's points in time order."""
+def _front(pts):
+    """The Pareto front of (ms, ssim) points: each faster than every better one."""
+    front, best = [], -1.0
+    for ms, q in sorted(pts):
+        if q > best:
+            front.append((ms, q))
+            best = q
+    return front
+
+
+def _panel(ax, series, title, legend=False):
+    for fam, pts in series.items():
+        c, mk = _STYLE[fam]
+        ax.scatter([p[0] for p in pts], [p[1] for p in pts], marker=mk, color=c, s=14, alpha=0.45, lw=0)
+        f = _front(pts)
+        ax.plot([p[0] for p in f], [p[1] for p in f], marker=mk, color=c, ms=4, lw=1.2, label=fam)
+    for t in TARGETS:
+        ax.axhline(t, color="0.8", lw=0.6, zorder=0)
+    ax.set_xscale("log")
+    lo = min([q for pts in series.values() for _, q in pts] + [0.9])
+    ax.set_ylim(max(0.5, lo - 0.02), 1.0)
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("ms (log)", fontsize=8)
+    ax.set_ylabel("SSIM vs reference", fontsize=8)
+    ax.tick_params(labelsize=7)
+    if legend:
+        ax.legend(fontsize=7, loc="lower right")
+
+
+def _series(rows, size, scene=None):
+    if scene is None:
+        means = _mean_by_setting(rows, size)
+        return {f: [(m["ms"], m["ssim"]) for (g, _), m in means.items() if g == f]
+                for f in FAMILIES if any(g == f for g, _ in means)}
+    out = {}
+    for r in rows:
+        if r["size"] == size and r["scene"] == scene:
+            out.setdefault(r["family"], []).append((r["ms"], r["ssim"]))
+    return {f: out[f] for f in FAMILIES if f in out}
+
+
+def pareto_figure(rows, path, mean_path=None):
+    """Time (log) vs SSIM, one panel per (scene, size): every setting as a
+    faint point, each family's Pareto front as a line. ``mean_path``: one
+    panel per size of the means over scenes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -280,37 +335,29 @@ def pareto_figure(rows, path):
     from .io import _atomic
 
     sizes = list(dict.fromkeys(r["size"] for r in rows))
-    scenes = list(dict.fromkeys(r["scene"] for r in rows)) + ["mean over scenes"]
-    fig, axes = plt.subplots(len(sizes), len(scenes), figsize=(4.2 * len(scenes), 3.4 * len(sizes)), squeeze=False)
-    for a, size in enumerate(sizes):
-        means = _mean_by_setting(rows, size)
-        for b, scene in enumerate(scenes):
-            ax = axes[a, b]
-            for fam in FAMILIES:
-                if scene == "mean over scenes":
-                    pts = [(m["ms"], m["ssim"]) for (f, _), m in means.items() if f == fam]
-                else:
-                    pts = [(r["ms"], r["ssim"]) for r in rows if r["scene"] == scene and r["size"] == size
-                           and r["family"] == fam]
-                if not pts:
-                    continue
-                pts.sort()
-                c, mk = _STYLE[fam]
-                ax.plot([p[0] for p in pts], [p[1] for p in pts], marker=mk, color=c, ms=4, lw=1, label=fam)
-            for t in TARGETS:
-                ax.axhline(t, color="0.8", lw=0.6, zorder=0)
-            ax.set_xscale("log")
-            ax.set_ylim(0.5, 1.0)
-            ax.set_title(f"{scene}, {size}", fontsize=9)
-            ax.set_xlabel("ms (log)", fontsize=8)
-            if b == 0:
-                ax.set_ylabel("SSIM vs reference", fontsize=8)
-            ax.tick_params(labelsize=7)
-    axes[0, -1].legend(fontsize=7, loc="lower right")
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    panels = [(size, scene) for size in sizes for scene in scenes]
+    cols = min(4, len(panels))
+    nrow = -(-len(panels) // cols)
+    fig, axes = plt.subplots(nrow, cols, figsize=(4.0 * cols, 3.2 * nrow), squeeze=False)
+    for k, ax in enumerate(axes.flat):
+        if k < len(panels):
+            size, scene = panels[k]
+            _panel(ax, _series(rows, size, scene), f"{scene}, {size}", legend=k == 0)
+        else:
+            ax.axis("off")
     fig.tight_layout()
     with _atomic(path) as tmp:
         fig.savefig(tmp, dpi=75, format="png")
     plt.close(fig)
+    if mean_path:
+        fig, axes = plt.subplots(1, len(sizes), figsize=(6.0 * len(sizes), 4.2), squeeze=False)
+        for ax, size in zip(axes[0], sizes):
+            _panel(ax, _series(rows, size), f"mean over {len(scenes)} scenes, {size}", legend=True)
+        fig.tight_layout()
+        with _atomic(mean_path) as tmp:
+            fig.savefig(tmp, dpi=80, format="png")
+        plt.close(fig)
 
 
 # --------------------------------------------------------------- cost
@@ -336,8 +383,7 @@ def run_cost(out_dir, sizes=SIZES[:3], bins=(32, 64, 128, 256, 512), radii=(0.25
 
     plan = [("resolution", f"{w}x{h}", (w, h), 1.0, fam, label, p) for w, h in sizes
             for fam, label, p in _cost_methods()]
-    plan += [("bins", str(b), base_size, 1.0, "vsao", f"balanced, {b} bins", dict(preset="balanced", bins=b))
-             for b in bins]
+    plan += [("bins", str(b), base_size, 1.0, "vsao", "balanced", dict(preset="balanced", bins=b)) for b in bins]
     plan += [("radius", str(r), base_size, r, fam, label, p) for r in radii for fam, label, p in _cost_methods()]
     rows, gbs = [], {}
     bar = tqdm(total=len(plan), desc="cost", unit="pt", file=sys.stderr, disable=not progress)
@@ -361,7 +407,8 @@ def run_cost(out_dir, sizes=SIZES[:3], bins=(32, 64, 128, 256, 512), radii=(0.25
 
 def cost_tables(rows, meta) -> str:
     md = [f"Machine: {meta['machine']}. Scene: {meta['scene']}. ms = median after a warm-up; peak = extra "
-          "memory during one run (CPU: resident set, sampled every ms).", ""]
+          "memory during one run (CPU: resident set above its level before the run, sampled every ms, "
+          "after returning freed heap pages to the OS).", ""]
     base = next((r["size"] for r in rows if r["axis"] != "resolution"), "")
     for axis, head in (("resolution", "size (R = 1)"), ("bins", f"bins (vsao balanced, {base})"),
                        ("radius", f"radius ({base})")):
@@ -399,7 +446,7 @@ def cost_figure(rows, path):
             col, mk = _STYLE[m[0]]
             for row, key in ((0, "ms"), (1, "peak_mib")):
                 axes[row, c].plot(xs, [r[key] for r in q], marker=mk, color=col, ms=4, lw=1,
-                                  label=f"{m[0]} {m[1]}" if axis != "bins" else m[1])
+                                  label=f"{m[0]} {m[1]}")
         for row, lab in ((0, "ms"), (1, "peak MiB")):
             ax = axes[row, c]
             ax.set_xscale("log")
@@ -462,7 +509,8 @@ def run(args) -> int:
                                repeats=args.repeats)
         md = trade_tables(rows, meta)
         atomic_write_text(os.path.join(args.out, "trade.md"), md)
-        pareto_figure(rows, os.path.join(args.out, "trade_pareto.png"))
+        pareto_figure(rows, os.path.join(args.out, "trade_pareto.png"),
+                      os.path.join(args.out, "trade_pareto_mean.png"))
         print(md)
     if not args.skip_cost:
         rows, meta = run_cost(args.out, SIZES if args.full else SIZES[:3], device=args.device,

@@ -138,10 +138,15 @@ def _run(depth, normals, K, radius, blur, who, per_pixel):
     return torch.where(torch.isnan(ao), torch.ones_like(ao), ao).clamp(0, 1).to(depth.dtype)
 
 
-def _screen_radius(radius, frame, H, W):
-    """R projected at each pixel's depth, in pixels, at most the image's larger side."""
-    fx, zz = frame[3], frame[7]
-    return (radius * fx / zz).clamp(max=float(max(H, W)))
+def _sample_radii(surf, frame, radius, steps, power):
+    """Per pixel: the slice rotation in [0, 1) and the screen distances (N, S)
+    of the steps, r_px * ((s + jitter) / S) ** power, where r_px is R
+    projected at the pixel's depth, at most the image's larger side."""
+    i, j, fx, zz = frame[1], frame[2], frame[3], frame[7]
+    rot, jitter = _pixel_noise(i, j)
+    r_px = (radius * fx / zz).clamp(max=float(max(surf.H, surf.W)))
+    s = (torch.arange(steps, device=i.device, dtype=torch.float64)[None] + jitter[:, None]) / steps
+    return rot, r_px[:, None] * s ** power
 
 
 # ---------------------------------------------------------------- SSAO
@@ -236,6 +241,19 @@ def _slice_samples(surf, frame, phi, side, radii):
     return cos_t.clamp(-1, 1), dist, S, valid & (dist > 0)
 
 
+def _over_slices(frame, rot, directions, per_slice):
+    """sum_k num_k / sum_k den_k over the slices phi_k = pi (k + rot) / directions,
+    where ``per_slice(phi, gamma, pn_len)`` returns (num, den) per pixel."""
+    num = torch.zeros_like(rot)
+    den = torch.zeros_like(rot)
+    for k in range(directions):
+        phi = math.pi * (k + rot) / directions
+        a, b = per_slice(phi, *_slices(frame, phi))
+        num += a
+        den += b
+    return num / den
+
+
 def _origin(frame):
     """The point angles are measured from: x moved toward the camera until it
     is 2e-4 of its depth above its tangent plane. Rendered depth is float32
@@ -287,12 +305,8 @@ def hbao(depth, normals=None, K=None, *, radius: float, directions: int = 8, ste
     _check_slices(directions, steps)
 
     def per_pixel(surf, frame, R):
-        i, j = frame[1], frame[2]
-        rot, jitter = _pixel_noise(i, j)
-        r_px = _screen_radius(R, frame, surf.H, surf.W)
-        s = torch.arange(steps, device=i.device, dtype=torch.float64)[None]
-        radii = r_px[:, None] * (s + jitter[:, None]) / steps
-        occ = torch.zeros_like(r_px)
+        rot, radii = _sample_radii(surf, frame, R, steps, power=1)
+        occ = torch.zeros_like(rot)
         for k in range(directions):
             phi = 2 * math.pi * (k + rot) / directions
             gamma, _ = _slices(frame, phi)
@@ -337,16 +351,9 @@ def gtao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
         raise ValueError(f"`falloff` must be in [0, 1], got {falloff!r}")
 
     def per_pixel(surf, frame, R):
-        i, j = frame[1], frame[2]
-        rot, jitter = _pixel_noise(i, j)
-        r_px = _screen_radius(R, frame, surf.H, surf.W)
-        s = (torch.arange(steps, device=i.device, dtype=torch.float64)[None] + jitter[:, None]) / steps
-        radii = r_px[:, None] * s * s
-        vis = torch.zeros_like(r_px)
-        full = torch.zeros_like(r_px)
-        for k in range(directions):
-            phi = math.pi * (k + rot) / directions
-            gamma, pn_len = _slices(frame, phi)
+        rot, radii = _sample_radii(surf, frame, R, steps, power=2)
+
+        def per_slice(phi, gamma, pn_len):
             h = []
             for side in (1.0, -1.0):
                 low = torch.cos(gamma + side * _HALF_PI)  # the tangent: the lowest horizon
@@ -357,9 +364,10 @@ def gtao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
                 top = torch.maximum(low, shc.max(1).values)
                 ang = side * torch.acos(top)
                 h.append(gamma + (ang - gamma).clamp(-_HALF_PI, _HALF_PI))
-            vis += pn_len * (_arc(h[0], gamma) + _arc(h[1], gamma))
-            full += pn_len * (_arc(gamma + _HALF_PI, gamma) + _arc(gamma - _HALF_PI, gamma))
-        return vis / full
+            full = pn_len * (_arc(gamma + _HALF_PI, gamma) + _arc(gamma - _HALF_PI, gamma))
+            return pn_len * (_arc(h[0], gamma) + _arc(h[1], gamma)), full
+
+        return _over_slices(frame, rot, directions, per_slice)
 
     return _run(depth, normals, K, radius, blur, "gtao", per_pixel)
 
@@ -406,17 +414,11 @@ def vbao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
         raise ValueError(f"`thickness` must be a positive distance in scene units or None, got {thickness!r}")
 
     def per_pixel(surf, frame, R):
-        i, j, zz, x, view = frame[1], frame[2], frame[7], frame[8], frame[9]
+        view = frame[9]
         th = 0.5 * R if thickness is None else float(thickness)
-        rot, jitter = _pixel_noise(i, j)
-        r_px = _screen_radius(R, frame, surf.H, surf.W)
-        s = (torch.arange(steps, device=i.device, dtype=torch.float64)[None] + jitter[:, None]) / steps
-        radii = r_px[:, None] * s * s
-        num = torch.zeros_like(r_px)
-        den = torch.zeros_like(r_px)
-        for k in range(directions):
-            phi = math.pi * (k + rot) / directions
-            gamma, pn_len = _slices(frame, phi)
+        rot, radii = _sample_radii(surf, frame, R, steps, power=2)
+
+        def per_slice(phi, gamma, pn_len):
             lo_h, hi_h = gamma - _HALF_PI, gamma + _HALF_PI
             c_lo = _arc(lo_h, gamma)
             total = c_lo + _arc(hi_h, gamma)
@@ -426,7 +428,7 @@ def vbao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
                 c = c_lo[:, None] + torch.sign(theta) * _arc(theta, gamma[:, None])
                 return (c / total[:, None]).clamp(0, 1) * _SECTORS
 
-            mask = torch.zeros(r_px.shape, dtype=torch.int64, device=r_px.device)
+            mask = torch.zeros(rot.shape, dtype=torch.int64, device=rot.device)
             for side in (1.0, -1.0):
                 cos_f, dist, S, valid = _slice_samples(surf, frame, phi, side, radii)
                 back = S + th * S / S.norm(dim=-1, keepdim=True)  # the back face, along the camera ray
@@ -442,11 +444,10 @@ def vbao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
                                    torch.zeros_like(first))
                 for st in range(steps):
                     mask |= bits[:, st]
-            occluded = popcount(_as_int32_bits(mask)).double() / _SECTORS
             w = pn_len * total
-            num += w * (1 - occluded)
-            den += w
-        return num / den
+            return w * (1 - popcount(_as_int32_bits(mask)).double() / _SECTORS), w
+
+        return _over_slices(frame, rot, directions, per_slice)
 
     return _run(depth, normals, K, radius, blur, "vbao", per_pixel)
 
