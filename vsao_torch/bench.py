@@ -7,7 +7,9 @@ Two studies:
 - **trade**: per scene of :func:`~vsao_torch.scenes.scene_suite` (its
   held-out view 2) and per resolution, every setting of every method family
   (VSAO presets, bins and mesh layers; SSAO, HBAO, GTAO, VBAO sample counts;
-  Embree at 1 ... 256 spp) -> time, SSIM, MAE, contact MAE. Output: all
+  Embree at 1 ... 256 spp) -> time, SSIM, MAE, contact MAE; optionally at
+  several multiples of each scene's radius (``--radius-scales``; ``--full``
+  runs 0.5, 1 and 2). Output: all
   points as JSON (``trade.json``), Pareto plots (time vs SSIM, log time, one
   curve per family: ``trade_pareto.png`` per scene and resolution,
   ``trade_pareto_mean.png`` the means over scenes), and for SSIM targets the
@@ -173,8 +175,10 @@ def _reference(cache, name, view, mesh, cam, radius, spp):
 
 
 def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref_spp=1024, view=2,
-              device="cpu", repeats=3, budget_s=3.0, progress=True):
-    """Run the trade study; writes ``trade.json`` after every scene and size. Returns the rows."""
+              device="cpu", repeats=3, budget_s=3.0, progress=True, radius_scales=(1.0,)):
+    """Run the trade study; writes ``trade.json`` after every scene and size.
+    ``radius_scales`` multiply each scene's radius (each scale is its own
+    case, with its own reference). Returns (rows, meta)."""
     from tqdm import tqdm
 
     from .metrics import score
@@ -187,7 +191,8 @@ def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref
     settings = trade_settings(full)
     rows, meta = [], dict(machine=machine_info(device), ref_spp=ref_spp, view=view, device=str(device),
                           repeats=repeats, budget_s=budget_s, full=full)
-    bar = tqdm(total=len(scenes) * len(sizes) * len(settings), desc="trade", unit="pt", file=sys.stderr,
+    bar = tqdm(total=len(scenes) * len(sizes) * len(radius_scales) * len(settings), desc="trade", unit="pt",
+               file=sys.stderr,
                disable=not progress)
     for w, h in sizes:
         suite = {s[0]: s for s in scene_suite(w, h)}
@@ -195,22 +200,25 @@ def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref
         if unknown:
             raise ValueError(f"unknown scene(s) {unknown}; the suite has {sorted(suite)}")
         for name in scenes:
-            _, mesh, cams, radius = suite[name]
+            _, mesh, cams, base_radius = suite[name]
             cam = cams[view]
             escene = EmbreeScene(mesh)
             gb, render_ms, _ = measure(lambda: render_gbuffer(mesh, cam), "cpu", repeats, budget_s)
-            ref, ref_ms = _reference(cache, name, view, escene, cam, radius, ref_spp)
             fg = gb.depth > 0
-            for family, label, params in settings:
-                bar.set_postfix_str(f"{w}x{h} {name} {family} {label}")
-                fn = _runner(family, params, gb, escene, cam, radius, device)
-                ao, ms, times = measure(fn, device, repeats, budget_s)
-                rows.append(dict(scene=name, size=f"{w}x{h}", family=family, setting=label, ms=ms, times_ms=times,
-                                 radius=radius, fg_px=int(fg.sum()), render_ms=render_ms,
-                                 **score(ao.cpu(), ref, fg)))
-                bar.update(1)
-            meta.setdefault("reference_ms", {})[f"{name} {w}x{h}"] = ref_ms
-            _write_json(os.path.join(out_dir, "trade.json"), dict(meta, rows=rows))
+            for scale in radius_scales:
+                radius = base_radius * scale
+                case = f"{w}x{h}" + ("" if scale == 1 else f", R x{scale:g}")
+                ref, ref_ms = _reference(cache, name, view, escene, cam, radius, ref_spp)
+                for family, label, params in settings:
+                    bar.set_postfix_str(f"{case} {name} {family} {label}")
+                    fn = _runner(family, params, gb, escene, cam, radius, device)
+                    ao, ms, times = measure(fn, device, repeats, budget_s)
+                    rows.append(dict(scene=name, size=f"{w}x{h}", case=case, family=family, setting=label, ms=ms,
+                                     times_ms=times, radius=radius, fg_px=int(fg.sum()), render_ms=render_ms,
+                                     **score(ao.cpu(), ref, fg)))
+                    bar.update(1)
+                meta.setdefault("reference_ms", {})[f"{name} {case}"] = ref_ms
+                _write_json(os.path.join(out_dir, "trade.json"), dict(meta, rows=rows))
     bar.close()
     return rows, meta
 
@@ -221,11 +229,16 @@ def _write_json(path, obj):
     atomic_write_text(path, json.dumps(obj, indent=1))
 
 
+def _case(r):
+    """A row's case: its size, and its radius scale when not 1."""
+    return r.get("case", r["size"])
+
+
 def _mean_by_setting(rows, size):
-    """(family, setting) -> mean SSIM, MAE and ms over the scenes at ``size``."""
+    """(family, setting) -> mean SSIM, MAE and ms over the scenes of case ``size``."""
     acc = {}
     for r in rows:
-        if r["size"] == size:
+        if _case(r) == size:
             acc.setdefault((r["family"], r["setting"]), []).append(r)
     return {k: dict(ssim=float(np.mean([r["ssim"] for r in v])), mae=float(np.mean([r["mae"] for r in v])),
                     ms=float(np.mean([r["ms"] for r in v])), n=len(v)) for k, v in acc.items()}
@@ -241,7 +254,7 @@ def fastest_reaching(means, target):
 
 
 def trade_tables(rows, meta) -> str:
-    sizes = list(dict.fromkeys(r["size"] for r in rows))
+    sizes = list(dict.fromkeys(_case(r) for r in rows))
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     md = [f"Machine: {meta['machine']}.", f"Scenes: {', '.join(scenes)} (view {meta['view']}); reference "
           f"{meta['ref_spp']} spp Embree. ms = median after a warm-up (mean over scenes).", ""]
@@ -271,7 +284,7 @@ def trade_tables(rows, meta) -> str:
         for scene in scenes:
             cells = []
             for fam in FAMILIES:
-                pts = [r for r in rows if r["scene"] == scene and r["size"] == size and r["family"] == fam]
+                pts = [r for r in rows if r["scene"] == scene and _case(r) == size and r["family"] == fam]
                 b = max(pts, key=lambda r: r["ssim"]) if pts else None
                 cells.append(f"{b['ssim']:.3f} ({b['setting']})" if b else "-")
             md.append(f"| {scene} | {size} | " + " | ".join(cells) + " |")
@@ -318,7 +331,7 @@ def _series(rows, size, scene=None):
                 for f in FAMILIES if any(g == f for g, _ in means)}
     out = {}
     for r in rows:
-        if r["size"] == size and r["scene"] == scene:
+        if _case(r) == size and r["scene"] == scene:
             out.setdefault(r["family"], []).append((r["ms"], r["ssim"]))
     return {f: out[f] for f in FAMILIES if f in out}
 
@@ -334,7 +347,7 @@ def pareto_figure(rows, path, mean_path=None):
 
     from .io import _atomic
 
-    sizes = list(dict.fromkeys(r["size"] for r in rows))
+    sizes = list(dict.fromkeys(_case(r) for r in rows))
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     panels = [(size, scene) for size in sizes for scene in scenes]
     cols = min(4, len(panels))
@@ -482,6 +495,8 @@ def add_arguments(p):
                    help=f"suite scenes (default: {' '.join(LIGHT_SCENES)}; with --full all)")
     p.add_argument("--sizes", nargs="+", type=_size, default=None,
                    help="resolutions WxH (default: 320x240; with --full 320x240 640x480 1280x720 1920x1080)")
+    p.add_argument("--radius-scales", nargs="+", type=float, default=None,
+                   help="multiply each scene's radius (default 1; with --full 0.5 1 2); each is its own case")
     p.add_argument("--ref-spp", type=int, default=1024, help="reference rays per pixel (>= 1024 advised)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per point after the warm-up, at most")
     p.add_argument("--device", default="cpu", help="torch device for VSAO and the peers (Embree is CPU)")
@@ -505,8 +520,11 @@ def run(args) -> int:
     if not args.skip_trade:
         scenes = args.scenes or ([s[0] for s in scene_suite(32, 24)] if args.full else list(LIGHT_SCENES))
         sizes = args.sizes or (list(SIZES) if args.full else [(320, 240)])
+        scales = args.radius_scales or ([0.5, 1.0, 2.0] if args.full else [1.0])
+        if any(not v > 0 for v in scales):
+            raise ValueError(f"--radius-scales must be positive, got {scales}")
         rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp, device=args.device,
-                               repeats=args.repeats)
+                               repeats=args.repeats, radius_scales=scales)
         md = trade_tables(rows, meta)
         atomic_write_text(os.path.join(args.out, "trade.md"), md)
         pareto_figure(rows, os.path.join(args.out, "trade_pareto.png"),
