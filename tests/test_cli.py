@@ -88,6 +88,11 @@ def test_bench_runs_and_writes_tables(tmp_path):
     assert all(0 < row["ssim"] <= 1 and row["ms"] > 0 for row in data["rows"])
     assert "Xeon" in data["machine"] or "cores" in data["machine"]
     assert (out / "trade_pareto.png").stat().st_size > 0 and "SSIM >= 0.95" in (out / "trade.md").read_text()
+    (out / "trade.md").unlink()
+    r = _vsao("bench", "--out", str(out), "--replot")
+    assert r.returncode == 0 and "SSIM >= 0.95" in (out / "trade.md").read_text()
+    r = _vsao("bench", "--out", str(tmp_path / "empty"), "--replot")
+    assert r.returncode == 2 and "no trade.json" in r.stderr
     r = _vsao("bench", "--out", str(out), "--scenes", "nowhere", "--sizes", "64x48", "--skip-cost")
     assert r.returncode == 2 and "nowhere" in r.stderr
     r = _vsao("bench", "--sizes", "64by48")

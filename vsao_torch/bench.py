@@ -442,29 +442,40 @@ def cost_tables(rows, meta) -> str:
 
 
 def cost_figure(rows, path):
+    """Time (top) and peak memory (bottom) against foreground pixels, bins and radius."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     from .io import _atomic
 
-    axes_names = ("resolution", "bins", "radius")
+    plain = FuncFormatter(lambda v, _: f"{v:g}")
     fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
-    for c, axis in enumerate(axes_names):
+    for c, axis in enumerate(("resolution", "bins", "radius")):
         pts = [r for r in rows if r["axis"] == axis]
         for m in dict.fromkeys((r["family"], r["setting"]) for r in pts):
             q = [r for r in pts if (r["family"], r["setting"]) == m]
             xs = [r["fg_px"] if axis == "resolution" else float(r["x"]) for r in q]
             col, mk = _STYLE[m[0]]
+            ls = "--" if m == ("vsao", "balanced") else "-"
             for row, key in ((0, "ms"), (1, "peak_mib")):
-                axes[row, c].plot(xs, [r[key] for r in q], marker=mk, color=col, ms=4, lw=1,
+                axes[row, c].plot(xs, [r[key] for r in q], marker=mk, color=col, ls=ls, ms=4, lw=1,
                                   label=f"{m[0]} {m[1]}")
         for row, lab in ((0, "ms"), (1, "peak MiB")):
             ax = axes[row, c]
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-            ax.set_xlabel({"resolution": "foreground pixels", "bins": "bins", "radius": "radius"}[axis], fontsize=8)
+            if axis == "resolution":
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+            else:
+                ax.set_xscale("log", base=2)
+                ax.set_ylim(0, 1.15 * max(r["ms" if row == 0 else "peak_mib"] for r in pts))
+            ax.xaxis.set_major_formatter(plain)
+            ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+            ax.yaxis.set_major_formatter(plain)
+            ax.set_xlabel({"resolution": "foreground pixels", "bins": "bins (vsao balanced)",
+                           "radius": "radius"}[axis], fontsize=8)
             ax.set_ylabel(lab, fontsize=8)
             ax.tick_params(labelsize=7)
         axes[0, c].set_title(f"cost vs {axis}", fontsize=9)
@@ -501,6 +512,8 @@ def add_arguments(p):
     p.add_argument("--repeats", type=int, default=3, help="timed runs per point after the warm-up, at most")
     p.add_argument("--device", default="cpu", help="torch device for VSAO and the peers (Embree is CPU)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--replot", action="store_true",
+                   help="measure nothing: rewrite the tables and plots from the JSON files in --out")
     p.add_argument("--skip-trade", action="store_true", help="only the cost study")
     p.add_argument("--skip-cost", action="store_true", help="only the trade study")
 
@@ -515,6 +528,8 @@ def run(args) -> int:
         raise ValueError(f"--ref-spp must be >= 1, got {args.ref_spp}")
     if str(args.device).startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {args.device}: CUDA is not available to this torch ({torch.__version__})")
+    if args.replot:
+        return _replot(args.out)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     if not args.skip_trade:
@@ -538,6 +553,30 @@ def run(args) -> int:
         cost_figure(rows, os.path.join(args.out, "cost.png"))
         print(md)
     print(f"vsao bench: {time.perf_counter() - t0:.0f} s; wrote {args.out}/", file=sys.stderr)
+    return 0
+
+
+def _replot(out):
+    from .io import atomic_write_text
+
+    found = False
+    for name, tables, figures in (("trade", trade_tables, lambda rows: pareto_figure(
+            rows, os.path.join(out, "trade_pareto.png"), os.path.join(out, "trade_pareto_mean.png"))),
+            ("cost", cost_tables, lambda rows: cost_figure(rows, os.path.join(out, "cost.png")))):
+        path = os.path.join(out, f"{name}.json")
+        if not os.path.exists(path):
+            continue
+        try:
+            data = json.load(open(path))
+            rows = data.pop("rows")
+        except (ValueError, KeyError) as e:
+            raise ValueError(f"{path}: not a vsao bench result ({e})") from None
+        atomic_write_text(os.path.join(out, f"{name}.md"), tables(rows, data))
+        figures(rows)
+        found = True
+    if not found:
+        raise FileNotFoundError(f"--replot: no trade.json or cost.json in {out}")
+    print(f"vsao bench: rewrote the tables and plots in {out}/", file=sys.stderr)
     return 0
 
 
