@@ -21,7 +21,7 @@ def test_demo_writes_figure_and_prints_table(tmp_path):
     assert r.returncode == 0, r.stderr
     for f in ("demo.png", "vsao.png", "reference.png"):
         assert (tmp_path / "out" / f).stat().st_size > 0
-    assert "SSIM" in r.stdout and "vsao poster" in r.stdout and "vsao accurate" in r.stdout
+    assert "SSIM" in r.stdout and "vsao poster" in r.stdout and "vsao accurate" in r.stdout and "vbao" in r.stdout
     ao = read_ao(tmp_path / "out" / "vsao.png")
     assert ao.shape == (60, 80) and 0 <= ao.min() and ao.max() <= 1
 

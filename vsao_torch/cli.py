@@ -74,6 +74,7 @@ def cmd_demo(args) -> int:
     from . import metrics
     from .ao import mesh_voxel_ao, voxel_ao
     from .io import write_ao
+    from .peers import PEERS
     from .reference import reference_ao
     from .render import render_gbuffer
     from .scenes import demo_scene
@@ -89,6 +90,8 @@ def cmd_demo(args) -> int:
     for p in ("fast", "balanced", "accurate"):
         runs[f"vsao {p}"] = lambda p=p: voxel_ao(d, n, K, radius=args.radius, preset=p)
     runs["vsao accurate, mesh"] = lambda: mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, args.radius, "accurate")
+    for name, fn in PEERS.items():  # the screen-space peers at their defaults
+        runs[name] = lambda fn=fn: fn(d, n, K, radius=args.radius)
     results = {name: _timed(fn, repeats=3 if name == "vsao poster" else 1) for name, fn in runs.items()}
     bar, update = _progress_bar("reference")
     t0 = time.perf_counter()
