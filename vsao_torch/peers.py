@@ -120,7 +120,7 @@ def _prepare(depth, normals, K, radius, who):
 
 
 def _run(depth, normals, K, radius, blur, who, per_pixel):
-    """Validate, run ``per_pixel(surface, rows, frame, radius)`` over chunks of
+    """Validate, run ``per_pixel(surface, frame, radius)`` over chunks of
     foreground pixels, blur, and return AO in the depth's dtype."""
     normals, K, radius = _prepare(depth, normals, K, radius, who)
     if radius == 0:  # nothing lies within distance 0
