@@ -132,6 +132,18 @@ def _pixel_noise(i, j):
     return (bayer[i % 4, j % 4] + 0.5) / 16, (bayer[(i + 2) % 4, (j + 1) % 4] + 0.5) / 16
 
 
+def _cosine_directions(count, rot, n):
+    """(N, count, 3) directions cosine-distributed about unit normals n (N, 3):
+    a Fibonacci disk lifted to the hemisphere (Malley's method), turned by
+    the per-pixel rotation ``rot`` (radians, (N,))."""
+    t_axis, b_axis = tangent_frames(n)
+    m = torch.arange(count, device=n.device, dtype=torch.float64)
+    r = torch.sqrt((m + 0.5) / count)[None, :, None]
+    phi = m[None] * _GOLDEN_ANGLE + rot[:, None]
+    return (r * torch.cos(phi)[..., None]) * t_axis[:, None] + (r * torch.sin(phi)[..., None]) * b_axis[:, None] + \
+        torch.sqrt((1 - r * r).clamp(min=0)) * n[:, None]
+
+
 def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, max_bins: int = 1024):
     """Voxel range and bin count that model only what the image needs.
 
@@ -229,21 +241,15 @@ def _march(idx, table, near, far, bins, NW, B, H, W, z, normals, K, radius, dire
     bin_lift = 1.05 * bin_size / rz
     eps = torch.maximum((bin_lift + 0.71 * (zz / fx) * slope / rz).clamp(max=0.25 * radius), bin_lift)
     o = x + eps[:, None] * n
-    t_axis, b_axis = tangent_frames(n)
     rot, jitter = _pixel_noise(i, j)
-    rot = 2 * math.pi * rot
+    dirs = _cosine_directions(directions, 2 * math.pi * rot, n)
     ts = radius * (torch.arange(steps, device=dev, dtype=torch.float64)[None] + jitter[:, None]) / steps  # (N, S)
     empty = B * H * W
     span = 64  # bins tested per step at most: 3 words
     word_off = torch.arange(3, device=dev)
     visible = torch.zeros(idx.numel(), dtype=torch.float64, device=dev)
     for m in range(directions):
-        # Fibonacci disk -> cosine-distributed hemisphere (Malley's method).
-        r = math.sqrt((m + 0.5) / directions)
-        phi = m * _GOLDEN_ANGLE + rot
-        w = (r * torch.cos(phi))[:, None] * t_axis + (r * torch.sin(phi))[:, None] * b_axis + \
-            math.sqrt(max(0.0, 1 - r * r)) * n
-        q = o[:, None, :] + ts[..., None] * w[:, None, :]  # (N, S, 3)
+        q = o[:, None, :] + ts[..., None] * dirs[:, m, None, :]  # (N, S, 3)
         qz = -q[..., 2]
         in_front = qz > 1e-9
         qz_safe = torch.where(in_front, qz, torch.ones_like(qz))

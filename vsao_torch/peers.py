@@ -47,8 +47,7 @@ import torch
 from torch import nn
 
 from ._checks import check_count, check_depth, check_K, check_normals, check_radius
-from .ao import _CHUNK, _GOLDEN_ANGLE, _edge_aware_blur, _pixel_frame, _pixel_noise
-from .camera import tangent_frames
+from .ao import _CHUNK, _cosine_directions, _edge_aware_blur, _pixel_frame, _pixel_noise
 
 __all__ = ["ssao", "hbao", "gtao", "vbao", "SSAO", "HBAO", "GTAO", "VBAO", "PEERS"]
 
@@ -184,13 +183,9 @@ def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur:
     def per_pixel(surf, frame, R):
         b_img, i, j, fx, fy, cx, cy, zz, x, view, n = frame
         rot, jitter = _pixel_noise(i, j)
-        t_axis, b_axis = tangent_frames(n)
-        m = torch.arange(samples, device=x.device, dtype=torch.float64)
-        r = torch.sqrt((m + 0.5) / samples)[None]  # (1, M): Fibonacci disk -> cosine hemisphere
-        phi = m[None] * _GOLDEN_ANGLE + 2 * math.pi * rot[:, None]
-        w = (r * torch.cos(phi))[..., None] * t_axis[:, None] + (r * torch.sin(phi))[..., None] * b_axis[:, None] + \
-            torch.sqrt((1 - r * r).clamp(min=0))[..., None] * n[:, None]
+        w = _cosine_directions(samples, 2 * math.pi * rot, n)  # (N, M, 3)
         # Lengths decorrelated from the directions' order (golden-ratio sequence).
+        m = torch.arange(samples, device=x.device, dtype=torch.float64)
         u = torch.frac(m[None] * 0.6180339887498949 + jitter[:, None])
         q = x[:, None] + (R * (0.1 + 0.9 * u * u))[..., None] * w  # (N, M, 3)
         qz = -q[..., 2]
@@ -227,15 +222,16 @@ def _slices(frame, phi):
     return gamma, pn_len
 
 
-def _slice_samples(surf, frame, phi, side, radii):
+def _slice_samples(surf, frame, origin, phi, side, radii):
     """Surface samples at ``radii`` (N, S) pixels from each pixel along
-    side * (cos phi, sin phi): returns cos(theta) to V, distance to x, the
-    sample offsets (N, S, 3) and validity."""
+    side * (cos phi, sin phi): returns cos(theta) to V and distance, both
+    from ``origin`` (:func:`_origin`), the sample positions (N, S, 3) and
+    validity."""
     b_img, i, j, fx, fy, cx, cy, zz, x, view, n = frame
     u = (j + 0.5)[:, None] + side * radii * torch.cos(phi)[:, None]
     v = (i + 0.5)[:, None] + side * radii * torch.sin(phi)[:, None]
     S, valid = surf.at(b_img, u, v, fx, fy, cx, cy)
-    delta = S - _origin(frame)[:, None]
+    delta = S - origin[:, None]
     dist = delta.norm(dim=-1)
     cos_t = (delta * view[:, None]).sum(-1) / dist.clamp_min(1e-30)
     return cos_t.clamp(-1, 1), dist, S, valid & (dist > 0)
@@ -306,12 +302,13 @@ def hbao(depth, normals=None, K=None, *, radius: float, directions: int = 8, ste
 
     def per_pixel(surf, frame, R):
         rot, radii = _sample_radii(surf, frame, R, steps, power=1)
+        origin = _origin(frame)
         occ = torch.zeros_like(rot)
         for k in range(directions):
             phi = 2 * math.pi * (k + rot) / directions
             gamma, _ = _slices(frame, phi)
             sin_t = torch.cos(gamma + _HALF_PI)  # elevation of the tangent: cos of its angle to V
-            sin_h, dist, _, valid = _slice_samples(surf, frame, phi, 1.0, radii)
+            sin_h, dist, _, valid = _slice_samples(surf, frame, origin, phi, 1.0, radii)
             sin_h = torch.where(valid & (dist <= R), sin_h, torch.full_like(sin_h, -2.0))
             top = torch.cummax(torch.cat([sin_t[:, None], sin_h], 1), 1).values  # running horizon
             w = (1 - (dist / R) ** 2).clamp(min=0)
@@ -352,12 +349,13 @@ def gtao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
 
     def per_pixel(surf, frame, R):
         rot, radii = _sample_radii(surf, frame, R, steps, power=2)
+        origin = _origin(frame)
 
         def per_slice(phi, gamma, pn_len):
             h = []
             for side in (1.0, -1.0):
                 low = torch.cos(gamma + side * _HALF_PI)  # the tangent: the lowest horizon
-                cos_t, dist, _, valid = _slice_samples(surf, frame, phi, side, radii)
+                cos_t, dist, _, valid = _slice_samples(surf, frame, origin, phi, side, radii)
                 # Linear fade from 1 at (1 - falloff) R to 0 at R.
                 wgt = ((R - dist) / max(falloff * R, 1e-30)).clamp(0, 1) if falloff > 0 else (dist <= R).double()
                 shc = torch.where(valid, low[:, None] + wgt * (cos_t - low[:, None]), low[:, None])
@@ -417,6 +415,7 @@ def vbao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
         view = frame[9]
         th = 0.5 * R if thickness is None else float(thickness)
         rot, radii = _sample_radii(surf, frame, R, steps, power=2)
+        origin = _origin(frame)
 
         def per_slice(phi, gamma, pn_len):
             lo_h, hi_h = gamma - _HALF_PI, gamma + _HALF_PI
@@ -430,9 +429,9 @@ def vbao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
 
             mask = torch.zeros(rot.shape, dtype=torch.int64, device=rot.device)
             for side in (1.0, -1.0):
-                cos_f, dist, S, valid = _slice_samples(surf, frame, phi, side, radii)
+                cos_f, dist, S, valid = _slice_samples(surf, frame, origin, phi, side, radii)
                 back = S + th * S / S.norm(dim=-1, keepdim=True)  # the back face, along the camera ray
-                delta_b = back - _origin(frame)[:, None]
+                delta_b = back - origin[:, None]
                 cos_b = ((delta_b * view[:, None]).sum(-1) / delta_b.norm(dim=-1).clamp_min(1e-30)).clamp(-1, 1)
                 a, b = sector(side * torch.acos(cos_f)), sector(side * torch.acos(cos_b))
                 # Sectors the arc overlaps by more than 1e-6 of a sector (so an
