@@ -9,22 +9,12 @@ import argparse
 import json
 import os
 import platform
-import time
 
 import torch
 
 from vsao_torch import demo_scene, render_gbuffer, voxel_ao
+from vsao_torch.bench import measure
 from vsao_torch.io import atomic_write_text
-
-
-def median_ms(fn, repeats):
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append((time.perf_counter() - t) * 1e3)
-    return sorted(ts)[len(ts) // 2]
 
 
 def main():
@@ -42,7 +32,8 @@ def main():
             if preset != "poster" and w > 640 and not a.all_sizes:
                 continue
             kw = {} if preset == "poster" else dict(radius=1.0)
-            ms = median_ms(lambda: voxel_ao(gb.depth, gb.normals, gb.K, preset=preset, **kw), a.repeats)
+            ms = measure(lambda: voxel_ao(gb.depth, gb.normals, gb.K, preset=preset, **kw), repeats=a.repeats,
+                         budget_s=None)[1]
             rows.append(dict(size=f"{w}x{h}", preset=preset, foreground_px=fg, vsao_ms=ms,
                              ns_per_fg_px=ms * 1e6 / fg))
             print(f"{w}x{h} {preset}: {fg} foreground px, {ms:.1f} ms median, {ms * 1e6 / fg:.0f} ns/px")

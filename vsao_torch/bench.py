@@ -82,13 +82,15 @@ def _sync(device):
         torch.cuda.synchronize()
 
 
-def measure(fn, device="cpu", repeats: int = 3, budget_s: float = 3.0):
-    """(output of the warm-up run, median ms, all timed ms)."""
+def measure(fn, device="cpu", repeats: int = 3, budget_s: float | None = 3.0):
+    """(output of the warm-up run, median ms, all timed ms): ``repeats`` timed
+    runs after the warm-up, fewer (at least one) when they would take more
+    than ``budget_s`` in all; ``budget_s=None``: always ``repeats``."""
     t = time.perf_counter()
     out = fn()
     _sync(device)
     warm = time.perf_counter() - t
-    n = int(max(1, min(repeats, budget_s // max(warm, 1e-9))))
+    n = repeats if budget_s is None else int(max(1, min(repeats, budget_s // max(warm, 1e-9))))
     times = []
     for _ in range(n):
         t = time.perf_counter()

@@ -23,15 +23,11 @@ def _progress_bar(desc):
 
 
 def _timed(fn, repeats=1):
-    """Median wall time in ms over ``repeats`` runs after one warm-up run."""
-    out = fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append((time.perf_counter() - t) * 1e3)
-    times.sort()
-    return out, times[len(times) // 2]
+    """(output, median ms over ``repeats`` runs after one warm-up run)."""
+    from .bench import measure
+
+    out, ms, _ = measure(fn, repeats=repeats, budget_s=None)
+    return out, ms
 
 
 def save_figure(path, depth, normals, poster, ao, ref):
@@ -139,8 +135,6 @@ def cmd_render(args) -> int:
     from .peers import PEERS
     from .scenes import as_mesh
 
-    if args.method not in ("vsao", "reference") and args.method not in PEERS:
-        raise ValueError(f"--method {args.method}: unknown")
     ext = os.path.splitext(args.out)[1].lower()
     if ext not in AO_FORMATS:
         raise ValueError(f"--out {args.out}: unsupported extension {ext or '(none)'}; expected one of "
@@ -198,6 +192,7 @@ def _positive_int(s):
 
 def build_parser() -> argparse.ArgumentParser:
     from .ao import PRESETS
+    from .peers import PEERS
 
     p = argparse.ArgumentParser(prog="vsao", description="Voxel-space ambient occlusion (PyTorch).")
     sub = p.add_subparsers(dest="command", required=True)
@@ -213,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="one view of a mesh to one AO file")
     r.add_argument("mesh", help="mesh or scene file (any format trimesh reads)")
     r.add_argument("--camera", required=True, help="camera.json (see CONVENTIONS)")
-    r.add_argument("--method", choices=["vsao", "reference", "ssao", "hbao", "gtao", "vbao"], default="vsao",
+    r.add_argument("--method", choices=["vsao", "reference", *PEERS], default="vsao",
                    help="vsao (default), the Embree reference, or a screen-space peer")
     r.add_argument("--radius", type=_positive_float, default=1.0,
                    help="AO radius R, scene units (all but the poster preset, whose box is fixed in bins)")
