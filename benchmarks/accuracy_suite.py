@@ -19,7 +19,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vsao_torch import mesh_voxel_ao, render_gbuffer, reference_ao, score, voxel_ao
+from vsao_torch import mesh_voxel_ao, render_gbuffer, score, voxel_ao
+from vsao_torch.bench import cached_reference
 from vsao_torch.io import _atomic, atomic_write_text
 from vsao_torch.reference import EmbreeScene
 from vsao_torch.scenes import scene_suite
@@ -64,13 +65,7 @@ def main():
         escene = EmbreeScene(mesh)
         gbs = render_gbuffer(mesh, cams)
         for v, cam in enumerate(cams):
-            key = os.path.join(cache, f"{name}_v{v}_{a.width}x{a.height}_R{radius}_spp{a.spp}.npy")
-            if os.path.exists(key):
-                ref = torch.from_numpy(np.load(key))
-            else:
-                ref = reference_ao(escene, cam, radius, spp=a.spp, seed=1000 + v).ao
-                with _atomic(key) as tmp:
-                    np.save(tmp, ref.numpy())
+            ref, _ = cached_reference(cache, name, v, escene, cam, radius, a.spp)
             gb = type(gbs)(gbs.depth[v:v + 1], gbs.normals[v:v + 1], gbs.K[v:v + 1], gbs.cam_to_world[v:v + 1],
                            [cam])
             fg = gb.depth > 0

@@ -160,8 +160,10 @@ def machine_info(device="cpu") -> str:
     return s
 
 
-def _reference(cache, name, view, mesh, cam, radius, spp):
-    """The high-spp reference, cached as .npy (an interrupted run keeps what it finished)."""
+def cached_reference(cache, name, view, mesh, cam, radius, spp):
+    """The high-spp reference of one suite view (seed 1000 + view), cached as
+    .npy under ``cache`` (an interrupted run keeps what it finished).
+    Returns (ao (1, 1, H, W), ms spent computing it, 0 when cached)."""
     from .io import _atomic
     from .reference import reference_ao
 
@@ -178,7 +180,8 @@ def _reference(cache, name, view, mesh, cam, radius, spp):
 
 def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref_spp=1024, view=2,
               device="cpu", repeats=3, budget_s=3.0, progress=True, radius_scales=(1.0,)):
-    """Run the trade study; writes ``trade.json`` after every scene and size.
+    """Run the trade study (``scenes=None``: the whole suite); writes
+    ``trade.json`` after every scene and size.
     ``radius_scales`` multiply each scene's radius (each scale is its own
     case, with its own reference). Returns (rows, meta)."""
     from tqdm import tqdm
@@ -193,11 +196,11 @@ def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref
     settings = trade_settings(full)
     rows, meta = [], dict(machine=machine_info(device), ref_spp=ref_spp, view=view, device=str(device),
                           repeats=repeats, budget_s=budget_s, full=full)
-    bar = tqdm(total=len(scenes) * len(sizes) * len(radius_scales) * len(settings), desc="trade", unit="pt",
-               file=sys.stderr,
-               disable=not progress)
+    bar = tqdm(desc="trade", unit="pt", file=sys.stderr, disable=not progress)
     for w, h in sizes:
         suite = {s[0]: s for s in scene_suite(w, h)}
+        scenes = list(suite) if scenes is None else scenes
+        bar.total = len(scenes) * len(sizes) * len(radius_scales) * len(settings)
         unknown = [s for s in scenes if s not in suite]
         if unknown:
             raise ValueError(f"unknown scene(s) {unknown}; the suite has {sorted(suite)}")
@@ -210,7 +213,7 @@ def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref
             for scale in radius_scales:
                 radius = base_radius * scale
                 case = f"{w}x{h}" + ("" if scale == 1 else f", R x{scale:g}")
-                ref, ref_ms = _reference(cache, name, view, escene, cam, radius, ref_spp)
+                ref, ref_ms = cached_reference(cache, name, view, escene, cam, radius, ref_spp)
                 for family, label, params in settings:
                     bar.set_postfix_str(f"{case} {name} {family} {label}")
                     fn = _runner(family, params, gb, escene, cam, radius, device)
@@ -522,7 +525,6 @@ def add_arguments(p):
 
 def run(args) -> int:
     from .io import atomic_write_text
-    from .scenes import scene_suite
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -535,7 +537,7 @@ def run(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     if not args.skip_trade:
-        scenes = args.scenes or ([s[0] for s in scene_suite(32, 24)] if args.full else list(LIGHT_SCENES))
+        scenes = args.scenes or (None if args.full else list(LIGHT_SCENES))  # None: the whole suite
         sizes = args.sizes or (list(SIZES) if args.full else [(320, 240)])
         scales = args.radius_scales or ([0.5, 1.0, 2.0] if args.full else [1.0])
         if any(not v > 0 for v in scales):
