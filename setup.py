@@ -29,7 +29,11 @@ setup(
         "tqdm",
     ],
     extras_require={
-        "test": ["pytest>=7", "hypothesis", "pybullet"],
+        # triton: every default Linux build of torch brings it, and it crashed
+        # a process that imported it after rendering (see render.py); the
+        # suite runs with it so that stays fixed.
+        "test": ["pytest>=7", "hypothesis", "pybullet",
+                 "triton>=3.0; platform_system == 'Linux' and platform_machine == 'x86_64'"],
         "bench": ["pybullet"],
     },
     entry_points={"console_scripts": ["vsao=vsao_torch.cli:main"]},

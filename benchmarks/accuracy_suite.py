@@ -11,41 +11,44 @@ accuracy_suite.json, accuracy_suite.md and accuracy_grid.png to OUT.
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from vsao_torch import mesh_voxel_ao, render_gbuffer, score, voxel_ao
-from vsao_torch.bench import cached_reference
-from vsao_torch.io import _atomic, atomic_write_text
-from vsao_torch.reference import EmbreeScene
+from vsao_torch import render_gbuffer, score
+from vsao_torch.bench import cached_reference, machine_info
+from vsao_torch.embree import EmbreeScene
+from vsao_torch.io import atomic_path, atomic_write_text
+from vsao_torch.methods.registry import METHODS, Inputs
 from vsao_torch.scenes import scene_suite
 
 HELD_OUT = {2}
 
 
+#: name -> (registry method, settings): the VSAO variants scored.
+VARIANTS = {
+    "poster": ("vsao", dict(preset="poster")),
+    "fast": ("vsao", dict(preset="fast")),
+    "balanced": ("vsao", dict(preset="balanced")),
+    "accurate": ("vsao", dict(preset="accurate")),
+    "accurate, no blur": ("vsao", dict(preset="accurate", blur=False)),
+    "accurate, camera near/far": ("vsao", dict(preset="accurate", near="znear", far="zfar")),
+    "accurate, mesh layers": ("vsao mesh", dict(preset="accurate")),
+    "fast, mesh layers": ("vsao mesh", dict(preset="fast")),
+}
+
+
 def methods(gb, cam, radius, escene):
     """name -> callable returning AO (1, 1, H, W)."""
-    d, n, K = gb.depth, gb.normals, gb.K
-
-    def mesh_layers(preset):
-        return mesh_voxel_ao(escene, cam, d, n, K, radius, preset)
-
-    return {
-        "poster": lambda: voxel_ao(d, n, K, preset="poster"),
-        "fast": lambda: voxel_ao(d, n, K, radius=radius, preset="fast"),
-        "balanced": lambda: voxel_ao(d, n, K, radius=radius, preset="balanced"),
-        "accurate": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate"),
-        "accurate, no blur": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate", blur=False),
-        "accurate, camera near/far": lambda: voxel_ao(d, n, K, radius=radius, preset="accurate",
-                                                      near=cam.znear, far=cam.zfar),
-        "accurate, mesh layers": lambda: mesh_layers("accurate"),
-        "fast, mesh layers": lambda: mesh_layers("fast"),
-    }
+    x = Inputs(gb.depth, gb.normals, gb.K, escene, [cam])
+    out = {}
+    for name, (method, settings) in VARIANTS.items():
+        settings = {k: getattr(cam, v) if isinstance(v, str) and k in ("near", "far") else v
+                    for k, v in settings.items()}
+        out[name] = lambda m=METHODS[method], s=settings: m(x, radius, **s)
+    return out
 
 
 def main():
@@ -87,7 +90,7 @@ def main():
 
     summary = {m: {("held_out" if h else "tuning"): {k: mean(m, h, k) for k in ("ssim", "mae", "contact_mae", "ms")}
                    for h in (False, True)} for m in names}
-    machine = f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}"
+    machine = machine_info()
     atomic_write_text(os.path.join(a.out, "accuracy_suite.json"),
                       json.dumps(dict(machine=machine, spp=a.spp, size=[a.width, a.height], rows=rows,
                                       summary=summary), indent=1))
@@ -136,7 +139,7 @@ def _figure(grid, names, path):
             if c == 0:
                 ax.set_ylabel(scene, fontsize=7)
     fig.tight_layout()
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=70, format="png")
     plt.close(fig)
 

@@ -1,5 +1,5 @@
 """Cross-check the Embree reference against an independent brute-force tracer
-(tests/bruteforce.py: its own camera rays, normals and jittered-strata sampler)
+(vsao_torch.testing.bruteforce_ao: its own camera rays, normals and jittered-strata sampler)
 on real pybullet_data meshes it was never tuned on, and against analytic cases.
 
     python benchmarks/reference_agreement.py [--out benchmarks/results]
@@ -9,19 +9,16 @@ Prints a table and writes reference_agreement.json and .md to --out.
 import argparse
 import json
 import os
-import platform
-import sys
 import time
 
 import numpy as np
 import trimesh
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-from bruteforce import bruteforce_ao  # noqa: E402
-
-from vsao_torch import Camera, as_mesh, look_at, mae, reference_ao  # noqa: E402
-from vsao_torch.io import atomic_write_text  # noqa: E402
-from vsao_torch.scenes import pybullet_data_path  # noqa: E402
+from vsao_torch import Camera, as_mesh, look_at, mae, reference_ao
+from vsao_torch.bench import machine_info
+from vsao_torch.io import atomic_write_text
+from vsao_torch.scenes import pybullet_data_path
+from vsao_torch.testing import bruteforce_ao
 
 
 def on_floor(name):
@@ -57,7 +54,7 @@ def main():
     ap.add_argument("--meshes", nargs="+", default=["bunny.obj", "teddy2_VHACD_CHs.obj"],
                     help="pybullet_data meshes (also known: duck.obj); brute force costs minutes per mesh")
     a = ap.parse_args()
-    results = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores", "scenes": [],
+    results = {"machine": machine_info(), "scenes": [],
                "analytic": []}
     for name, exact, got, se in analytic():
         print(f"analytic {name:<28} exact {exact:.3f}  reference {got:.5f}  |err| {abs(got - exact):.5f}  "

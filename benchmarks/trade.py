@@ -4,7 +4,7 @@
 
 Default (a light subset, about 12 minutes on 2 cores): three suite scenes at
 320x240 and the cost study up to 1280x720. ``--full``: every scene, 320x240 to
-1920x1080, more settings. See vsao_torch/bench.py for what is timed and how.
+1920x1080, more settings. See vsao_torch/bench/ for what is timed and how.
 """
 import os
 import sys

@@ -8,12 +8,9 @@ The oriented presets run up to 640x480 unless --all-sizes.
 import argparse
 import json
 import os
-import platform
-
-import torch
 
 from vsao_torch import demo_scene, render_gbuffer, voxel_ao
-from vsao_torch.bench import measure
+from vsao_torch.bench import machine_info, measure
 from vsao_torch.io import atomic_write_text
 
 
@@ -37,7 +34,7 @@ def main():
             rows.append(dict(size=f"{w}x{h}", preset=preset, foreground_px=fg, vsao_ms=ms,
                              ns_per_fg_px=ms * 1e6 / fg))
             print(f"{w}x{h} {preset}: {fg} foreground px, {ms:.1f} ms median, {ms * 1e6 / fg:.0f} ns/px")
-    machine = f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads"
+    machine = machine_info()
     os.makedirs(a.out, exist_ok=True)
     atomic_write_text(os.path.join(a.out, "vsao_speed.json"), json.dumps(dict(machine=machine, rows=rows), indent=1))
     md = [f"Machine: {machine}", "", "| size | preset | foreground px | voxel_ao (ms) | ns per foreground px |",

@@ -1,14 +1,9 @@
-import os
-import sys
-
 import numpy as np
 import pytest
 import trimesh
 
-sys.path.insert(0, os.path.dirname(__file__))
-
-from vsao_torch import Camera, as_mesh, look_at  # noqa: E402
-from vsao_torch.scenes import pybullet_data_path  # noqa: E402
+from vsao_torch import Camera, as_mesh, look_at
+from vsao_torch.scenes import pybullet_data_path
 
 
 @pytest.fixture(scope="session")

@@ -5,8 +5,7 @@ import torch
 import trimesh
 
 from vsao_torch import Camera, look_at, render_gbuffer, voxel_ao
-from vsao_torch.ao import fit_voxel_range
-from vsao_torch.voxelize import unpack_voxels, voxelize_mesh
+from vsao_torch.voxel import fit_voxel_range, unpack_voxels, voxelize_mesh
 
 ORIENTED = ["fast", "balanced", "accurate"]
 

@@ -3,31 +3,9 @@ import pytest
 import torch
 
 from vsao_torch import VoxelAO, voxel_ao
-from vsao_torch.ao import box_counts
-from vsao_torch.voxelize import _pack_bins, depth_bins, unpack_voxels
-
-
-def _oracle_counts(voxels, k, window):
-    """Dense loop oracle of box_counts: explicit voxel volume, padded in depth
-    with empty bins in front and the last bin repeated behind."""
-    P, D = window
-    dense = unpack_voxels(voxels).numpy()  # (B, NB, H, W)
-    B, NB, H, W = dense.shape
-    r, h = P // 2, D // 2
-    vol = np.concatenate([np.zeros((B, h, H, W), bool), dense, np.repeat(dense[:, -1:], h, axis=1)], axis=1)
-    set_n = np.zeros((B, 1, H, W), np.int64)
-    samp = np.zeros_like(set_n)
-    for b in range(B):
-        for i in range(H):
-            for j in range(W):
-                kk = int(k[b, 0, i, j])
-                if kk < 0:
-                    continue
-                i0, i1, j0, j1 = max(i - r, 0), min(i + r, H - 1), max(j - r, 0), min(j + r, W - 1)
-                box = vol[b, kk:kk + D, i0:i1 + 1, j0:j1 + 1]  # bins kk-h..kk+h in padded coordinates
-                set_n[b, 0, i, j] = box.sum() - 1
-                samp[b, 0, i, j] = box.size - 1
-    return set_n, samp
+from vsao_torch.methods.poster import box_counts
+from vsao_torch.testing import dense_box_counts
+from vsao_torch.voxel import depth_bins, pack_bins
 
 
 @pytest.mark.parametrize("bins,window,thickness", [(64, (3, 9), 1), (128, (7, 33), None), (32, (5, 31), 4),
@@ -38,9 +16,9 @@ def test_counts_equal_dense_oracle(bins, window, thickness):
     depth[0, 0, 0, :4] = 0
     depth[1, 0, 5:, 7:] = float("inf")
     k = depth_bins(depth, 1.0, 4.0, bins)
-    vox = _pack_bins(k, bins, thickness)
+    vox = pack_bins(k, bins, thickness)
     s, n = box_counts(vox, k, window)
-    s_o, n_o = _oracle_counts(vox, k, window)
+    s_o, n_o = dense_box_counts(vox, k, window)
     assert np.array_equal(s.numpy(), s_o) and np.array_equal(n.numpy(), n_o)
 
 

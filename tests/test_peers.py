@@ -5,7 +5,7 @@ import torch
 import trimesh
 
 from vsao_torch import Camera, demo_scene, look_at, pixel_rays, reference_ao, render_gbuffer, score
-from vsao_torch.peers import GTAO, HBAO, PEERS, SSAO, VBAO
+from vsao_torch.methods import GTAO, HBAO, PEERS, SSAO, VBAO
 
 
 def _box(extents, centre):

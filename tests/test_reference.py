@@ -3,8 +3,8 @@ import pytest
 import torch
 import trimesh
 
-from bruteforce import bruteforce_ao
 from vsao_torch import Camera, look_at, mae, reference_ao
+from vsao_torch.testing import bruteforce_ao
 
 
 def _quad(size, transform=None):

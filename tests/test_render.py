@@ -1,3 +1,4 @@
+import importlib.util
 import os
 import subprocess
 import sys
@@ -8,7 +9,8 @@ import torch
 import trimesh
 
 from vsao_torch import Camera, look_at, normals_from_depth, render_gbuffer, save_camera
-from vsao_torch.reference import EmbreeScene, primary_hits
+from vsao_torch.embree import EmbreeScene
+from vsao_torch.reference import primary_hits
 from vsao_torch.render import import_pyrender
 from vsao_torch.scenes import demo_scene
 
@@ -142,3 +144,18 @@ def test_crease_normals_sharp_on_box_smooth_on_sphere():
     radial = pos / np.linalg.norm(pos, axis=1, keepdims=True)
     # area-weighted face normals of an icosphere stray up to ~0.7 degrees from radial
     assert np.degrees(np.arccos(np.clip((n * radial).sum(1), -1, 1))).max() < 1.0
+
+
+@pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton is not installed")
+@pytest.mark.parametrize("platform", ["egl", "osmesa"])
+def test_render_then_triton_does_not_crash(platform):
+    """triton's static LLVM loaded after Mesa's llvmpipe segfaulted: render,
+    then torch.optim (which imports triton through dynamo) or torch.compile,
+    died with SIGSEGV. A fresh process per platform, as a user's would be."""
+    code = ("import torch, vsao_torch as vs; m, c = vs.demo_scene(32, 24); g = vs.render_gbuffer(m, c); "
+            "import triton; p = torch.zeros(1, requires_grad=True); torch.optim.Adam([p]).step(); "
+            "f = torch.compile(lambda x: x * 2 + 1, backend='aot_eager'); assert f(torch.ones(2)).sum() == 6; "
+            "g2 = vs.render_gbuffer(m, c); assert torch.equal(g.depth, g2.depth); print('ok', triton.__version__)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, PYOPENGL_PLATFORM=platform))
+    assert r.returncode == 0 and "ok" in r.stdout, (r.returncode, r.stderr[-2000:])

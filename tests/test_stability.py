@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from vsao_torch import voxel_ao, voxelize_depth
-from vsao_torch.peers import PEERS
-from vsao_torch.voxelize import depth_bins, unpack_voxels
+from vsao_torch.methods.registry import METHODS, PEERS, Inputs
+from vsao_torch.voxel import depth_bins, unpack_voxels
 
 PRESETS = ["poster", "fast", "balanced", "accurate"]
 # Every operator: the VSAO presets and the screen-space peers.
@@ -23,9 +23,8 @@ def _run(depth, preset, K=None, normals=None, radius=1.0, **kw):
     if K is None:
         K = torch.tensor([[max(W, 1) * 1.2, 0, W / 2], [0, max(W, 1) * 1.2, H / 2], [0, 0, 1]])
     if preset in PEERS:
-        return PEERS[preset](depth, normals, K, radius=radius, **kw)
-    extra = {} if preset == "poster" else dict(radius=radius)
-    return voxel_ao(depth, normals, K, preset=preset, **extra, **kw)
+        return METHODS[preset](Inputs(depth, normals, K), radius, **kw)
+    return METHODS["vsao"](Inputs(depth, normals, K), radius, preset=preset, **kw)
 
 
 def _check(ao, depth):

@@ -3,14 +3,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vsao_torch.voxelize import bin_range_masks, depth_bins, popcount, unpack_voxels, voxelize_depth
-
-
-def _dense(k, bins, thickness):
-    """Oracle: (B, 1, H, W) bin indices -> (B, bins, H, W) bool, by plain comparison."""
-    r = torch.arange(bins).view(1, bins, 1, 1)
-    hi = torch.full_like(k, bins - 1) if thickness is None else k + thickness - 1
-    return (k >= 0) & (r >= k) & (r <= hi)
+from vsao_torch.testing import dense_voxels
+from vsao_torch.voxel import bin_range_masks, depth_bins, popcount, unpack_voxels, voxelize_depth
 
 
 @pytest.mark.parametrize("bins", [32, 64, 128, 256])
@@ -23,7 +17,7 @@ def test_pack_roundtrip_matches_dense_oracle(bins, thickness):
     v = voxelize_depth(depth, 1.0, 5.0, bins, thickness=thickness)
     assert v.dtype == torch.int32 and v.shape == (3, bins // 32, 9, 11)
     k = depth_bins(depth, 1.0, 5.0, bins)
-    assert torch.equal(unpack_voxels(v), _dense(k, bins, thickness))
+    assert torch.equal(unpack_voxels(v), dense_voxels(k, bins, thickness))
 
 
 def test_bin_31_is_the_sign_bit():

@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-__all__ = ["Camera", "load_camera", "save_camera", "look_at", "pixel_rays", "world_rays", "tangent_frames"]
+from .io import atomic_write_text
+
+__all__ = ["Camera", "load_camera", "save_camera", "look_at", "pixel_rays", "world_rays"]
 
 _KEYS = ("width", "height", "fx", "fy", "cx", "cy", "znear", "zfar", "cam_to_world")
 
@@ -102,8 +104,6 @@ def load_camera(path: str | os.PathLike) -> Camera:
 
 
 def save_camera(camera: Camera, path: str | os.PathLike) -> None:
-    from .io import atomic_write_text
-
     atomic_write_text(path, json.dumps(camera.to_dict(), indent=1))
 
 
@@ -151,13 +151,3 @@ def world_rays(camera: Camera):
     d_cam = pixel_rays(camera.K.double(), camera.height, camera.width)[0].permute(1, 2, 0).reshape(-1, 3).numpy()
     return camera.cam_to_world[:3, 3], d_cam @ camera.cam_to_world[:3, :3].T
 
-
-def tangent_frames(n: torch.Tensor):
-    """Orthonormal tangents (t, b) completing unit normals n (N, 3) to a frame
-    (Duff et al. 2017, branchless)."""
-    s = torch.where(n[:, 2] >= 0, 1.0, -1.0).to(n)
-    a = -1.0 / (s + n[:, 2])
-    bxy = n[:, 0] * n[:, 1] * a
-    t = torch.stack([1 + s * n[:, 0] ** 2 * a, s * bxy, -s * n[:, 0]], 1)
-    b = torch.stack([bxy, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
-    return t, b

@@ -30,47 +30,13 @@ def _timed(fn, repeats=1):
     return out, ms
 
 
-def save_figure(path, depth, normals, poster, ao, ref):
-    """depth | normals | VSAO poster | VSAO accurate | reference | |error| strip, one PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from .io import _atomic
-
-    d = depth[0, 0].numpy()
-    fg = d > 0
-    dv = np.where(fg, d, np.nan)
-    n = normals[0].permute(1, 2, 0).numpy() * 0.5 + 0.5
-    n[~fg] = 1
-    a, r = ao[0, 0].numpy(), ref[0, 0].numpy()
-    panels = [(dv, "depth", "viridis", None), (n, "normals (view)", None, None),
-              (poster[0, 0].numpy(), "VSAO poster", "gray", (0, 1)), (a, "VSAO accurate", "gray", (0, 1)),
-              (r, "reference (Embree)", "gray", (0, 1)),
-              (np.where(fg, np.abs(a - r), np.nan), "|accurate - reference|", "magma", (0, 0.5))]
-    fig, axes = plt.subplots(1, 6, figsize=(20, 3.1))
-    for ax, (img, title, cmap, lim) in zip(axes, panels):
-        kw = {} if lim is None else dict(vmin=lim[0], vmax=lim[1])
-        im = ax.imshow(img, cmap=cmap, **kw)
-        ax.set_title(title)
-        ax.axis("off")
-        if title.startswith("|"):
-            fig.colorbar(im, ax=ax, fraction=0.035)
-    fig.tight_layout()
-    with _atomic(path) as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
-
-
 def cmd_demo(args) -> int:
     import torch
 
     from . import metrics
-    from .ao import mesh_voxel_ao, voxel_ao
+    from .bench.report import demo_figure
     from .io import write_ao
-    from .peers import PEERS
+    from .methods.registry import METHODS, PEERS, Inputs
     from .reference import reference_ao
     from .render import render_gbuffer
     from .scenes import demo_scene
@@ -81,13 +47,14 @@ def cmd_demo(args) -> int:
     print(f"vsao demo: built-in room-corner scene, {cam.width}x{cam.height}, radius {args.radius}, "
           f"reference {args.spp} spp, torch threads {torch.get_num_threads()}", file=sys.stderr)
     gb, t_render = _timed(lambda: render_gbuffer(mesh, cam), repeats=3)
-    d, n, K = gb.depth, gb.normals, gb.K
-    runs = {"vsao poster": lambda: voxel_ao(d, n, K, preset="poster")}
+    x = Inputs(gb.depth, gb.normals, gb.K, mesh, [cam])
+    vsao, vsao_mesh, R = METHODS["vsao"], METHODS["vsao mesh"], args.radius
+    runs = {"vsao poster": lambda: vsao(x, R, preset="poster")}
     for p in ("fast", "balanced", "accurate"):
-        runs[f"vsao {p}"] = lambda p=p: voxel_ao(d, n, K, radius=args.radius, preset=p)
-    runs["vsao accurate, mesh"] = lambda: mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, args.radius, "accurate")
-    for name, fn in PEERS.items():  # the screen-space peers at their defaults
-        runs[name] = lambda fn=fn: fn(d, n, K, radius=args.radius)
+        runs[f"vsao {p}"] = lambda p=p: vsao(x, R, preset=p)
+    runs["vsao accurate, mesh"] = lambda: vsao_mesh(x, R, preset="accurate")
+    for name in PEERS:  # the screen-space peers at their defaults
+        runs[name] = lambda name=name: METHODS[name](x, R)
     results = {name: _timed(fn, repeats=3 if name == "vsao poster" else 1) for name, fn in runs.items()}
     bar, update = _progress_bar("reference")
     t0 = time.perf_counter()
@@ -103,7 +70,7 @@ def cmd_demo(args) -> int:
     ao = results["vsao accurate"][0]
     os.makedirs(args.out, exist_ok=True)
     fig_path = os.path.join(args.out, "demo.png")
-    save_figure(fig_path, gb.depth, gb.normals, results["vsao poster"][0], ao, ref.ao)
+    demo_figure(fig_path, gb.depth, gb.normals, results["vsao poster"][0], ao, ref.ao)
     write_ao(os.path.join(args.out, "vsao.png"), ao)
     write_ao(os.path.join(args.out, "reference.png"), ref.ao)
     print(f"G-buffer render (pyrender, {cam.width}x{cam.height}): {t_render:.1f} ms; "
@@ -132,7 +99,7 @@ def _sample_counts(args, allowed):
 def cmd_render(args) -> int:
     from .camera import load_camera
     from .io import AO_FORMATS, write_ao
-    from .peers import PEERS
+    from .methods.registry import METHODS, Inputs
     from .scenes import as_mesh
 
     ext = os.path.splitext(args.out)[1].lower()
@@ -141,30 +108,25 @@ def cmd_render(args) -> int:
                          f"{', '.join(AO_FORMATS)}")
     cam = load_camera(args.camera)
     mesh = as_mesh(args.mesh)
-    if args.method == "reference":
-        from .reference import reference_ao
+    settings = {}
+    name = args.method
+    if name == "vsao":
+        name = "vsao" if args.preset == "poster" or args.layers == "depth" else "vsao mesh"
+        settings["preset"] = args.preset
+    method = METHODS[name]
+    settings.update(_sample_counts(args, method.counts_taken(**settings)))
+    x = Inputs(mesh=mesh, cameras=[cam])
+    if "depth" in method.needs:
+        from .render import render_gbuffer
 
+        gb = render_gbuffer(mesh, cam)
+        x = Inputs(gb.depth, gb.normals, gb.K, mesh, [cam])
+    if name == "reference":
         bar, update = _progress_bar("reference")
-        ao = reference_ao(mesh, cam, args.radius, spp=args.spp, seed=args.seed, progress=update).ao
+        ao = method(x, args.radius, spp=args.spp, seed=args.seed, progress=update)
         bar.close()
-    elif args.method in PEERS:
-        from .render import render_gbuffer
-
-        counts = _sample_counts(args, ("samples",) if args.method == "ssao" else ("directions", "steps"))
-        gb = render_gbuffer(mesh, cam)
-        ao = PEERS[args.method](gb.depth, gb.normals, gb.K, radius=args.radius, **counts)
     else:
-        from .ao import mesh_voxel_ao, voxel_ao
-        from .render import render_gbuffer
-
-        gb = render_gbuffer(mesh, cam)
-        counts = _sample_counts(args, () if args.preset == "poster" or args.layers == "mesh"
-                                else ("directions", "steps"))
-        if args.preset == "poster" or args.layers == "depth":
-            kw = {} if args.preset == "poster" else dict(radius=args.radius)
-            ao = voxel_ao(gb.depth, gb.normals, gb.K, preset=args.preset, **kw, **counts)
-        else:
-            ao = mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, args.radius, args.preset)
+        ao = method(x, args.radius, **settings)
     write_ao(args.out, ao)
     print(f"wrote {args.out} ({args.method}, {cam.width}x{cam.height})")
     return 0
@@ -191,8 +153,8 @@ def _positive_int(s):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .ao import PRESETS
-    from .peers import PEERS
+    from .methods.presets import PRESETS
+    from .methods.registry import PEERS
 
     p = argparse.ArgumentParser(prog="vsao", description="Voxel-space ambient occlusion (PyTorch).")
     sub = p.add_subparsers(dest="command", required=True)

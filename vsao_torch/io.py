@@ -11,13 +11,13 @@ from contextlib import contextmanager
 
 import numpy as np
 
-__all__ = ["write_ao", "read_ao", "write_depth", "write_normals", "atomic_write_text", "AO_FORMATS"]
+__all__ = ["write_ao", "read_ao", "write_depth", "write_normals", "atomic_path", "atomic_write_text", "AO_FORMATS"]
 
 AO_FORMATS = (".png", ".npy", ".exr")
 
 
 @contextmanager
-def _atomic(path):
+def atomic_path(path):
     """Yield a temporary path beside ``path`` (same suffix); rename onto ``path`` on success."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
@@ -37,7 +37,7 @@ def _atomic(path):
 
 
 def atomic_write_text(path, text: str) -> None:
-    with _atomic(path) as tmp, open(tmp, "w") as f:
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
         f.write(text)
 
 
@@ -77,7 +77,7 @@ def write_ao(path, ao) -> None:
     """Write one AO image: 16-bit PNG (round(ao * 65535)), ``.npy`` float32 or ``.exr`` float32."""
     ext = _suffix(path, AO_FORMATS)
     ao = _to_numpy_2d(ao, "ao")
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         if ext == ".png":
             _write_png16(tmp, np.round(np.clip(ao, 0, 1) * 65535))
         elif ext == ".npy":
@@ -106,7 +106,7 @@ def write_depth(path, depth, png_mm: bool = False) -> None:
     ext = _suffix(path, (".npy", ".exr", ".png"))
     d = _to_numpy_2d(depth, "depth")
     d = np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         if ext == ".npy":
             np.save(tmp, d)
         elif ext == ".exr":
@@ -126,7 +126,7 @@ def write_normals(path, normals) -> None:
         n = np.moveaxis(n, 0, -1)
     if n.ndim != 3 or n.shape[-1] != 3:
         raise ValueError(f"normals: expected (H, W, 3) or (1, 3, H, W), got shape {n.shape}")
-    with _atomic(path) as tmp:
+    with atomic_path(path) as tmp:
         if ext == ".npy":
             np.save(tmp, n.astype(np.float32))
         else:

@@ -1,7 +1,10 @@
 """Scores of an AO image against a reference, on the same pixels.
 
 ``ssim``: scikit-image's SSIM, data_range 1, background set to 1 in both
-images so that only geometry is compared. ``mae``: mean |a - b| over
+images so that only geometry is compared; by default over scikit-image's
+uniform 7x7 window (every figure of this project uses it), with
+``gaussian=True`` over Wang et al.'s 11x11 Gaussian window (sigma 1.5,
+population covariances), as papers report it. ``mae``: mean |a - b| over
 foreground pixels. ``contact_mae``: the same over contact pixels, where the
 reference is below 0.9 (creases and contact shadows, where AO matters).
 """
@@ -11,6 +14,9 @@ import numpy as np
 import torch
 
 __all__ = ["ssim", "mae", "contact_mae", "score"]
+
+#: Side of the Gaussian SSIM window: 2 * round(3.5 sigma) + 1 at sigma 1.5.
+GAUSSIAN_WINDOW = 11
 
 
 def _np(x):
@@ -29,12 +35,23 @@ def _prep(ao, ref, mask):
     return a, r, m
 
 
-def ssim(ao, ref, mask=None) -> float:
-    """SSIM (scikit-image, data_range=1, 7x7 window) with background (~mask) set to 1 in both."""
+def ssim(ao, ref, mask=None, gaussian: bool = False) -> float:
+    """SSIM (scikit-image, data_range=1) with background (~mask) set to 1 in both.
+
+    ``gaussian=False``: uniform 7x7 window (this project's figures);
+    ``gaussian=True``: Wang et al. 2004's Gaussian window, sigma 1.5 (11x11),
+    ``use_sample_covariance=False``, as papers report SSIM.
+    """
     from skimage.metrics import structural_similarity
 
     a, r, m = _prep(ao, ref, mask)
     a, r = np.where(m, a, 1.0), np.where(m, r, 1.0)
+    if gaussian:
+        if min(a.shape) < GAUSSIAN_WINDOW:
+            raise ValueError(f"Gaussian-window SSIM needs images of at least {GAUSSIAN_WINDOW}x{GAUSSIAN_WINDOW} "
+                             f"pixels, got {a.shape}")
+        return float(structural_similarity(a, r, data_range=1.0, gaussian_weights=True, sigma=1.5,
+                                           use_sample_covariance=False))
     win = min(7, *a.shape) if min(a.shape) >= 3 else None
     if win is None:
         raise ValueError(f"ssim needs images of at least 3x3 pixels, got {a.shape}")
@@ -54,4 +71,8 @@ def contact_mae(ao, ref, mask=None, threshold: float = 0.9) -> float:
 
 
 def score(ao, ref, mask) -> dict:
-    return {"ssim": ssim(ao, ref, mask), "mae": mae(ao, ref, mask), "contact_mae": contact_mae(ao, ref, mask)}
+    """``ssim`` (uniform 7x7 window), ``ssim_gaussian`` (Wang et al.'s window;
+    NaN below 11x11 pixels), ``mae`` and ``contact_mae``."""
+    small = min(_np(ao).shape) < GAUSSIAN_WINDOW
+    return {"ssim": ssim(ao, ref, mask), "ssim_gaussian": float("nan") if small else ssim(ao, ref, mask, gaussian=True),
+            "mae": mae(ao, ref, mask), "contact_mae": contact_mae(ao, ref, mask)}

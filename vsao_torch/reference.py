@@ -21,36 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .camera import Camera, tangent_frames, world_rays
-from .scenes import as_mesh
+from .camera import Camera, world_rays
+from .checks import check_count, check_radius
+from .embree import EmbreeScene
+from .geometry import tangent_frames
 
-__all__ = ["reference_ao", "primary_hits", "ReferenceAO", "EmbreeScene"]
-
-
-class EmbreeScene:
-    """A mesh loaded into Embree once, for many queries."""
-
-    def __init__(self, mesh):
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
-
-        self.mesh = as_mesh(mesh)
-        self._scene = rtcore_scene.EmbreeScene()
-        TriangleMesh(self._scene, np.ascontiguousarray(self.mesh.triangles, dtype=np.float32))
-        self.scale = float(np.linalg.norm(self.mesh.extents))
-
-    def intersect(self, origins, dirs):
-        """Closest hits: (t, geometric normal); t = inf where the ray misses."""
-        r = self._scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
-                            output=1)
-        t = np.where(r["geomID"] >= 0, r["tfar"].astype(np.float64), np.inf)
-        return t, r["Ng"].astype(np.float64)
-
-    def occluded(self, origins, dirs, tfar):
-        """True where a ray hits anything within ``tfar``."""
-        r = self._scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
-                            dists=np.ascontiguousarray(tfar, np.float32), query="OCCLUDED")
-        return np.asarray(r) >= 0
+__all__ = ["reference_ao", "primary_hits", "ReferenceAO"]
 
 
 @dataclass
@@ -85,10 +61,8 @@ def primary_hits(scene: EmbreeScene, camera: Camera):
 
 
 def _check_args(radius, spp, replicates):
-    if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius >= 0):
-        raise ValueError(f"`radius` must be a non-negative finite distance in scene units, got {radius!r}")
-    if not isinstance(spp, int) or spp < 1:
-        raise ValueError(f"`spp` must be an integer >= 1, got {spp!r}")
+    check_radius(radius, "reference_ao")
+    check_count(spp, "spp")
     if replicates is not None and (not isinstance(replicates, int) or replicates < 1 or spp % replicates):
         raise ValueError(f"`replicates` must be a positive divisor of spp={spp}, got {replicates!r}")
 
@@ -98,7 +72,7 @@ def reference_ao(mesh, camera, radius: float, spp: int = 256, seed: int = 0, *, 
     """Ray-traced ambient occlusion (accessibility) of a mesh seen from camera(s).
 
     Args:
-        mesh: a path, ``trimesh`` mesh or scene, or an :class:`EmbreeScene`.
+        mesh: a path, ``trimesh`` mesh or scene, or an :class:`~vsao_torch.embree.EmbreeScene`.
         camera: a :class:`~vsao_torch.camera.Camera` or a list of them (same size).
         radius: occlusion distance R in scene units.
         spp: hemisphere rays per pixel.
@@ -116,7 +90,7 @@ def reference_ao(mesh, camera, radius: float, spp: int = 256, seed: int = 0, *, 
     _check_args(radius, spp, replicates)
     if replicates is None:
         replicates = 4 if spp % 4 == 0 and spp >= 16 else 1
-    scene = mesh if isinstance(mesh, EmbreeScene) else EmbreeScene(mesh)
+    scene = EmbreeScene.of(mesh)
     cams = [camera] if isinstance(camera, Camera) else list(camera)
     eps = 1e-5 * scene.scale if eps is None else eps
     n_rep = spp // replicates

@@ -11,6 +11,7 @@ import ctypes
 import ctypes.util
 import math
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ import torch
 from .camera import Camera, load_camera
 from .scenes import as_mesh
 
-__all__ = ["GBuffer", "render_gbuffer", "normals_from_depth", "crease_normals", "select_gl_platform", "import_pyrender"]
+__all__ = ["GBuffer", "render_gbuffer", "crease_normals", "select_gl_platform", "import_pyrender"]
 
 _SHADER_DIR = os.path.join(os.path.dirname(__file__), "shaders")
 _GL_PACKAGES = {
@@ -66,13 +67,62 @@ def _osmesa_works() -> bool:
     return True
 
 
+_TRITON_LOADED = False
+
+
+def _preload_triton() -> None:
+    """Load triton's native library, if triton is installed, before any GL.
+
+    ``libtriton.so`` carries its own LLVM, linked in statically; Mesa's
+    llvmpipe (EGL's swrast_dri.so, or libOSMesa) loads the system libLLVM
+    into the global symbol scope. Loaded after that, about 12k of
+    libtriton's LLVM references bind to the system LLVM and its static
+    initialisers crash (SIGSEGV in ``llvm::StringMapImpl::LookupBucketFor``
+    from ``cl::Option::addArgument``). ``torch._dynamo``, ``torch.compile``
+    and the first ``torch.optim`` optimizer import triton, so "render, then
+    Adam" died. Loaded first, libtriton binds only to itself and Python's
+    later ``import triton`` reuses the handle. Costs about 25 ms (the full
+    ``import triton`` costs about 130 ms); nothing when triton is absent.
+    """
+    global _TRITON_LOADED
+    if _TRITON_LOADED:
+        return
+    _TRITON_LOADED = True
+    if "triton" in sys.modules:
+        return
+    import importlib
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("triton")
+    except (ImportError, ValueError):
+        return
+    if spec is None:
+        return
+    for folder in spec.submodule_search_locations or ():
+        lib = os.path.join(folder, "_C", "libtriton.so")
+        if os.path.exists(lib):
+            try:
+                ctypes.CDLL(lib, mode=os.RTLD_NOW | os.RTLD_LOCAL)
+                return
+            except OSError:
+                break
+    try:  # should the library move: the whole package, which loads it
+        importlib.import_module("triton")
+    except Exception:  # a broken triton install must not stop rendering
+        pass
+
+
 def select_gl_platform() -> str:
     """Pick the headless OpenGL platform and export ``PYOPENGL_PLATFORM``.
 
+    Loads triton's native library first when triton is installed (see
+    :func:`_preload_triton`: after GL it would crash the process).
     An explicit ``PYOPENGL_PLATFORM`` wins. Otherwise EGL (Mesa's llvmpipe
     on a machine without a GPU, the vendor driver on one with), then OSMesa.
     Raises RuntimeError naming the Debian packages to install if neither loads.
     """
+    _preload_triton()
     chosen = os.environ.get("PYOPENGL_PLATFORM")
     if chosen:
         return chosen
@@ -289,52 +339,3 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
         cameras=cams,
     )
 
-
-def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """View-space normals estimated from depth alone (for RGB-D input).
-
-    Args:
-        depth: (B, 1, H, W) linear depth, background <= 0 or non-finite.
-        K: (B, 3, 3) or (3, 3) intrinsics.
-    Returns:
-        (B, 3, H, W) unit normals in OpenGL camera axes, facing the camera;
-        0 on background pixels.
-
-    Points come from kornia's ``depth_to_3d_v2``. Each tangent is the
-    one-sided difference (forward or backward) with the smaller depth step
-    whose neighbour is foreground, so normals stay exact up to silhouettes and
-    creases instead of mixing both sides as central differences do.
-    """
-    import kornia
-
-    from ._checks import check_depth, check_K
-
-    check_depth(depth)
-    K = check_K(K, depth)
-    valid = torch.isfinite(depth) & (depth > 0)
-    d = torch.where(valid, depth, torch.zeros_like(depth)).float()
-    # kornia works in OpenCV axes (+Y down, +Z forward) with pixel centres at
-    # integers; shifting the principal point by 0.5 matches our u = j + 0.5.
-    Kc = K.float().clone()
-    Kc[:, 0, 2] -= 0.5
-    Kc[:, 1, 2] -= 0.5
-    p = kornia.geometry.depth.depth_to_3d_v2(d[:, 0], Kc).permute(0, 3, 1, 2)  # (B, 3, H, W), OpenCV
-    p = p * torch.tensor([1.0, -1.0, -1.0], device=p.device).view(1, 3, 1, 1)  # -> OpenGL
-
-    def tangent(dim):
-        n = p.shape[dim]
-        fwd = torch.cat([p.narrow(dim, 1, n - 1) - p.narrow(dim, 0, n - 1), torch.zeros_like(p.narrow(dim, 0, 1))], dim)
-        bwd = torch.cat([torch.zeros_like(p.narrow(dim, 0, 1)), p.narrow(dim, 1, n - 1) - p.narrow(dim, 0, n - 1)], dim)
-        v = valid.float()
-        ok_f = torch.cat([v.narrow(dim, 1, n - 1), torch.zeros_like(v.narrow(dim, 0, 1))], dim) > 0
-        ok_b = torch.cat([torch.zeros_like(v.narrow(dim, 0, 1)), v.narrow(dim, 0, n - 1)], dim) > 0
-        use_f = ok_f & (~ok_b | (fwd[:, 2:3].abs() <= bwd[:, 2:3].abs()))
-        return torch.where(use_f, fwd, torch.where(ok_b, bwd, torch.zeros_like(fwd)))
-
-    n = torch.linalg.cross(tangent(3), tangent(2), dim=1)
-    n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-30)
-    from .camera import pixel_rays
-
-    facing_away = (n * pixel_rays(K, *depth.shape[-2:]).to(n)).sum(1, keepdim=True) > 0
-    n = torch.where(facing_away, -n, n)  # face the camera: n . d < 0 along the pixel's ray d
-    return torch.where(valid, n, torch.zeros_like(n)).to(depth.dtype)

@@ -9,7 +9,7 @@ import trimesh
 
 from .camera import Camera, look_at
 
-__all__ = ["as_mesh", "demo_scene", "pybullet_data_path"]
+__all__ = ["as_mesh", "demo_scene", "scene_suite", "pybullet_data_path"]
 
 
 def as_mesh(scene) -> trimesh.Trimesh:

@@ -1,7 +1,13 @@
-"""An independent AO ray tracer for cross-checking the Embree reference:
-brute-force Moller-Trumbore in torch (every ray against every triangle), its
-own camera rays, normals and a different sampler (jittered strata). Slow;
-for small meshes and images only."""
+"""Slow, readable oracles for testing the fast paths (as ``torch.testing``
+ships helpers for tests): every accelerated or packed computation of the
+package is checked against one of these.
+
+- :func:`dense_voxels`: bins a pixel fills, by plain comparison (for the packers).
+- :func:`dense_box_counts`: the poster's box count over an explicit voxel volume.
+- :func:`bruteforce_ao`: an independent AO ray tracer (every ray against every
+  triangle, its own camera rays, normals and jittered-strata sampler) for
+  cross-checking the Embree reference. Slow; for small meshes and images only.
+"""
 from __future__ import annotations
 
 import math
@@ -9,7 +15,40 @@ import math
 import numpy as np
 import torch
 
+from .voxel import unpack_voxels
 
+__all__ = ["dense_voxels", "dense_box_counts", "bruteforce_ao"]
+
+
+def dense_voxels(k: torch.Tensor, bins: int, thickness: int | None) -> torch.Tensor:
+    """(B, 1, H, W) bin indices (-1 = none) -> (B, bins, H, W) bool: bins k..k + thickness - 1 (None: to the end)."""
+    r = torch.arange(bins, device=k.device).view(1, bins, 1, 1)
+    hi = torch.full_like(k, bins - 1) if thickness is None else k + thickness - 1
+    return (k >= 0) & (r >= k) & (r <= hi)
+
+
+def dense_box_counts(voxels: torch.Tensor, k: torch.Tensor, window) -> tuple[np.ndarray, np.ndarray]:
+    """Loop oracle of :func:`~vsao_torch.methods.poster.box_counts`: the
+    explicit voxel volume, padded in depth with empty bins in front and the
+    last bin repeated behind. Returns (set, sampled) as (B, 1, H, W) int64."""
+    P, D = window
+    dense = unpack_voxels(voxels).cpu().numpy()  # (B, NB, H, W)
+    B, NB, H, W = dense.shape
+    r, h = P // 2, D // 2
+    vol = np.concatenate([np.zeros((B, h, H, W), bool), dense, np.repeat(dense[:, -1:], h, axis=1)], axis=1)
+    set_n = np.zeros((B, 1, H, W), np.int64)
+    samp = np.zeros_like(set_n)
+    for b in range(B):
+        for i in range(H):
+            for j in range(W):
+                kk = int(k[b, 0, i, j])
+                if kk < 0:
+                    continue
+                i0, i1, j0, j1 = max(i - r, 0), min(i + r, H - 1), max(j - r, 0), min(j + r, W - 1)
+                box = vol[b, kk:kk + D, i0:i1 + 1, j0:j1 + 1]  # bins kk-h..kk+h in padded coordinates
+                set_n[b, 0, i, j] = box.sum() - 1
+                samp[b, 0, i, j] = box.size - 1
+    return set_n, samp
 def _intersect(o, d, v0, e1, e2, tmax):
     """Nearest t in (0, tmax) per ray over all triangles (inf = none), and the triangle index."""
     p = torch.linalg.cross(d[:, None], e2[None], dim=-1)

@@ -1,0 +1,102 @@
+"""The package's layout, checked from its source: every import points down
+the pipeline, none reaches into another module's private names, no cycles."""
+import ast
+import os
+
+import vsao_torch
+
+ROOT = os.path.dirname(vsao_torch.__file__)
+
+# Stage of each top-level module or folder: a module may import its own
+# stage and those below it, never above (render -> voxel -> methods ->
+# metrics -> testing -> bench -> cli). The Embree reference sits beside the
+# voxelizer: both trace the mesh, and the method registry lists it.
+STAGE = {"checks": 0, "io": 0, "camera": 1, "geometry": 2, "scenes": 2, "embree": 3, "render": 3, "voxel": 4,
+         "reference": 4, "methods": 5, "metrics": 6, "testing": 7, "bench": 8, "cli": 9, "__main__": 10,
+         "__init__": 10}
+
+
+def _modules():
+    for folder, _, files in os.walk(ROOT):
+        for f in files:
+            if f.endswith(".py"):
+                path = os.path.join(folder, f)
+                rel = os.path.relpath(path, ROOT)[:-3].replace(os.sep, ".")
+                yield rel, ast.parse(open(path).read())
+
+
+def _resolve(module, node):
+    """The imported module of a relative ImportFrom, as a dotted path inside the package."""
+    parts = module.split(".")
+    package = parts[:-1] if not module.endswith("__init__") else parts[:-1]
+    base = package[:len(package) - (node.level - 1)] if node.level > 1 else package
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def _imports(tree, module, top_level_only=False):
+    """(node, imported module) of each relative import; ``from . import x`` imports module x."""
+    nodes = tree.body if top_level_only else ast.walk(tree)
+    for node in nodes:
+        if isinstance(node, ast.ImportFrom) and node.level > 0:
+            base = _resolve(module, node)
+            for target in ([base] if node.module else [f"{base}.{a.name}".lstrip(".") for a in node.names]):
+                yield node, target
+
+
+def test_no_private_names_imported_across_modules():
+    bad = []
+    for module, tree in _modules():
+        for node, target in _imports(tree, module):
+            bad += [f"{module}: from {'.' * node.level}{node.module or ''} import {a.name}"
+                    for a in node.names if a.name.startswith("_")]
+    assert not bad, bad
+
+
+def test_every_import_points_down_the_pipeline():
+    bad = []
+    for module, tree in _modules():
+        here = STAGE[module.split(".")[0]]
+        for node, target in _imports(tree, module):
+            stage = STAGE[target.split(".")[0]] if target else STAGE["__init__"]
+            if stage > here:
+                bad.append(f"{module} (stage {here}) imports {target} (stage {stage})")
+    assert not bad, bad
+
+
+def test_no_import_cycles_at_module_level():
+    graph = {}
+    for module, tree in _modules():
+        deps = set()
+        for node, target in _imports(tree, module, top_level_only=True):
+            deps.add(target)
+            deps |= {f"{target}.{a.name}" for a in node.names}  # `from .voxel import grid` names a module
+        graph[module.removesuffix(".__init__")] = deps
+    graph = {m: {d for d in deps if d in graph and d != m} for m, deps in graph.items()}
+    seen, stack = set(), []
+
+    def visit(m):
+        if m in stack:
+            raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(m):] + [m]))
+        if m in seen:
+            return
+        stack.append(m)
+        for d in graph[m]:
+            if not (m.startswith(d + ".") or d.startswith(m + ".")):  # a package and its own submodules
+                visit(d)
+        stack.pop()
+        seen.add(m)
+
+    for m in graph:
+        visit(m)
+
+
+def test_public_names_of_the_readme_work():
+    import vsao_torch as vs
+
+    for name in ("voxel_ao", "mesh_voxel_ao", "VoxelAO", "PRESETS", "fit_voxel_range", "voxelize_depth",
+                 "voxelize_mesh", "render_gbuffer", "normals_from_depth", "reference_ao", "ssao", "hbao", "gtao",
+                 "vbao", "ssim", "mae", "as_mesh", "load_camera", "demo_scene", "scene_suite"):
+        assert hasattr(vs, name), name
+        assert name in vs.__all__
+    assert vs.PRESETS["fast"]["bins_per_radius"] == vs.PRESETS["fast"].bins_per_radius
+    assert set(vs.PRESETS) >= {"fast", "balanced", "accurate", "poster"}

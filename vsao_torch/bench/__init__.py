@@ -1,0 +1,124 @@
+"""The speed/accuracy trade of every AO method against ray tracing (``vsao
+bench``, ``benchmarks/trade.py``): timed side by side in one process with the
+same threads, scored against a high-spp Embree reference on the same pixels.
+
+- :mod:`.timing`: the timer, peak memory, the machine's description;
+- :mod:`.trade`: the trade study over the scene suite;
+- :mod:`.cost`: time and memory against resolution, bins and radius;
+- :mod:`.report`: tables and plots from measured rows.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import torch
+
+from ..io import atomic_write_text
+from .cost import run_cost
+from .report import cost_figure, cost_tables, fastest_reaching, pareto_figure, trade_tables
+from .timing import machine_info, measure, peak_memory
+from .trade import LIGHT_SCENES, SIZES, cached_reference, run_trade, trade_settings
+
+__all__ = ["trade_settings", "run_trade", "run_cost", "cached_reference", "measure", "peak_memory", "machine_info",
+           "fastest_reaching", "trade_tables", "cost_tables", "pareto_figure", "cost_figure", "add_arguments",
+           "run", "main"]
+
+
+def _size(s):
+    import argparse
+
+    try:
+        w, h = (int(v) for v in s.lower().split("x"))
+        if w < 8 or h < 8:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a size is WIDTHxHEIGHT (each >= 8), e.g. 640x480; got {s!r}") from None
+    return w, h
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="vsao_bench", help="output folder (default: ./vsao_bench)")
+    p.add_argument("--full", action="store_true",
+                   help="the full sweep: every suite scene, 320x240 to 1920x1080, more settings (hours on 2 cores)")
+    p.add_argument("--scenes", nargs="+", default=None,
+                   help=f"suite scenes (default: {' '.join(LIGHT_SCENES)}; with --full all)")
+    p.add_argument("--sizes", nargs="+", type=_size, default=None,
+                   help="resolutions WxH (default: 320x240; with --full 320x240 640x480 1280x720 1920x1080)")
+    p.add_argument("--radius-scales", nargs="+", type=float, default=None,
+                   help="multiply each scene's radius (default 1; with --full 0.5 1 2); each is its own case")
+    p.add_argument("--ref-spp", type=int, default=1024, help="reference rays per pixel (>= 1024 advised)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per point after the warm-up, at most")
+    p.add_argument("--device", default="cpu", help="torch device for VSAO and the peers (Embree is CPU)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--replot", action="store_true",
+                   help="measure nothing: rewrite the tables and plots from the JSON files in --out")
+    p.add_argument("--skip-trade", action="store_true", help="only the cost study")
+    p.add_argument("--skip-cost", action="store_true", help="only the trade study")
+
+
+def run(args) -> int:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.ref_spp < 1:
+        raise ValueError(f"--ref-spp must be >= 1, got {args.ref_spp}")
+    if str(args.device).startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {args.device}: CUDA is not available to this torch ({torch.__version__})")
+    if args.replot:
+        return _replot(args.out)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    if not args.skip_trade:
+        scenes = args.scenes or (None if args.full else list(LIGHT_SCENES))  # None: the whole suite
+        sizes = args.sizes or (list(SIZES) if args.full else [(320, 240)])
+        scales = args.radius_scales or ([0.5, 1.0, 2.0] if args.full else [1.0])
+        if any(not v > 0 for v in scales):
+            raise ValueError(f"--radius-scales must be positive, got {scales}")
+        rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp, device=args.device,
+                               repeats=args.repeats, radius_scales=scales)
+        md = trade_tables(rows, meta)
+        atomic_write_text(os.path.join(args.out, "trade.md"), md)
+        pareto_figure(rows, os.path.join(args.out, "trade_pareto.png"),
+                      os.path.join(args.out, "trade_pareto_mean.png"))
+        print(md)
+    if not args.skip_cost:
+        rows, meta = run_cost(args.out, SIZES if args.full else SIZES[:3], device=args.device,
+                              repeats=args.repeats)
+        md = cost_tables(rows, meta)
+        atomic_write_text(os.path.join(args.out, "cost.md"), md)
+        cost_figure(rows, os.path.join(args.out, "cost.png"))
+        print(md)
+    print(f"vsao bench: {time.perf_counter() - t0:.0f} s; wrote {args.out}/", file=sys.stderr)
+    return 0
+
+
+def _replot(out):
+    found = False
+    for name, tables, figures in (("trade", trade_tables, lambda rows: pareto_figure(
+            rows, os.path.join(out, "trade_pareto.png"), os.path.join(out, "trade_pareto_mean.png"))),
+            ("cost", cost_tables, lambda rows: cost_figure(rows, os.path.join(out, "cost.png")))):
+        path = os.path.join(out, f"{name}.json")
+        if not os.path.exists(path):
+            continue
+        try:
+            data = json.load(open(path))
+            rows = data.pop("rows")
+        except (ValueError, KeyError) as e:
+            raise ValueError(f"{path}: not a vsao bench result ({e})") from None
+        atomic_write_text(os.path.join(out, f"{name}.md"), tables(rows, data))
+        figures(rows)
+        found = True
+    if not found:
+        raise FileNotFoundError(f"--replot: no trade.json or cost.json in {out}")
+    print(f"vsao bench: rewrote the tables and plots in {out}/", file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="benchmarks/trade.py", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))

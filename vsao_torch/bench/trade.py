@@ -1,0 +1,130 @@
+"""The trade study: per scene of :func:`~vsao_torch.scenes.scene_suite` (its
+held-out view 2) and per resolution, every setting of every method family
+(VSAO presets, bins and mesh layers; SSAO, HBAO, GTAO, VBAO sample counts;
+Embree at 1 ... 256 spp) -> time, SSIM (uniform and Gaussian window), MAE,
+contact MAE against a high-spp Embree reference on the same pixels;
+optionally at several multiples of each scene's radius.
+
+VSAO and the peers are timed from the G-buffer (depth, normals, K) to AO;
+the G-buffer's render time is reported apart. Embree's time includes its
+primary rays (it needs no G-buffer). "vsao mesh" includes voxelizing the
+mesh's layers with Embree.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+from ..io import atomic_path, atomic_write_text
+from ..methods.registry import METHODS, Inputs
+from .timing import machine_info, measure
+
+__all__ = ["TARGETS", "SIZES", "LIGHT_SCENES", "FAMILIES", "trade_settings", "runner", "cached_reference",
+           "run_trade", "write_json"]
+
+TARGETS = (0.90, 0.95, 0.97)
+SIZES = ((320, 240), (640, 480), (1280, 720), (1920, 1080))
+LIGHT_SCENES = ("room_corner", "city_block", "kiva_shelf", "samurai_monastery")
+#: Method families as the tables name them (the registry's labels), in table order.
+FAMILIES = tuple(m.label for m in METHODS.values())
+_BY_LABEL = {m.label: m for m in METHODS.values()}
+#: Seed of the Embree points of the trade (the references use 1000 + view).
+EMBREE_SEED = 7
+
+
+def trade_settings(full: bool = False):
+    """(family, label, params) for every point of the trade study."""
+    s = [("vsao", p, dict(preset=p)) for p in ("fast", "balanced", "accurate")]
+    s += [("vsao", f"balanced, {b} bins", dict(preset="balanced", bins=b)) for b in (32, 64, 128, 256)]
+    s += [("vsao mesh", p, dict(preset=p)) for p in ("fast", "balanced", "accurate")]
+    s += [("ssao", f"{n} samples", dict(samples=n)) for n in ((4, 8, 16, 32, 64) if full else (4, 8, 16, 32))]
+    grid = ((2, 4), (4, 8), (8, 12), (12, 16)) if full else ((2, 4), (4, 8), (8, 12))
+    s += [(f, f"{d}x{k}", dict(directions=d, steps=k)) for f in ("gtao", "vbao") for d, k in grid]
+    s += [("hbao", f"{d}x{k}", dict(directions=d, steps=k))
+          for d, k in (((4, 4), (8, 6), (12, 8), (16, 12)) if full else ((4, 4), (8, 6), (12, 8)))]
+    s += [("embree", f"{n} spp", dict(spp=n, seed=EMBREE_SEED)) for n in (1, 2, 4, 8, 16, 32, 64, 128, 256)]
+    return s
+
+
+def runner(family, params, gb, mesh, cam, radius, device):
+    """A zero-argument callable computing AO (1, 1, H, W) for one setting, through the method registry."""
+    method = _BY_LABEL[family]
+    inputs = Inputs(gb.depth, gb.normals, gb.K, mesh, [cam]).to(device)
+    method.check(**params)
+    return lambda: method.run(inputs, radius, **params)
+
+
+def cached_reference(cache, name, view, mesh, cam, radius, spp):
+    """The high-spp reference of one suite view (seed 1000 + view), cached as
+    .npy under ``cache`` (an interrupted run keeps what it finished).
+    Returns (ao (1, 1, H, W), ms spent computing it, 0 when cached)."""
+    from ..reference import reference_ao
+
+    key = os.path.join(cache, f"{name}_v{view}_{cam.width}x{cam.height}_R{radius}_spp{spp}.npy")
+    if os.path.exists(key):
+        return torch.from_numpy(np.load(key)), 0.0
+    t = time.perf_counter()
+    ref = reference_ao(mesh, cam, radius, spp=spp, seed=1000 + view).ao
+    ms = (time.perf_counter() - t) * 1e3
+    with atomic_path(key) as tmp:
+        np.save(tmp, ref.numpy())
+    return ref, ms
+
+
+def write_json(path, obj):
+    atomic_write_text(path, json.dumps(obj, indent=1))
+
+
+def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref_spp=1024, view=2,
+              device="cpu", repeats=3, budget_s=3.0, progress=True, radius_scales=(1.0,)):
+    """Run the trade study (``scenes=None``: the whole suite); writes
+    ``trade.json`` after every scene and size.
+    ``radius_scales`` multiply each scene's radius (each scale is its own
+    case, with its own reference). Returns (rows, meta)."""
+    from tqdm import tqdm
+
+    from ..embree import EmbreeScene
+    from ..metrics import score
+    from ..render import render_gbuffer
+    from ..scenes import scene_suite
+
+    cache = os.path.join(out_dir, "cache")
+    os.makedirs(cache, exist_ok=True)
+    settings = trade_settings(full)
+    rows, meta = [], dict(machine=machine_info(device), ref_spp=ref_spp, view=view, device=str(device),
+                          repeats=repeats, budget_s=budget_s, full=full)
+    bar = tqdm(desc="trade", unit="pt", file=sys.stderr, disable=not progress)
+    for w, h in sizes:
+        suite = {s[0]: s for s in scene_suite(w, h)}
+        scenes = list(suite) if scenes is None else scenes
+        bar.total = len(scenes) * len(sizes) * len(radius_scales) * len(settings)
+        unknown = [s for s in scenes if s not in suite]
+        if unknown:
+            raise ValueError(f"unknown scene(s) {unknown}; the suite has {sorted(suite)}")
+        for name in scenes:
+            _, mesh, cams, base_radius = suite[name]
+            cam = cams[view]
+            escene = EmbreeScene(mesh)
+            gb, render_ms, _ = measure(lambda: render_gbuffer(mesh, cam), "cpu", repeats, budget_s)
+            fg = gb.depth > 0
+            for scale in radius_scales:
+                radius = base_radius * scale
+                case = f"{w}x{h}" + ("" if scale == 1 else f", R x{scale:g}")
+                ref, ref_ms = cached_reference(cache, name, view, escene, cam, radius, ref_spp)
+                for family, label, params in settings:
+                    bar.set_postfix_str(f"{case} {name} {family} {label}")
+                    fn = runner(family, params, gb, escene, cam, radius, device)
+                    ao, ms, times = measure(fn, device, repeats, budget_s)
+                    rows.append(dict(scene=name, size=f"{w}x{h}", case=case, family=family, setting=label, ms=ms,
+                                     times_ms=times, radius=radius, fg_px=int(fg.sum()), render_ms=render_ms,
+                                     **score(ao.cpu(), ref, fg)))
+                    bar.update(1)
+                meta.setdefault("reference_ms", {})[f"{name} {case}"] = ref_ms
+                write_json(os.path.join(out_dir, "trade.json"), dict(meta, rows=rows))
+    bar.close()
+    return rows, meta

@@ -1,0 +1,119 @@
+"""Input checks shared by every stage. Each error names the argument, what it
+got and what it expects; each check is written once, here."""
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = ["FLOATS", "foreground", "check_depth", "check_normals", "check_K", "check_radius", "check_count",
+           "check_thickness", "check_bins", "check_window", "check_voxels", "per_image"]
+
+FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+
+
+def foreground(depth: torch.Tensor) -> torch.Tensor:
+    """Pixels holding geometry, per the conventions: finite and positive depth
+    (0, negative, NaN and inf are background)."""
+    return torch.isfinite(depth) & (depth > 0)
+
+
+def check_depth(depth, name: str = "depth") -> None:
+    if not isinstance(depth, torch.Tensor):
+        raise TypeError(f"`{name}` must be a torch.Tensor of shape (B, 1, H, W), got {type(depth).__name__}")
+    if depth.dim() != 4 or depth.shape[1] != 1:
+        raise ValueError(f"`{name}` must have shape (B, 1, H, W), got {tuple(depth.shape)}")
+    if depth.dtype not in FLOATS:
+        raise TypeError(f"`{name}` must be a float tensor (float16/bfloat16/float32/float64), got {depth.dtype}")
+
+
+def check_normals(normals, depth, name: str = "normals") -> None:
+    if not isinstance(normals, torch.Tensor):
+        raise TypeError(f"`{name}` must be a torch.Tensor of shape (B, 3, H, W), got {type(normals).__name__}")
+    B, _, H, W = depth.shape
+    if tuple(normals.shape) != (B, 3, H, W):
+        raise ValueError(f"`{name}` must have shape (B, 3, H, W) = {(B, 3, H, W)} to match depth, "
+                         f"got {tuple(normals.shape)}")
+    if normals.dtype not in FLOATS:
+        raise TypeError(f"`{name}` must be a float tensor, got {normals.dtype}")
+    if normals.device != depth.device:
+        raise ValueError(f"`{name}` is on {normals.device} but depth is on {depth.device}; put both on one device")
+
+
+def check_K(K, depth, name: str = "K") -> torch.Tensor:
+    """Returns K as (B, 3, 3)."""
+    if not isinstance(K, torch.Tensor):
+        raise TypeError(f"`{name}` must be a torch.Tensor of shape (3, 3) or (B, 3, 3), got {type(K).__name__}")
+    B = depth.shape[0]
+    if K.shape == (3, 3):
+        K = K.expand(B, 3, 3)
+    if K.dim() != 3 or K.shape[1:] != (3, 3) or K.shape[0] not in (1, B):
+        raise ValueError(f"`{name}` must have shape (3, 3) or (B, 3, 3) with B = {B}, got {tuple(K.shape)}")
+    if not K.dtype.is_floating_point:
+        raise TypeError(f"`{name}` must be a float tensor, got {K.dtype}")
+    if K.device != depth.device:
+        raise ValueError(f"`{name}` is on {K.device} but depth is on {depth.device}; put both on one device")
+    return K.expand(B, 3, 3)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_radius(radius, who: str) -> float:
+    """A finite, non-negative AO distance in scene units, as a float."""
+    if not _is_number(radius) or not math.isfinite(radius) or radius < 0:
+        raise ValueError(f"{who} needs `radius`, a non-negative finite AO distance in scene units; got {radius!r}")
+    return float(radius)
+
+
+def check_count(value, name: str, unit: str = "") -> int:
+    """A positive integer (a sample count, or a number of bins with ``unit=" bins"``)."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"`{name}` must be a positive integer{unit}, got {value!r}")
+    return value
+
+
+def check_thickness(thickness, allow_inf: bool = True, name: str = "thickness") -> float:
+    """A positive thickness in scene units; ``math.inf`` (solid to the far end) where allowed."""
+    if not _is_number(thickness) or math.isnan(thickness) or thickness <= 0 or \
+            (math.isinf(thickness) and not allow_inf):
+        what = "a positive distance in scene units" + (" or math.inf (solid)" if allow_inf else "")
+        raise ValueError(f"`{name}` must be {what}, got {thickness!r}")
+    return float(thickness)
+
+
+def check_bins(bins) -> int:
+    if not isinstance(bins, int) or isinstance(bins, bool) or bins < 32 or bins % 32:
+        raise ValueError(f"`bins` must be a positive multiple of 32 (32, 64, 128, ...), got {bins!r}")
+    return bins
+
+
+def check_window(window) -> tuple:
+    ok = (isinstance(window, (tuple, list)) and len(window) == 2
+          and all(isinstance(w, int) and w >= 1 and w % 2 == 1 for w in window))
+    if not ok:
+        raise ValueError(f"`window` must be (pixels, bins), two odd positive integers, e.g. (7, 33); got {window!r}")
+    return tuple(window)
+
+
+def check_voxels(voxels, depth) -> int:
+    """Voxels matching ``depth`` (int32 (B, NW, H, W), same device); returns the bin count."""
+    B, _, H, W = depth.shape
+    if not isinstance(voxels, torch.Tensor) or voxels.dtype != torch.int32 or voxels.dim() != 4 \
+            or voxels.shape[0] != B or voxels.shape[2:] != (H, W):
+        got = f"{voxels.dtype} {tuple(voxels.shape)}" if isinstance(voxels, torch.Tensor) else type(voxels).__name__
+        raise ValueError(f"`voxels` must be int32 of shape (B, NW, H, W) = ({B}, NW, {H}, {W}), got {got}")
+    if voxels.device != depth.device:
+        raise ValueError(f"`voxels` is on {voxels.device} but depth is on {depth.device}")
+    return voxels.shape[1] * 32
+
+
+def per_image(value, B: int, device, name: str) -> torch.Tensor:
+    """A number or one value per image -> finite float64 (B,)."""
+    t = torch.as_tensor(value, dtype=torch.float64, device=device).reshape(-1)
+    if t.numel() not in (1, B):
+        raise ValueError(f"`{name}` must be a number or have one value per image (B = {B}), got {t.numel()} values")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"`{name}` must be finite, got {t.tolist()}")
+    return t.expand(B).contiguous()

@@ -1,0 +1,92 @@
+"""View-space geometry shared by every stage: tangent frames, the screen
+projection and normals estimated from depth (OpenGL camera axes, pixel
+centres at ``j + 0.5``, as in the conventions)."""
+from __future__ import annotations
+
+import torch
+
+from .camera import pixel_rays
+from .checks import check_depth, check_K, foreground
+
+__all__ = ["tangent_frames", "project", "normals_from_depth"]
+
+#: A point is in front of the camera when its depth exceeds this fraction of
+#: the depth of the pixel it was cast from: relative, so that scaling a scene
+#: changes nothing; far below any point a ray or kernel reaches.
+IN_FRONT = 1e-9
+
+
+def tangent_frames(n: torch.Tensor):
+    """Orthonormal tangents (t, b) completing unit normals n (N, 3) to a frame
+    (Duff et al. 2017, branchless)."""
+    s = torch.where(n[:, 2] >= 0, 1.0, -1.0).to(n)
+    a = -1.0 / (s + n[:, 2])
+    bxy = n[:, 0] * n[:, 1] * a
+    t = torch.stack([1 + s * n[:, 0] ** 2 * a, s * bxy, -s * n[:, 0]], 1)
+    b = torch.stack([bxy, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
+    return t, b
+
+
+def project(q, fx, fy, cx, cy, z_ref):
+    """Screen positions of view-space points.
+
+    Args:
+        q: (N, k, 3) points; fx, fy, cx, cy: (N,) intrinsics of each row;
+        z_ref: (N,) depth of the pixel each row's points come from.
+    Returns:
+        (u, v, qz, in_front), each (N, k): pixel coordinates (pixel (i, j)
+        spans u in [j, j + 1)), the points' depths, and whether each lies in
+        front of the camera (u, v are finite garbage where it does not).
+    """
+    qz = -q[..., 2]
+    in_front = qz > IN_FRONT * z_ref[:, None]
+    qz_safe = torch.where(in_front, qz, torch.ones_like(qz))
+    u = fx[:, None] * q[..., 0] / qz_safe + cx[:, None]
+    v = cy[:, None] - fy[:, None] * q[..., 1] / qz_safe
+    return u, v, qz, in_front
+
+
+def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """View-space normals estimated from depth alone (for RGB-D input).
+
+    Args:
+        depth: (B, 1, H, W) linear depth, background <= 0 or non-finite.
+        K: (B, 3, 3) or (3, 3) intrinsics.
+    Returns:
+        (B, 3, H, W) unit normals in OpenGL camera axes, facing the camera;
+        0 on background pixels.
+
+    Points come from kornia's ``depth_to_3d_v2``. Each tangent is the
+    one-sided difference (forward or backward) with the smaller depth step
+    whose neighbour is foreground, so normals stay exact up to silhouettes and
+    creases instead of mixing both sides as central differences do.
+    """
+    import kornia
+
+    check_depth(depth)
+    K = check_K(K, depth)
+    valid = foreground(depth)
+    d = torch.where(valid, depth, torch.zeros_like(depth)).float()
+    # kornia works in OpenCV axes (+Y down, +Z forward) with pixel centres at
+    # integers; shifting the principal point by 0.5 matches our u = j + 0.5.
+    Kc = K.float().clone()
+    Kc[:, 0, 2] -= 0.5
+    Kc[:, 1, 2] -= 0.5
+    p = kornia.geometry.depth.depth_to_3d_v2(d[:, 0], Kc).permute(0, 3, 1, 2)  # (B, 3, H, W), OpenCV
+    p = p * torch.tensor([1.0, -1.0, -1.0], device=p.device).view(1, 3, 1, 1)  # -> OpenGL
+
+    def tangent(dim):
+        n = p.shape[dim]
+        fwd = torch.cat([p.narrow(dim, 1, n - 1) - p.narrow(dim, 0, n - 1), torch.zeros_like(p.narrow(dim, 0, 1))], dim)
+        bwd = torch.cat([torch.zeros_like(p.narrow(dim, 0, 1)), p.narrow(dim, 1, n - 1) - p.narrow(dim, 0, n - 1)], dim)
+        v = valid.float()
+        ok_f = torch.cat([v.narrow(dim, 1, n - 1), torch.zeros_like(v.narrow(dim, 0, 1))], dim) > 0
+        ok_b = torch.cat([torch.zeros_like(v.narrow(dim, 0, 1)), v.narrow(dim, 0, n - 1)], dim) > 0
+        use_f = ok_f & (~ok_b | (fwd[:, 2:3].abs() <= bwd[:, 2:3].abs()))
+        return torch.where(use_f, fwd, torch.where(ok_b, bwd, torch.zeros_like(fwd)))
+
+    n = torch.linalg.cross(tangent(3), tangent(2), dim=1)
+    n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-30)
+    facing_away = (n * pixel_rays(K, *depth.shape[-2:]).to(n)).sum(1, keepdim=True) > 0
+    n = torch.where(facing_away, -n, n)  # face the camera: n . d < 0 along the pixel's ray d
+    return torch.where(valid, n, torch.zeros_like(n)).to(depth.dtype)

@@ -1,0 +1,244 @@
+"""Machinery every screen-space estimator shares (VSAO's oriented march and
+the peers), so that the methods differ in their estimators alone: the
+per-pixel frame, the rotated direction sets, the step jitter, work over
+foreground pixels in chunks, the tangent-plane surface under a screen
+position, and the edge-aware blur that merges the 16 rotations."""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..checks import check_depth, check_K, check_normals, check_radius, foreground
+from ..geometry import normals_from_depth, tangent_frames
+
+__all__ = ["CHUNK", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
+           "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
+           "ScreenAOModule"]
+
+#: Foreground pixels per chunk: keeps each step's temporaries in cache
+#: (measured 3.4x faster at 640x480, VSAO balanced, than one pass); results
+#: do not depend on it.
+CHUNK = 4096
+
+#: 4x4 ordered-dither ranks: neighbouring pixels get far-apart rotations, and
+#: any 4x4 block holds each of the 16 exactly once.
+BAYER4 = ((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5))
+#: The golden angle: successive Fibonacci-disk points turn by it.
+GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
+
+
+class PixelFrame(NamedTuple):
+    """Per foreground pixel, all float64 but the indices: image ``b``, row
+    ``i``, column ``j``, intrinsics, depth ``z``, view-space position ``x``
+    (N, 3), unit view vector ``view`` (toward the camera) and the unit normal
+    ``n`` turned toward the camera (a missing normal faces it)."""
+
+    b: torch.Tensor
+    i: torch.Tensor
+    j: torch.Tensor
+    fx: torch.Tensor
+    fy: torch.Tensor
+    cx: torch.Tensor
+    cy: torch.Tensor
+    z: torch.Tensor
+    x: torch.Tensor
+    view: torch.Tensor
+    n: torch.Tensor
+
+    def take(self, rows) -> "PixelFrame":
+        """The frame of a subset of its pixels."""
+        return PixelFrame(*(f[rows] for f in self))
+
+
+def pixel_frame(idx, H, W, z, normals, K) -> PixelFrame:
+    """The :class:`PixelFrame` of the pixels with flat indices ``idx`` into
+    (B, H, W); ``z`` is the float64 depth (B, 1, H, W)."""
+    b_img, rem = idx // (H * W), idx % (H * W)
+    i, j = rem // W, rem % W
+    Kd = K.double()
+    fx, fy, cx, cy = Kd[b_img, 0, 0], Kd[b_img, 1, 1], Kd[b_img, 0, 2], Kd[b_img, 1, 2]
+    zz = z.reshape(-1)[idx]
+    x = torch.stack([(j + 0.5 - cx) / fx * zz, -(i + 0.5 - cy) / fy * zz, -zz], 1)  # view-space position
+    view = -x / x.norm(dim=1, keepdim=True)
+    n = normals.double().permute(0, 2, 3, 1).reshape(-1, 3)[idx]
+    n_len = n.norm(dim=1, keepdim=True)
+    n = torch.where(n_len > 1e-6, n / n_len.clamp_min(1e-30), view)  # no normal: face the camera
+    n = torch.where((n * view).sum(1, keepdim=True) < 0, -n, n)
+    return PixelFrame(b_img, i, j, fx, fy, cx, cy, zz, x, view, n)
+
+
+def pixel_noise(i, j):
+    """Two per-pixel offsets in (0, 1) from the 4x4 ordered pattern: a rotation
+    of the direction set and a jitter of the step positions."""
+    bayer = torch.tensor(BAYER4, dtype=torch.float64, device=i.device)
+    return (bayer[i % 4, j % 4] + 0.5) / 16, (bayer[(i + 2) % 4, (j + 1) % 4] + 0.5) / 16
+
+
+def cosine_directions(count, rot, n):
+    """(N, count, 3) directions cosine-distributed about unit normals n (N, 3):
+    a Fibonacci disk lifted to the hemisphere (Malley's method), turned by
+    the per-pixel rotation ``rot`` (radians, (N,))."""
+    t_axis, b_axis = tangent_frames(n)
+    m = torch.arange(count, device=n.device, dtype=torch.float64)
+    r = torch.sqrt((m + 0.5) / count)[None, :, None]
+    phi = m[None] * GOLDEN_ANGLE + rot[:, None]
+    return (r * torch.cos(phi)[..., None]) * t_axis[:, None] + (r * torch.sin(phi)[..., None]) * b_axis[:, None] + \
+        torch.sqrt((1 - r * r).clamp(min=0)) * n[:, None]
+
+
+def edge_aware_blur(ao, depth, normals, radius):
+    """5x5 blur with taps (1, 2, 2, 2, 1) / 8 per axis, which weighs every
+    residue mod 4 equally and so averages out the 4x4 rotation pattern;
+    taps across depth edges (|dz| >> radius / 4) or creases (normals apart)
+    are dropped. NaN (background) never contributes."""
+    B, _, H, W = ao.shape
+    tap = torch.tensor([1.0, 2, 2, 2, 1], dtype=torch.float64, device=ao.device) / 8
+    z = depth.double()
+    n = normals.double()
+    valid = torch.isfinite(ao)
+    a0 = torch.where(valid, ao, torch.zeros_like(ao))
+    pad = (2, 2, 2, 2)
+    ap = F.pad(a0, pad)
+    vp = F.pad(valid.double(), pad)
+    zp = F.pad(torch.where(valid, z, torch.zeros_like(z)), pad)
+    np_ = F.pad(n, pad)
+    acc = torch.zeros_like(a0)
+    wsum = torch.zeros_like(a0)
+    sigma = radius / 4
+    for dy in range(5):
+        for dx in range(5):
+            sl = (slice(None), slice(None), slice(dy, dy + H), slice(dx, dx + W))
+            w = tap[dy] * tap[dx] * vp[sl]
+            w = w * torch.exp(-((zp[sl] - z) / sigma) ** 2)
+            w = w * ((np_[sl] * n).sum(1, keepdim=True).clamp(min=0) ** 8)
+            acc += w * ap[sl]
+            wsum += w
+    return torch.where(valid, acc / wsum.clamp_min(1e-12), ao)
+
+
+def prepare(depth, normals, K, radius, who):
+    """Validate the inputs of a screen-space method; estimate normals from
+    depth when none are given. Returns (normals, K (B, 3, 3), radius)."""
+    check_depth(depth)
+    if normals is not None:
+        check_normals(normals, depth)
+    if K is None:
+        raise ValueError(f"{who} needs `K`, the (3, 3) or (B, 3, 3) intrinsics")
+    K = check_K(K, depth)
+    radius = check_radius(radius, who)
+    if normals is None and radius > 0:
+        normals = normals_from_depth(depth, K)
+    return normals, K, radius
+
+
+def finish(ao, depth):
+    """Background (NaN) to 1, clamped to [0, 1], in the depth's dtype."""
+    return torch.where(torch.isnan(ao), torch.ones_like(ao), ao).clamp(0, 1).to(depth.dtype)
+
+
+def foreground_indices(depth) -> torch.Tensor:
+    """Flat indices into (B, H, W) of the foreground pixels."""
+    return foreground(depth).reshape(-1).nonzero().squeeze(1)
+
+
+def run_per_pixel(depth, normals, K, per_chunk):
+    """``per_chunk(idx, frame)`` -> (N,) float64 over chunks of foreground
+    pixels; returns (B, 1, H, W) float64 with NaN on background."""
+    B, _, H, W = depth.shape
+    z = depth.double()
+    out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=depth.device)
+    for idx in foreground_indices(z).split(CHUNK):
+        out[idx] = per_chunk(idx, pixel_frame(idx, H, W, z, normals, K))
+    return out.view(B, 1, H, W)
+
+
+class Surface:
+    """Per-pixel view-space positions and oriented normals of a batch, for
+    reconstructing the surface under any screen position: the tangent plane
+    of the nearest pixel, intersected with the position's camera ray (a
+    plane is reconstructed exactly)."""
+
+    def __init__(self, depth, normals, K):
+        B, _, H, W = depth.shape
+        self.B, self.H, self.W = B, H, W
+        z = depth.double()
+        self.idx = foreground_indices(z)
+        n_rows = B * H * W + 1  # the last row: off-image / background
+        dev = depth.device
+        self.frame = frame = pixel_frame(self.idx, H, W, z, normals, K)
+        x, n = frame.x, frame.n
+        self.P = torch.zeros(n_rows, 3, dtype=torch.float64, device=dev)
+        self.N = torch.zeros_like(self.P)
+        self.valid = torch.zeros(n_rows, dtype=torch.bool, device=dev)
+        self.P[self.idx], self.N[self.idx], self.valid[self.idx] = x, n, True
+        # How far the tangent-plane depth may move from the pixel's own depth:
+        # across 0.71 px a plane's depth moves by about
+        # 0.71 * z^2 |n_xy| / (f |P . n|); 1.5x that, with |P . n| >= 0.05 |P|
+        # so grazing pixels do not extrapolate without bound.
+        zz = -x[:, 2]
+        pn = (x * n).sum(1).abs().clamp_min(0.05 * x.norm(dim=1))
+        self.bound = torch.zeros(n_rows, dtype=torch.float64, device=dev)
+        self.bound[self.idx] = 1.5 * 0.71 * zz ** 2 * n[:, :2].norm(dim=1) / (torch.minimum(frame.fx, frame.fy) * pn)
+        n_img = torch.zeros(B * H * W, 3, dtype=torch.float64, device=dev)
+        n_img[self.idx] = n
+        self.normals = n_img.view(B, H, W, 3).permute(0, 3, 1, 2)
+
+    def at(self, b_img, u, v, fx, fy, cx, cy):
+        """Surface points under screen positions (u, v) (pixels, shape (N, k)):
+        returns positions (N, k, 3) and a validity mask (N, k)."""
+        H, W = self.H, self.W
+        ju, iv = torch.floor(u), torch.floor(v)
+        inside = (ju >= 0) & (ju < W) & (iv >= 0) & (iv < H)
+        row = torch.where(inside, b_img[:, None] * (H * W) + iv.clamp(0, H - 1).long() * W + ju.clamp(0, W - 1).long(),
+                          torch.full_like(ju, H * W * self.B).long())
+        valid = self.valid[row]
+        Pc, Nc, bound = self.P[row], self.N[row], self.bound[row]
+        d = torch.stack([(u - cx[:, None]) / fx[:, None], -(v - cy[:, None]) / fy[:, None], -torch.ones_like(u)], -1)
+        zc = -Pc[..., 2]
+        t = (Pc * Nc).sum(-1) / (d * Nc).sum(-1)  # ray d meets the tangent plane at depth t (d.z = -1)
+        t = torch.where(torch.isfinite(t), t, zc)
+        t = torch.minimum(torch.maximum(t, zc - bound), zc + bound)
+        return t[..., None] * d, valid
+
+
+def run_peer(depth, normals, K, radius, blur, who, per_pixel):
+    """Validate, run ``per_pixel(surface, frame, radius)`` over chunks of the
+    foreground pixels of a :class:`Surface`, blur, and return AO in the
+    depth's dtype: the body every peer (SSAO, HBAO, GTAO, VBAO) shares."""
+    normals, K, radius = prepare(depth, normals, K, radius, who)
+    if radius == 0:  # nothing lies within distance 0
+        return torch.ones_like(depth)
+    surf = Surface(depth, normals, K)
+    B, _, H, W = depth.shape
+    out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=depth.device)
+    rows = torch.arange(surf.idx.numel(), device=depth.device)
+    for chunk in rows.split(CHUNK):
+        out[surf.idx[chunk]] = per_pixel(surf, surf.frame.take(chunk), radius)
+    ao = out.view(B, 1, H, W)
+    if blur:
+        ao = edge_aware_blur(ao, depth, surf.normals, radius)
+    return finish(ao, depth)
+
+
+class ScreenAOModule(nn.Module):
+    """Module form of a screen-space AO function: ``radius`` and the keyword
+    arguments are fixed at construction.
+
+    Shape: depth (B, 1, H, W), normals (B, 3, H, W) or None, K (3, 3) or (B, 3, 3) -> (B, 1, H, W).
+    """
+
+    _fn = None
+
+    def __init__(self, radius: float, **kwargs):
+        super().__init__()
+        self.radius, self.kwargs = radius, kwargs
+
+    def forward(self, depth, normals=None, K=None):
+        return type(self)._fn(depth, normals, K, radius=self.radius, **self.kwargs)
+
+    def extra_repr(self):
+        return f"radius={self.radius!r}" + "".join(f", {k}={v!r}" for k, v in self.kwargs.items())

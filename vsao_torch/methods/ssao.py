@@ -1,0 +1,69 @@
+"""SSAO: a normal-oriented hemisphere kernel with a range check (Mittring
+2007, "Finding next gen: CryEngine 2"; the hemisphere variant as popularised
+by J. Chapman's SSAO tutorial)."""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..checks import check_count
+from ..geometry import project
+from .screen import ScreenAOModule, cosine_directions, pixel_noise, run_peer
+
+__all__ = ["ssao", "SSAO"]
+
+#: 1 / golden ratio: kernel lengths follow this low-discrepancy sequence,
+#: decorrelated from the directions' Fibonacci order.
+_INV_PHI = 0.6180339887498949
+
+
+def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur: bool = True) -> torch.Tensor:
+    r"""Screen-space AO with a normal-oriented hemisphere kernel and a range check.
+
+    Args:
+        depth: (B, 1, H, W) view-space depth; <= 0, NaN, inf = background.
+        normals: (B, 3, H, W) view-space normals, or None (estimated from depth).
+        K: (3, 3) or (B, 3, 3) intrinsics.
+        radius: kernel radius R in scene units.
+        samples: kernel points per pixel.
+        blur: the shared edge-aware 5x5 blur (False shows the raw estimate).
+
+    Returns:
+        (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
+
+    Math:
+        Kernel points :math:`q_m = x + R s_m \omega_m`, with :math:`\omega_m`
+        cosine-distributed about n (rotated per pixel) and lengths
+        :math:`s_m = 0.1 + 0.9 u_m^2` (more points near x, as in the
+        tutorial). A point is occluded when the surface seen along its camera
+        ray is nearer than it, :math:`z_{scene}(q_m) < z(q_m)`; the range check
+        :math:`\mathrm{smoothstep}(0, 1, R / |z(x) - z_{scene}|)` fades
+        occluders far in front of x. :math:`A = 1 - \frac{1}{M}\sum_m
+        occluded_m \cdot range_m`: an estimate of the occluded fraction of
+        the hemisphere's volume, not of the cosine-weighted AO integral,
+        which is why SSAO over-darkens broad concave regions.
+    """
+    check_count(samples, "samples")
+
+    def per_pixel(surf, f, R):
+        rot, jitter = pixel_noise(f.i, f.j)
+        w = cosine_directions(samples, 2 * math.pi * rot, f.n)  # (N, M, 3)
+        m = torch.arange(samples, device=f.x.device, dtype=torch.float64)
+        u = torch.frac(m[None] * _INV_PHI + jitter[:, None])
+        q = f.x[:, None] + (R * (0.1 + 0.9 * u * u))[..., None] * w  # (N, M, 3)
+        su, sv, qz, in_front = project(q, f.fx, f.fy, f.cx, f.cy, f.z)
+        S, valid = surf.at(f.b, su, sv, f.fx, f.fy, f.cx, f.cy)
+        zs = -S[..., 2]
+        occluded = valid & in_front & (zs < qz * (1 - 1e-9))
+        # smoothstep(0, 1, t) = 3t^2 - 2t^3 on t = clamp(R / |dz|, 0, 1)
+        t = (R / (f.z[:, None] - zs).abs().clamp_min(1e-30)).clamp(0, 1)
+        return 1 - (occluded.double() * (t * t * (3 - 2 * t))).mean(1)
+
+    return run_peer(depth, normals, K, radius, blur, "ssao", per_pixel)
+
+
+class SSAO(ScreenAOModule):
+    """Module form of :func:`ssao`. Shape: depth (B, 1, H, W), normals (B, 3, H, W) or None, K -> (B, 1, H, W)."""
+
+    _fn = staticmethod(ssao)

@@ -1,0 +1,104 @@
+"""Depth packed into the screen-space voxel bitmask: bin ``k`` of a pixel is
+bit ``k % 32`` of word ``k // 32`` (the poster's 128 bins = four 32-bit
+words). Bit 31 is the sign bit, so every shift here either works in int64 or
+masks after shifting (torch ``>>`` on int32 is arithmetic)."""
+from __future__ import annotations
+
+import torch
+
+from ..checks import check_count
+from .grid import depth_bins
+
+__all__ = ["voxelize_depth", "pack_bins", "unpack_voxels", "popcount", "bin_range_masks", "as_int32_bits"]
+
+_LUT16: dict = {}
+
+
+def _lut16(device) -> torch.Tensor:
+    """Popcount of every 16-bit value (int32, 256 KiB): torch has no popcount op."""
+    if device not in _LUT16:
+        v = torch.arange(65536, dtype=torch.int32)
+        c = torch.zeros(65536, dtype=torch.int32)
+        for b in range(16):
+            c += (v >> b) & 1
+        _LUT16[device] = c.to(device)
+    return _LUT16[device]
+
+
+def popcount(words: torch.Tensor) -> torch.Tensor:
+    """Set bits per int32 word, by two 16-bit table lookups. Returns int32, same shape."""
+    if words.dtype != torch.int32:
+        raise TypeError(f"`words` must be int32, got {words.dtype}")
+    lut = _lut16(words.device)
+    flat = words.reshape(-1)
+    # `& 0xFFFF` after the shift drops the sign bits an arithmetic shift copies in.
+    # index_select takes the int32 halves as they are (no int64 copy).
+    lo = lut.index_select(0, flat & 0xFFFF)
+    hi = lut.index_select(0, (flat >> 16) & 0xFFFF)
+    return (lo + hi).view(words.shape)
+
+
+def as_int32_bits(x: torch.Tensor) -> torch.Tensor:
+    """int64 values in [0, 2^32) -> int32 with the same 32 bits (two's complement)."""
+    return torch.where(x >= 2**31, x - 2**32, x).to(torch.int32)
+
+
+def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int, words: torch.Tensor | None = None) -> torch.Tensor:
+    """Word masks selecting bins ``lo..hi`` (inclusive, clipped to the column).
+
+    Args:
+        lo, hi: int64 tensors of one shape S.
+        words: optional int64 (*S, T) word indices: the masks of just those
+            words (cheaper than all ``bins // 32`` when a range spans few).
+    Returns:
+        (*S, bins // 32) int32 masks, or (*S, T) with ``words``.
+    """
+    if words is None:
+        base = torch.arange(0, bins, 32, device=lo.device, dtype=torch.int64)
+    else:
+        base = words * 32
+    a = (lo.unsqueeze(-1) - base).clamp(0, 32)  # first selected bit in each word
+    b = (hi.clamp(max=bins - 1).unsqueeze(-1) - base + 1).clamp(0, 32)  # one past the last
+    # bits [a, b) in int64, where shifting by 32 is safe: (2^b - 1) - (2^a - 1)
+    m = ((torch.ones_like(b) << b) - 1) - ((torch.ones_like(a) << a) - 1)
+    return as_int32_bits(torch.where(b > a, m, torch.zeros_like(m)))
+
+
+def pack_bins(k: torch.Tensor, bins: int, thickness: int | None = 1) -> torch.Tensor:
+    """(B, 1, H, W) bin indices (-1 = none) -> (B, bins // 32, H, W) packed words,
+    ``thickness`` bins from each pixel's own away from the camera (None: to the far end)."""
+    if thickness is not None:
+        check_count(thickness, "thickness", " of bins (or None, solid)")
+    hi = torch.full_like(k, bins - 1) if thickness is None else k + thickness - 1
+    hi = torch.where(k >= 0, hi, torch.full_like(k, -1))  # empty range for background
+    return bin_range_masks(k[:, 0], hi[:, 0], bins).permute(0, 3, 1, 2).contiguous()
+
+
+def voxelize_depth(depth: torch.Tensor, near, far, bins: int = 128, thickness: int | None = 1) -> torch.Tensor:
+    """Pack depth into the screen-space voxel bitmask buffer.
+
+    Args:
+        depth: (B, 1, H, W) view-space linear depth; 0, negative, NaN or inf = background.
+        near, far: the voxel range: numbers, or one value per image (B,).
+        bins: depth bins per pixel, a multiple of 32 (poster: 128).
+        thickness: bins set per pixel (the voxel layer counts in bins), from
+            its surface bin away from the camera: 1 = the visible surface
+            only; ``None`` = solid from the surface to the far end (a height
+            field: what lies behind a depth map is taken as filled).
+
+    Returns:
+        (B, bins // 32, H, W) int32: bit ``k % 32`` of word ``k // 32`` is set
+        for the bins ``k`` the pixel fills (see :func:`~vsao_torch.voxel.grid.depth_bins`).
+    """
+    return pack_bins(depth_bins(depth, near, far, bins), bins, thickness)
+
+
+def unpack_voxels(voxels: torch.Tensor) -> torch.Tensor:
+    """The dense form, for tests and inspection: (B, NW, H, W) int32 -> (B, NW * 32, H, W) bool."""
+    if not isinstance(voxels, torch.Tensor) or voxels.dtype != torch.int32 or voxels.dim() != 4:
+        got = f"{voxels.dtype} {tuple(voxels.shape)}" if isinstance(voxels, torch.Tensor) else type(voxels).__name__
+        raise ValueError(f"`voxels` must be int32 (B, NW, H, W), got {got}")
+    shifts = torch.arange(32, device=voxels.device, dtype=torch.int32).view(1, 1, 32, 1, 1)
+    bits = ((voxels.unsqueeze(2) >> shifts) & 1).bool()  # (B, NW, 32, H, W); & 1 undoes the sign fill
+    B, NW, _, H, W = bits.shape
+    return bits.reshape(B, NW * 32, H, W)
