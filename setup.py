@@ -27,6 +27,8 @@ setup(
         "openexr>=3.3",
         "matplotlib",
         "tqdm",
+        # the fused CPU kernels (vsao_torch.kernels); without it the torch oracles run
+        "numba>=0.61",
     ],
     extras_require={
         # triton: every default Linux build of torch brings it, and it crashed

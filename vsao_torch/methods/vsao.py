@@ -23,6 +23,7 @@ import math
 import torch
 from torch import nn
 
+from .. import kernels
 from ..checks import (check_bins, check_count, check_depth, check_K, check_normals, check_radius, check_thickness,
                       check_voxels, per_image)
 from ..geometry import project
@@ -31,7 +32,7 @@ from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, get_preset
 from .screen import cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, run_per_pixel
 
-__all__ = ["voxel_ao", "oriented_ao", "march_voxels", "mesh_voxel_ao", "VoxelAO"]
+__all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
 
 #: Bins one step tests at most: 64 bins span at most 3 words.
 STEP_SPAN = 64
@@ -151,8 +152,17 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
 def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps):
     """Visible fraction of ``directions`` rays per foreground pixel, marched in
     ``steps`` through the packed voxels (near, far: (B,) float64; K (B, 3, 3)).
-    Returns (B, 1, H, W) float64, NaN on background. The readable torch spec
-    of the march: a Python loop over directions, tensors over pixels x steps."""
+    Returns (B, 1, H, W) float64, NaN on background. The fused kernel where
+    one serves the device (bitwise the same), else :func:`march_voxels_torch`."""
+    if kernels.available(depth.device):
+        return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps)
+    return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps)
+
+
+def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps):
+    """The readable torch spec of the march and the kernels' oracle: a Python
+    loop over directions, tensors over pixels x steps (arguments as
+    :func:`march_voxels`)."""
     B, NW, H, W = voxels.shape
     bins = NW * 32
     dev = depth.device
@@ -219,15 +229,19 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
             ``depth`` (B of them); depth, normals, K: their G-buffer.
         radius: AO radius R in scene units; preset: an oriented preset.
     """
-    from ..voxel import voxelize_mesh  # Embree loads only when mesh layers are asked for
-
     cfg = get_preset(preset, OrientedPreset)
     radius = check_radius(radius, "mesh_voxel_ao")
     if radius == 0:
         return voxel_ao(depth, normals, K, radius=0.0, preset=preset)
     near, far, bins = fit_voxel_range(depth, radius, cfg.bins_per_radius)
     t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
-    vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins).to(depth.device)
+    if kernels.BACKEND == "numba":  # rasterized once per view; the Embree voxelizer is its oracle
+        vox = kernels.voxelize_mesh(mesh, cameras, near.cpu(), far.cpu(), bins, solid=True, thickness=t_bins)
+    else:
+        from ..voxel import voxelize_mesh  # Embree loads only when mesh layers are asked for
+
+        vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
+    vox = vox.to(depth.device)
     return voxel_ao(depth, normals, K, radius=radius, preset=preset, voxels=vox, near=near, far=far)
 
 

@@ -1,0 +1,119 @@
+"""The fused kernels against the readable oracles they replace: the march
+bitwise against the torch march in float64, the rasterizing mesh voxelizer
+against Embree's multi-hit voxelizer within stated tolerances."""
+import math
+
+import pytest
+import torch
+
+import vsao_torch as vs
+from vsao_torch import kernels
+from vsao_torch.methods.vsao import march_voxels_torch
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+
+pytestmark = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kernels not installed")
+
+
+def _random_case(seed, B=2, H=13, W=17, bins=128, directions=5, steps=7, radius=0.6):
+    g = torch.Generator().manual_seed(seed)
+    depth = torch.rand(B, 1, H, W, generator=g, dtype=torch.float64) * 3 + 1
+    normals = torch.nn.functional.normalize(torch.randn(B, 3, H, W, generator=g, dtype=torch.float64), dim=1)
+    if H > 5 and W > 7:
+        depth[0, 0, 0, :5] = 0
+        depth[-1, 0, 4, 4] = float("nan")
+        depth[-1, 0, 5, 5:8] = float("inf")
+        normals[0, :, 2, 2] = 0  # no normal: faces the camera
+        normals[0, :, 3, 3] = float("nan")
+    f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
+    K = torch.zeros(B, 3, 3, dtype=torch.float64)
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
+    near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
+    far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
+    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))
+    return vox, near, far, depth, normals, K, radius, directions, steps
+
+
+def _bitwise(a, b):
+    assert a.shape == b.shape and a.dtype == b.dtype == torch.float64
+    assert torch.equal(torch.isnan(a), torch.isnan(b))
+    fg = ~torch.isnan(a)
+    assert torch.equal(a[fg], b[fg]), f"{int((a[fg] != b[fg]).sum())} of {int(fg.sum())} pixels differ"
+
+
+@pytest.mark.parametrize("bins", [32, 64, 128, 1024])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_march_kernel_is_bitwise_the_torch_march(seed, bins):
+    case = _random_case(seed, bins=bins)
+    _bitwise(kernels.march(*case), march_voxels_torch(*case))
+
+
+@pytest.mark.parametrize("shape,radius", [((1, 1), 0.6), ((1, 7), 0.6), ((7, 1), 0.6), ((9, 9), 40.0)])
+def test_march_kernel_tiny_images_and_long_rays(shape, radius):
+    # radius 40: points behind the camera, off the image, before bin 0 and past the last bin
+    case = _random_case(3, B=1, H=shape[0], W=shape[1], radius=radius, steps=5)
+    _bitwise(kernels.march(*case), march_voxels_torch(*case))
+
+
+@pytest.mark.parametrize("preset", ["fast", "balanced", "accurate"])
+def test_march_kernel_on_a_real_render(preset):
+    mesh, cam = vs.demo_scene(96, 72)
+    gb = vs.render_gbuffer(mesh, cam)
+    p = vs.PRESETS[preset]
+    near, far, bins = fit_voxel_range(gb.depth, 1.0, p.bins_per_radius)
+    vox = pack_bins(depth_bins(gb.depth, near, far, bins), bins, thickness_bins(0.5, near, far, bins))
+    args = (vox, near, far, gb.depth, gb.normals, gb.K, 1.0, p.directions, p.steps)
+    _bitwise(kernels.march(*args), march_voxels_torch(*args))
+
+
+def _columns_differ(a, b):
+    return (a != b).any(1).float().mean().item()
+
+
+@pytest.mark.parametrize("scene", ["open_plane", "sphere_on_plane", "torus_on_plane", "samurai_monastery"])
+def test_raster_voxelizer_matches_embree(scene):
+    """Scenes without touching solids: at most 0.5 % of pixel columns differ
+    (float32 Embree against float64 depth at bin edges; measured 0 to 0.03 %)."""
+    name, mesh, cams, radius = next(s for s in vs.scene_suite(96, 72) if s[0] == scene)
+    gb = vs.render_gbuffer(mesh, cams)
+    near, far, bins = fit_voxel_range(gb.depth, radius, 24)
+    t = thickness_bins(0.5 * radius, near, far, bins)
+    got = kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness=t)
+    want = voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness=t)
+    assert got.shape == want.shape and got.dtype == torch.int32
+    assert _columns_differ(got, want) <= 0.005
+
+
+def test_mesh_layers_ao_with_raster_voxels_tracks_embree_voxels():
+    """Touching solids (box, sphere and step on the floor of the demo scene):
+    the voxels differ at coincident faces, where Embree's own choice depends on
+    face order; the AO differs by under 0.005 on average."""
+    mesh, cam = vs.demo_scene(96, 72)
+    gb = vs.render_gbuffer(mesh, cam)
+    near, far, bins = fit_voxel_range(gb.depth, 1.0, 24)
+    t = thickness_bins(0.5, near, far, bins)
+    args = dict(radius=1.0, preset="balanced", near=near, far=far)
+    a = vs.voxel_ao(gb.depth, gb.normals, gb.K, voxels=kernels.voxelize_mesh(mesh, cam, near, far, bins, True, t),
+                    **args)
+    b = vs.voxel_ao(gb.depth, gb.normals, gb.K, voxels=voxelize_mesh(mesh, cam, near, far, bins, True, t), **args)
+    fg = gb.depth > 0
+    assert (a - b).abs()[fg].mean() < 0.005 and vs.ssim(a, b, fg) > 0.99
+    assert torch.equal(vs.mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, 1.0, "balanced"), a)
+
+
+def test_oracle_backend_is_selectable(tmp_path):
+    """VSAO_KERNELS=torch runs the torch march: the same AO, bitwise."""
+    import subprocess
+    import sys
+
+    code = ("import torch, vsao_torch as vs; from vsao_torch import kernels; assert kernels.BACKEND == 'torch'; "
+            "g = torch.Generator().manual_seed(0); d = torch.rand(1, 1, 12, 16, generator=g) + 1; "
+            "K = torch.tensor([[16.0, 0, 8], [0, 16.0, 6], [0, 0, 1]]); "
+            f"torch.save(vs.voxel_ao(d, None, K, radius=0.5, preset='fast'), {str(tmp_path / 'a.pt')!r})")
+    import os
+
+    subprocess.run([sys.executable, "-c", code], check=True, env=dict(os.environ, VSAO_KERNELS="torch"), timeout=300)
+    g = torch.Generator().manual_seed(0)
+    d = torch.rand(1, 1, 12, 16, generator=g) + 1
+    K = torch.tensor([[16.0, 0, 8], [0, 16.0, 6], [0, 0, 1]])
+    assert torch.equal(torch.load(tmp_path / "a.pt"), vs.voxel_ao(d, None, K, radius=0.5, preset="fast"))
+    assert math.isfinite(float(vs.voxel_ao(d, None, K, radius=0.5, preset="fast").sum()))

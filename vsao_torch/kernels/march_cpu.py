@@ -1,0 +1,691 @@
+"""Fused numba CPU kernel for the oriented VSAO march (``vsao_torch.ao._oriented_ao``).
+
+One prange iteration per foreground pixel does everything the torch oracle
+does for it in (N, S, 3)-shaped temporaries: the pixel frame (view-space
+position, view vector, normal turned toward the camera), the lift ``eps``
+off the surface, the per-pixel Bayer rotation and jitter, the Fibonacci
+cosine directions, and per direction the step loop with its half-step bin
+range and the masked AND against at most 3 packed words, stopping at the
+first hit. Nothing of size pixels x rays x steps is ever stored.
+
+Kernels (``variant=``), all bitwise equal to each other and to the oracle:
+  ``straight``  the literal port: the oracle's step order (_step_literal),
+                its 3-word masked test (_hit_3words), (B, NW, H, W) voxels;
+  ``fast``      the same with early-out ordering and only the words the bin
+                range touches (_step, _hit_words) on pixel-major voxels;
+  ``vec``       (default) all M x S steps of a pixel computed in one
+                branch-free loop LLVM vectorises (_pixel_codes: 4-wide SIMD
+                divisions), then a scalar scan to each ray's first hit.
+
+Bitwise identity with the oracle (float64) needs every operation done in
+the oracle's order with the oracle's roundings. Three things in torch (CPU,
+this build: MKL, AVX512) are not what plain IEEE scalar code gives:
+
+* ``Tensor.norm(dim=1)`` of a (N, 3) tensor equals
+  ``sqrt(fma(z, z, fma(y, y, x * x)))`` (all of 20000 random rows; the plain
+  ``sqrt((x*x + y*y) + z*z)`` differs on 13 %): torch's scalar tail loop
+  ``acc += v * v`` is compiled with FMA contraction. Reproduced with llvm.fma.
+* ``torch.sqrt`` / ``torch.cos`` / ``torch.sin`` go through MKL VML
+  (``vmdSqrt`` etc. with ``VML_HA``, see ATen/cpu/vml.h), which is not
+  correctly rounded: 1 ulp off glibc on ~0.9 % (sqrt) and ~0.2 % (cos, sin)
+  of inputs. The results are elementwise (independent of tensor size,
+  position, stride, thread count: checked), so
+    - the direction disk (r cos phi, r sin phi, sqrt(1 - r^2)) depends only
+      on the Bayer rank (16 values) and the ray index: a (16, M, 3) table is
+      built with torch's own ops, as ``_cosine_directions`` does them;
+    - the one per-pixel transcendental, ``sqrt(1 - n_z^2)`` in the lift's
+      slope term, is taken by ``torch.sqrt`` between two numba passes
+      (pass 1, _slope_radicand, writes the radicand per pixel).
+  ``libm=True`` uses numba's math.sqrt/cos/sin inside the kernel instead
+  (one fused pass, no torch op); it is not bitwise the oracle by design.
+* ``fastmath=False`` keeps LLVM from contracting ``a + b * c`` anywhere
+  else (torch computes those as separate tensor ops, two roundings).
+Everything else (+ - * /, floor, comparisons, int conversion after the
+range checks) is IEEE in both and done in the oracle's order.
+
+float32 (``dtype=torch.float32``) runs the same kernels on float32 arrays:
+every constant is cast with ``T = arr.dtype.type`` so that numba's typing
+rules never promote an operation to float64.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from llvmlite import ir
+import numba
+from numba import njit, prange, types
+from numba.core.extending import intrinsic
+
+__all__ = ["oriented_ao_numba", "trace_numba", "trace_vec", "direction_table", "step_table"]
+
+# Same constants as vsao_torch.ao.
+_BAYER4 = np.array(((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5)), dtype=np.int64)
+_GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
+_SPAN = 64  # bins tested per step at most (3 words)
+
+
+# --------------------------------------------------------------------------
+# scalar helpers with torch's semantics
+# --------------------------------------------------------------------------
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """fma(a, b, c) = a * b + c with one rounding (llvm.fma)."""
+    if not (isinstance(a, types.Float) and a == b == c):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ty = args[0].type
+        fn = builder.module.declare_intrinsic("llvm.fma", [ty], ir.FunctionType(ty, [ty, ty, ty]))
+        return builder.call(fn, args)
+
+    return a(a, b, c), codegen
+
+
+@njit(cache=True, inline="always")
+def _clamp_min(v, lo):  # torch.clamp(v, min=lo): NaN stays NaN
+    return lo if v < lo else v
+
+
+@njit(cache=True, inline="always")
+def _clamp_max(v, hi):  # torch.clamp(v, max=hi)
+    return hi if v > hi else v
+
+
+@njit(cache=True, inline="always")
+def _maximum(a, b):  # torch.maximum: NaN if either is NaN
+    if a != a or b != b:
+        return a + b
+    return a if a > b else b
+
+
+@njit(cache=True, inline="always")
+def _minimum(a, b):  # torch.minimum
+    if a != a or b != b:
+        return a + b
+    return a if a < b else b
+
+
+@njit(cache=True, inline="always")
+def _norm3(a, b, c):
+    """Tensor.norm(dim=1) of a (N, 3) row, as torch's CPU kernel computes it."""
+    return math.sqrt(_fma(c, c, _fma(b, b, a * a)))
+
+
+@njit(cache=True)
+def _frame(p, H, W, z, nrm, cam):
+    """``_pixel_frame`` for flat pixel ``p``: image, row, column, intrinsics,
+    depth, view-space position x (and |x|), unit normal facing the camera."""
+    T = z.dtype.type
+    HW = H * W
+    b = p // HW
+    rem = p - b * HW
+    i = rem // W
+    j = rem - i * W
+    fx = cam[b, 0]
+    fy = cam[b, 1]
+    cx = cam[b, 2]
+    cy = cam[b, 3]
+    zz = z[p]
+    # torch: (j + 0.5) is a float32 tensor (int64 + python float), exact for j < 2^23.
+    x0 = (T(j) + T(0.5) - cx) / fx * zz
+    x1 = -(T(i) + T(0.5) - cy) / fy * zz
+    x2 = -zz
+    xn = _norm3(x0, x1, x2)
+    v0 = -x0 / xn
+    v1 = -x1 / xn
+    v2 = -x2 / xn
+    n0 = nrm[b, 0, i, j]
+    n1 = nrm[b, 1, i, j]
+    n2 = nrm[b, 2, i, j]
+    nl = _norm3(n0, n1, n2)
+    if nl > T(1e-6):
+        d = _clamp_min(nl, T(1e-30))
+        n0 = n0 / d
+        n1 = n1 / d
+        n2 = n2 / d
+    else:  # no normal (zero or NaN): face the camera
+        n0 = v0
+        n1 = v1
+        n2 = v2
+    # (n * view).sum(1): products rounded, summed left to right
+    if n0 * v0 + n1 * v1 + n2 * v2 < T(0):
+        n0 = -n0
+        n1 = -n1
+        n2 = -n2
+    return b, i, j, fx, fy, cx, cy, zz, x0, x1, x2, xn, n0, n1, n2
+
+
+@njit(cache=True, inline="always")
+def _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer):
+    """Everything per pixel before the rays: image, intrinsics, bin range,
+    ray origin o (lifted off the surface), unit normal n, tangents t and b,
+    rotation and jitter ranks."""
+    T = z.dtype.type
+    b, i, j, fx, fy, cx, cy, zz, x0, x1, x2, xn, n0, n1, n2 = _frame(idx[k], H, W, z, nrm, cam)
+    nb = near_b[b]
+    bs = bin_size[b]
+    # ---- the lift eps (see _march): one bin plus a pixel's slope, capped at R / 4 for the slope part
+    n_z = _clamp_min(abs(n2), T(0.05))
+    if libm:
+        root = math.sqrt(_clamp_min(T(1) - n2 * n2, T(0)))
+    else:
+        root = sroot[k]  # torch.sqrt of _slope_radicand's value
+    slope = root / n_z
+    rz = zz / xn
+    bin_lift = T(1.05) * bs / rz
+    eps = _maximum(_clamp_max(bin_lift + T(0.71) * (zz / fx) * slope / rz, T(0.25) * radius), bin_lift)
+    o0 = x0 + eps * n0
+    o1 = x1 + eps * n1
+    o2 = x2 + eps * n2
+    # ---- tangent frame (Duff et al. 2017), as camera.tangent_frames
+    s = T(1) if n2 >= T(0) else T(-1)
+    a = T(-1) / (s + n2)
+    bxy = n0 * n1 * a
+    t0 = T(1) + s * (n0 * n0) * a
+    t1 = s * bxy
+    t2 = -s * n0
+    b0 = bxy
+    b1 = s + (n1 * n1) * a
+    b2 = -n1
+    rank = bayer[i % 4, j % 4]  # rotation rank (_pixel_noise)
+    jrank = bayer[(i + 2) % 4, (j + 1) % 4]  # jitter rank
+    return (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank, jrank)
+
+
+@njit(cache=True, inline="always")
+def _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2):
+    """Ray m of _cosine_directions: (r cos phi) t + (r sin phi) b + sqrt(1 - r^2) n."""
+    T = z.dtype.type
+    if libm:
+        M = dtab.shape[1]
+        rot = T(2 * math.pi) * ((T(rank) + T(0.5)) / T(16))
+        r = math.sqrt((T(m) + T(0.5)) / T(M))
+        phi = T(m) * T(_GOLDEN_ANGLE) + rot
+        rc = r * math.cos(phi)
+        rs = r * math.sin(phi)
+        sz = math.sqrt(_clamp_min(T(1) - r * r, T(0)))
+    else:
+        rc = dtab[rank, m, 0]
+        rs = dtab[rank, m, 1]
+        sz = dtab[rank, m, 2]
+    return rc * t0 + rs * b0 + sz * n0, rc * t1 + rs * b1 + sz * n1, rc * t2 + rs * b2 + sz * n2
+
+
+@njit(cache=True, inline="always")
+def _step(z, o0, o1, o2, d0, d1, d2, ts, prev_z, fx, fy, cx, cy, H, W, nb, bs, bins):
+    """One step of a ray: the point q = o + ts d, its pixel (ii, jj) and the
+    bin range lo..hi from halfway back to the previous point's depth
+    ``prev_z``. Returns (qz, ok, lo, hi, ii, jj); ok is _march's ``inside``
+    (then lo, hi, ii, jj are valid ints, 0 <= lo <= hi <= bins - 1). Floats
+    are compared before any int conversion (a NaN or huge value never
+    reaches an fptosi). The tests run in an order that skips work early
+    (column, then row, then bins); each is the oracle's expression."""
+    T = z.dtype.type
+    qz = -(o2 + ts * d2)
+    if qz > T(1e-9):  # in front of the camera (then qz_safe = qz)
+        q0 = o0 + ts * d0
+        jj = np.floor(fx * q0 / qz + cx)
+        if jj >= 0 and jj < W:
+            q1 = o1 + ts * d1
+            ii = np.floor(cy - fy * q1 / qz)
+            if ii >= 0 and ii < H:
+                bq = np.floor((qz - nb) / bs)
+                bh = np.floor((T(0.5) * (prev_z + qz) - nb) / bs)
+                lo = _minimum(bh, bq)
+                hi = _maximum(bh, bq)
+                lo = _clamp_min(_maximum(lo, hi - T(_SPAN - 1)), T(0))
+                if hi >= 0 and lo <= bins - 1:
+                    return qz, True, np.int64(lo), np.int64(_clamp_max(hi, T(bins - 1))), np.int64(ii), np.int64(jj)
+    return qz, False, np.int64(0), np.int64(-1), np.int64(0), np.int64(0)
+
+
+@njit(cache=True, inline="always")
+def _step_literal(z, o0, o1, o2, d0, d1, d2, ts, prev_z, fx, fy, cx, cy, H, W, nb, bs, bins):
+    """_step as the oracle orders it: every quantity of the step computed,
+    then the combined ``inside`` test (the straight port's version)."""
+    T = z.dtype.type
+    q0 = o0 + ts * d0
+    q1 = o1 + ts * d1
+    qz = -(o2 + ts * d2)
+    in_front = qz > T(1e-9)
+    qz_safe = qz if in_front else T(1)
+    jj = np.floor(fx * q0 / qz_safe + cx)
+    ii = np.floor(cy - fy * q1 / qz_safe)
+    inside = in_front and ii >= 0 and ii < H and jj >= 0 and jj < W
+    bq = np.floor((qz - nb) / bs)
+    bh = np.floor((T(0.5) * (prev_z + qz) - nb) / bs)
+    lo = _minimum(bh, bq)
+    hi = _maximum(bh, bq)
+    lo = _clamp_min(_maximum(lo, hi - T(_SPAN - 1)), T(0))
+    inside = inside and hi >= 0 and lo <= bins - 1
+    if inside:
+        return qz, True, np.int64(lo), np.int64(_clamp_max(hi, T(bins - 1))), np.int64(ii), np.int64(jj)
+    return qz, False, np.int64(0), np.int64(-1), np.int64(0), np.int64(0)
+
+
+@njit(cache=True, inline="always")
+def _hit_3words(vox, b, ii, jj, lo, hi):
+    """The oracle's test literally: words lo//32 + 0, 1, 2 (those past the
+    column masked out), each ANDed with bin_range_masks' [a, b) bits;
+    voxels in their (B, NW, H, W) layout."""
+    NW = vox.shape[1]
+    w0 = lo // 32
+    for wo in range(3):
+        w = w0 + wo
+        if w > NW - 1:
+            return False
+        base = w * 32
+        a_bit = min(max(lo - base, 0), 32)
+        b_bit = min(max(hi - base + 1, 0), 32)
+        if b_bit > a_bit:
+            mask = ((np.int64(1) << b_bit) - 1) - ((np.int64(1) << a_bit) - 1)
+            if (np.int64(vox[b, w, ii, jj]) & 0xFFFFFFFF) & mask:
+                return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _hit_words(tab, row, lo, hi):
+    """Same answer, reading only words lo//32 .. hi//32 (one when the range
+    stays in a word) of the pixel-major (B*H*W, NW) table. Bits 32..63 of
+    the sign-extended int32 word lie outside every mask."""
+    w0 = lo >> 5
+    w1 = hi >> 5
+    for w in range(w0, w1 + 1):
+        a_bit = lo - (w << 5) if w == w0 else 0
+        b_bit = hi - (w << 5) + 1 if w == w1 else 32
+        mask = ((np.int64(1) << b_bit) - 1) - ((np.int64(1) << a_bit) - 1)
+        if np.int64(tab[row, w]) & mask:
+            return True
+    return False
+
+
+# --------------------------------------------------------------------------
+# pass 1: the radicand of the slope term, for torch.sqrt
+# --------------------------------------------------------------------------
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _slope_radicand(idx, H, W, z, nrm, cam, out):
+    T = z.dtype.type
+    for k in prange(idx.shape[0]):
+        n2 = _frame(idx[k], H, W, z, nrm, cam)[14]
+        out[k] = _clamp_min(T(1) - n2 * n2, T(0))
+
+
+# --------------------------------------------------------------------------
+# pass 2: the march, one foreground pixel per prange iteration
+# --------------------------------------------------------------------------
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _march_straight(idx, H, W, vox, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
+                    out):
+    """Straight port: the oracle's step order (_step_literal) and 3-word test
+    (_hit_3words) on voxels in their (B, NW, H, W) layout."""
+    T = z.dtype.type
+    bins = vox.shape[1] * 32
+    M = dtab.shape[1]
+    S = tstab.shape[1]
+    for k in prange(idx.shape[0]):
+        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
+        visible = 0
+        for m in range(M):
+            d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+            prev_z = -o2  # the first step starts halfway back to the origin
+            hit = False
+            for st in range(S):
+                qz, ok, lo, hi, ii, jj = _step_literal(z, o0, o1, o2, d0, d1, d2, tstab[jrank, st], prev_z, fx, fy, cx, cy,
+                                              H, W, nb, bs, bins)
+                if ok and _hit_3words(vox, b, ii, jj, lo, hi):
+                    hit = True
+                    break  # the first hit ends the ray
+                prev_z = qz
+            if not hit:
+                visible += 1
+        out[idx[k]] = T(visible) / T(M)
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _march_fast(idx, H, W, tab, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer, out):
+    """Optimised: the step's tests ordered to skip work early (_step),
+    pixel-major voxels (a step's words adjacent in memory) and only the
+    words the range touches (_hit_words). Same float operations, same bits."""
+    T = z.dtype.type
+    HW = H * W
+    bins = tab.shape[1] * 32
+    M = dtab.shape[1]
+    S = tstab.shape[1]
+    for k in prange(idx.shape[0]):
+        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
+        img_row0 = b * HW
+        visible = 0
+        for m in range(M):
+            d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+            prev_z = -o2
+            hit = False
+            for st in range(S):
+                qz, ok, lo, hi, ii, jj = _step(z, o0, o1, o2, d0, d1, d2, tstab[jrank, st], prev_z, fx, fy, cx, cy,
+                                              H, W, nb, bs, bins)
+                if ok and _hit_words(tab, img_row0 + ii * W + jj, lo, hi):
+                    hit = True
+                    break
+                prev_z = qz
+            if not hit:
+                visible += 1
+        out[idx[k]] = T(visible) / T(M)
+
+
+@njit(cache=True, inline="always")
+def _hit_words_strided(tabf, base, ws, lo, hi):
+    """_hit_words on a flat voxel array in either layout: word w of the
+    pixel at ``base`` is tabf[base + w * ws]."""
+    w0 = lo >> 5
+    w1 = hi >> 5
+    for w in range(w0, w1 + 1):
+        a_bit = lo - (w << 5) if w == w0 else 0
+        b_bit = hi - (w << 5) + 1 if w == w1 else 32
+        mask = ((np.int64(1) << b_bit) - 1) - ((np.int64(1) << a_bit) - 1)
+        if np.int64(tabf[base + w * ws]) & mask:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsr, tsp, first, fx, fy, cx,
+                 cy, H, W, nb, bs, bins, dscr, code):
+    """All M x S steps of one pixel into ``code`` (see _march_vec): the ray
+    directions into dscr (3, M * S), then one branch-free loop over u = m * S + s."""
+    T = z.dtype.type
+    M = dtab.shape[1]
+    S = tsr.shape[0] // M
+    lo_max = T(bins - 1)
+    D0 = dscr[0]
+    D1 = dscr[1]
+    D2 = dscr[2]
+    for m in range(M):
+        d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+        for st in range(S):
+            D0[m * S + st] = d0
+            D1[m * S + st] = d1
+            D2[m * S + st] = d2
+    for u in range(M * S):  # branch-free: vectorised
+        ts = tsr[u]
+        d2 = D2[u]
+        q0 = o0 + ts * D0[u]
+        q1 = o1 + ts * D1[u]
+        qz = -(o2 + ts * d2)
+        pz = -(o2 + tsp[u] * d2)  # the previous step's qz, recomputed from its ts: same bits
+        prev_z = -o2 if first[u] else pz
+        in_front = qz > T(1e-9)
+        qz_safe = qz if in_front else T(1)
+        jj = np.floor(fx * q0 / qz_safe + cx)
+        ii = np.floor(cy - fy * q1 / qz_safe)
+        bq = np.floor((qz - nb) / bs)
+        bh = np.floor((T(0.5) * (prev_z + qz) - nb) / bs)
+        lo = _minimum(bh, bq)
+        hi = _maximum(bh, bq)
+        lo = _clamp_min(_maximum(lo, hi - T(_SPAN - 1)), T(0))
+        ok = in_front & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W) & (hi >= 0) & (lo <= lo_max)
+        lo_i = np.int64(lo if ok else T(0))
+        hi_i = np.int64(_clamp_max(hi, lo_max) if ok else T(0))
+        pix = np.int64(ii if ok else T(0)) * W + np.int64(jj if ok else T(0))
+        code[u] = ((pix << 32) | (lo_i << 6) | (hi_i - lo_i)) if ok else np.int64(-1)
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
+               tsflat, tspflat, first, fscr, iscr, out):
+    """Optimised further. ~96 % of steps run anyway (few rays hit, on the demo
+    scene), so all M x S steps of a pixel are first computed in one
+    branch-free loop that LLVM vectorises (4-wide SIMD divisions), into
+    per-thread scratch: one int64 code per step; then a scalar scan per ray
+    tests the columns up to its first hit.
+
+    Every value is the oracle's expression: selects replace the branches
+    (qz_safe; the first step's previous depth -o2; the previous step's qz is
+    recomputed from its ts, same bits), and a float is selected to 0 before
+    its int conversion where the step is not inside. Code: -1 = not inside,
+    else pix << 32 | lo << 6 | (hi - lo) (hi - lo <= 63; pix = ii * W + jj).
+
+    Voxels: flat ``tabf``, word w of pixel pix of image b at
+    (b * H * W * NW) + pix * ps + w * ws: pixel-major (ps = NW, ws = 1) or the
+    (B, NW, H, W) planes (ps = 1, ws = H * W).
+    tsflat, tspflat: (16, M * S) ts and the previous step's ts per jitter rank;
+    first: (M * S,) step index 0; fscr (threads, 3, M * S), iscr (threads, M * S)."""
+    T = z.dtype.type
+    HW = H * W
+    bins = NW * 32
+    M = dtab.shape[1]
+    S = tstab.shape[1]
+    for k in prange(idx.shape[0]):
+        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
+        tid = numba.get_thread_id()
+        code = iscr[tid]
+        _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
+                     tspflat[jrank], first, fx, fy, cx, cy, H, W, nb, bs, bins, fscr[tid], code)
+        img0 = b * HW * NW
+        visible = 0
+        for m in range(M):
+            hit = False
+            for st in range(S):
+                c = code[m * S + st]
+                if c >= 0:
+                    lo_i = (c >> 6) & 0x3FFFFFF
+                    if _hit_words_strided(tabf, img0 + (c >> 32) * ps, ws, lo_i, lo_i + (c & 63)):
+                        hit = True
+                        break  # the first hit ends the ray
+            if not hit:
+                visible += 1
+        out[idx[k]] = T(visible) / T(M)
+
+
+@njit(cache=True, fastmath=False)
+def _trace_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
+               tsflat, tspflat, first, fscr, iscr, codes_out, hit_out):
+    """Test aid (serial): _march_vec's step codes and per-step hits, all steps."""
+    HW = H * W
+    bins = NW * 32
+    M = dtab.shape[1]
+    S = tstab.shape[1]
+    for k in range(idx.shape[0]):
+        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
+        code = iscr[0]
+        _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
+                     tspflat[jrank], first, fx, fy, cx, cy, H, W, nb, bs, bins, fscr[0], code)
+        img0 = b * HW * NW
+        for u in range(M * S):
+            c = code[u]
+            codes_out[k, u] = c
+            if c >= 0:
+                lo_i = (c >> 6) & 0x3FFFFFF
+                hit_out[k, u] = _hit_words_strided(tabf, img0 + (c >> 32) * ps, ws, lo_i, lo_i + (c & 63))
+
+
+@njit(cache=True, fastmath=False)
+def _trace(idx, H, W, vox, tab, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
+           o_out, d_out, qz_out, ok_out, lo_out, hi_out, row_out, hit3_out, hitw_out):
+    """Test aid (serial): the same pieces, every step of every ray recorded
+    (no early exit), for comparison with the oracle's intermediate tensors."""
+    HW = H * W
+    bins = vox.shape[1] * 32
+    M = dtab.shape[1]
+    S = tstab.shape[1]
+    for k in range(idx.shape[0]):
+        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
+        o_out[k, 0] = o0
+        o_out[k, 1] = o1
+        o_out[k, 2] = o2
+        for m in range(M):
+            d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+            d_out[k, m, 0] = d0
+            d_out[k, m, 1] = d1
+            d_out[k, m, 2] = d2
+            prev_z = -o2
+            for st in range(S):
+                qz, ok, lo, hi, ii, jj = _step(z, o0, o1, o2, d0, d1, d2, tstab[jrank, st], prev_z, fx, fy, cx, cy,
+                                              H, W, nb, bs, bins)
+                qz_out[k, m, st] = qz
+                ok_out[k, m, st] = ok
+                if ok:
+                    lo_out[k, m, st] = lo
+                    hi_out[k, m, st] = hi
+                    row_out[k, m, st] = b * HW + ii * W + jj
+                    hit3_out[k, m, st] = _hit_3words(vox, b, ii, jj, lo, hi)
+                    hitw_out[k, m, st] = _hit_words(tab, b * HW + ii * W + jj, lo, hi)
+                prev_z = qz
+
+
+# --------------------------------------------------------------------------
+# tables built with torch's own ops (bitwise what _cosine_directions uses)
+# --------------------------------------------------------------------------
+
+def direction_table(count: int, dtype=torch.float64) -> torch.Tensor:
+    """(16, count, 3): for Bayer rank k and ray m, (r cos phi, r sin phi,
+    sqrt(1 - r^2)) with rot = 2 pi (k + 0.5) / 16, as _cosine_directions."""
+    m = torch.arange(count, dtype=dtype)
+    r = torch.sqrt((m + 0.5) / count)
+    rot = 2 * math.pi * ((torch.arange(16, dtype=dtype) + 0.5) / 16)
+    phi = m[None] * _GOLDEN_ANGLE + rot[:, None]
+    rc = r[None] * torch.cos(phi)
+    rs = r[None] * torch.sin(phi)
+    sz = torch.sqrt((1 - r * r).clamp(min=0))[None].expand(16, count)
+    return torch.stack([rc, rs, sz], -1).contiguous()
+
+
+def step_table(steps: int, radius: float, dtype=torch.float64) -> torch.Tensor:
+    """(16, steps): step distances for jitter rank k, as _march's ``ts``."""
+    jitter = (torch.arange(16, dtype=dtype) + 0.5) / 16
+    return (radius * (torch.arange(steps, dtype=dtype)[None] + jitter[:, None]) / steps).contiguous()
+
+
+def _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm):
+    """Kernel arguments (numpy, compute dtype), shared by the public entry
+    and the tracer. Everything here is O(pixels) or a small table."""
+    if dtype not in (torch.float64, torch.float32):
+        raise TypeError(f"`dtype` must be torch.float64 or torch.float32, got {dtype}")
+    B, NW, H, W = voxels.shape
+    bins = NW * 32
+    if K.dim() == 2:
+        K = K.expand(B, 3, 3)
+    npdt = np.float64 if dtype == torch.float64 else np.float32
+    z = depth.detach().to(dtype).reshape(-1).contiguous()
+    idx = (torch.isfinite(z) & (z > 0)).nonzero().squeeze(1).numpy()  # foreground, as the oracle's `fg`
+    nrm = normals.detach().to(dtype).contiguous().numpy()
+    Kd = K.detach().double()
+    cam = torch.stack([Kd[:, 0, 0], Kd[:, 1, 1], Kd[:, 0, 2], Kd[:, 1, 2]], 1).to(dtype).contiguous().numpy()
+    # As the oracle: near[b_img] and ((far - near) / bins)[b_img] in their own dtype, then promoted.
+    near_t = torch.as_tensor(near)
+    far_t = torch.as_tensor(far)
+    near_b = near_t.reshape(-1).expand(B).to(dtype).contiguous().numpy()
+    bin_size = ((far_t - near_t) / bins).reshape(-1).expand(B).to(dtype).contiguous().numpy()
+    dtab = direction_table(directions, dtype).numpy()
+    tstab = step_table(steps, float(radius), dtype).numpy()
+    z_np = z.numpy()
+    if libm or idx.size == 0:
+        sroot = np.zeros(1, dtype=npdt)
+    else:  # pass 1 + torch.sqrt: the slope term's root exactly as the oracle takes it
+        rad = np.empty(idx.size, dtype=npdt)
+        _slope_radicand(idx, H, W, z_np, nrm, cam, rad)
+        sroot = torch.sqrt(torch.from_numpy(rad)).numpy()
+    return dict(B=B, NW=NW, H=H, W=W, npdt=npdt, idx=idx,
+                args=(z_np, nrm, cam, near_b, bin_size, npdt(radius), sroot, dtab, tstab, bool(libm), _BAYER4))
+
+
+def _pixel_major(voxels):
+    """(B, NW, H, W) -> (B*H*W, NW): one pixel's words adjacent."""
+    B, NW, H, W = voxels.shape
+    return voxels.detach().permute(0, 2, 3, 1).reshape(B * H * W, NW).contiguous().numpy()
+
+
+def _vec_args(voxels, pr, layout):
+    """_march_vec's arguments after (idx, H, W)."""
+    B, NW, H, W = voxels.shape
+    tstab = pr["args"][8]
+    M = pr["args"][7].shape[1]
+    S = tstab.shape[1]
+    tsflat = np.tile(tstab, (1, M))  # (16, M * S): u = m * S + s
+    tsprev = np.zeros_like(tstab)
+    tsprev[:, 1:] = tstab[:, :-1]
+    tspflat = np.tile(tsprev, (1, M))
+    first = np.tile(np.arange(S) == 0, M)
+    nt = numba.config.NUMBA_NUM_THREADS
+    fscr = np.empty((nt, 3, M * S), pr["npdt"])
+    iscr = np.empty((nt, M * S), np.int64)
+    if layout == "pixel":
+        tabf, ps, ws = _pixel_major(voxels).reshape(-1), NW, 1
+    elif layout == "planes":
+        tabf, ps, ws = voxels.detach().contiguous().numpy().reshape(-1), 1, H * W
+    else:
+        raise ValueError(f"`layout` must be 'pixel' or 'planes', got {layout!r}")
+    return (NW, tabf, ps, ws) + pr["args"] + (tsflat, tspflat, first, fscr, iscr)
+
+
+def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
+                      libm: bool = False, variant: str = "vec", layout: str = "planes") -> torch.Tensor:
+    """Same contract as ``vsao_torch.ao._oriented_ao``: accessibility of every
+    foreground pixel, (B, 1, H, W) of ``dtype`` (float64 or float32), NaN on
+    background. CPU tensors in, CPU tensor out. Threads: numba.set_num_threads.
+
+    Args:
+        voxels: (B, NW, H, W) int32 packed voxels; near, far: (B,) their range.
+        depth: (B, 1, H, W); normals: (B, 3, H, W); K: (B, 3, 3) (or (3, 3)).
+        radius: float; directions, steps: ints.
+        dtype: compute dtype, torch.float64 (bitwise the oracle) or float32.
+        libm: take sqrt/cos/sin from numba's libm inside the kernel (one fused
+            pass, no torch op) instead of torch's MKL ones (bitwise the oracle).
+        variant: "fast" (optimised) or "straight" (the literal port).
+    """
+    if variant not in ("vec", "fast", "straight"):
+        raise ValueError(f"`variant` must be 'vec', 'fast' or 'straight', got {variant!r}")
+    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm)
+    B, H, W, idx = pr["B"], pr["H"], pr["W"], pr["idx"]
+    out = np.full(B * H * W, np.nan, dtype=pr["npdt"])
+    if idx.size:
+        if variant == "straight":
+            _march_straight(idx, H, W, voxels.detach().contiguous().numpy(), *pr["args"], out)
+        elif variant == "fast":
+            _march_fast(idx, H, W, _pixel_major(voxels), *pr["args"], out)
+        else:
+            _march_vec(idx, H, W, *_vec_args(voxels, pr, layout), out)
+    return torch.from_numpy(out).view(B, 1, H, W)
+
+
+def trace_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
+                libm: bool = False):
+    """Test aid: the kernels' intermediates for every foreground pixel (see _trace):
+    dict of o (N, 3), d (N, M, 3), qz, ok, lo, hi, row, hit3, hitw (N, M, S)."""
+    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm)
+    N, M, S = pr["idx"].size, directions, steps
+    f = pr["npdt"]
+    r = dict(o=np.zeros((N, 3), f), d=np.zeros((N, M, 3), f), qz=np.zeros((N, M, S), f),
+             ok=np.zeros((N, M, S), np.bool_), lo=np.zeros((N, M, S), np.int64), hi=np.zeros((N, M, S), np.int64),
+             row=np.zeros((N, M, S), np.int64), hit3=np.zeros((N, M, S), np.bool_),
+             hitw=np.zeros((N, M, S), np.bool_))
+    _trace(pr["idx"], pr["H"], pr["W"], voxels.detach().contiguous().numpy(), _pixel_major(voxels), *pr["args"],
+           r["o"], r["d"], r["qz"], r["ok"], r["lo"], r["hi"], r["row"], r["hit3"], r["hitw"])
+    return r
+
+
+def trace_vec(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
+              libm: bool = False, layout: str = "planes"):
+    """Test aid: _march_vec's per-step results decoded: dict of ok, lo, hi,
+    row (flat pixel b * H * W + pix) and hit, each (N, M, S)."""
+    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm)
+    B, NW, H, W = voxels.shape
+    N, M, S = pr["idx"].size, directions, steps
+    codes = np.zeros((N, M * S), np.int64)
+    hit = np.zeros((N, M * S), np.bool_)
+    _trace_vec(pr["idx"], H, W, *_vec_args(voxels, pr, layout), codes, hit)
+    ok = codes >= 0
+    lo = (codes >> 6) & 0x3FFFFFF
+    b_img = (pr["idx"] // (H * W))[:, None]
+    r = dict(ok=ok, lo=np.where(ok, lo, 0), hi=np.where(ok, lo + (codes & 63), -1),
+             row=np.where(ok, b_img * H * W + (codes >> 32), 0), hit=hit & ok)
+    return {key: v.reshape(N, M, S) for key, v in r.items()}
