@@ -1,4 +1,5 @@
-"""Fused numba CPU kernel for the oriented VSAO march (``vsao_torch.ao._oriented_ao``).
+"""Fused numba CPU kernel for the oriented VSAO march; its oracle is
+:func:`vsao_torch.methods.vsao.march_voxels_torch`.
 
 One prange iteration per foreground pixel does everything the torch oracle
 does for it in (N, S, 3)-shaped temporaries: the pixel frame (view-space
@@ -8,14 +9,11 @@ cosine directions, and per direction the step loop with its half-step bin
 range and the masked AND against at most 3 packed words, stopping at the
 first hit. Nothing of size pixels x rays x steps is ever stored.
 
-Kernels (``variant=``), all bitwise equal to each other and to the oracle:
-  ``straight``  the literal port: the oracle's step order (_step_literal),
-                its 3-word masked test (_hit_3words), (B, NW, H, W) voxels;
-  ``fast``      the same with early-out ordering and only the words the bin
-                range touches (_step, _hit_words) on pixel-major voxels;
-  ``vec``       (default) all M x S steps of a pixel computed in one
-                branch-free loop LLVM vectorises (_pixel_codes: 4-wide SIMD
-                divisions), then a scalar scan to each ray's first hit.
+About 96 % of steps run anyway (few rays hit), so all M x S steps of a
+pixel are computed in one branch-free loop that LLVM vectorises
+(_pixel_codes: 4-wide SIMD divisions), then each ray is scanned to its first
+hit. Measured 1.8-2.8x faster than a literal per-step port of the oracle
+(also bitwise equal; not kept), which was itself 10-12x the torch march.
 
 Bitwise identity with the oracle (float64) needs every operation done in
 the oracle's order with the oracle's roundings. Three things in torch (CPU,
@@ -58,7 +56,7 @@ import numba
 from numba import njit, prange, types
 from numba.core.extending import intrinsic
 
-__all__ = ["oriented_ao_numba", "trace_numba", "trace_vec", "direction_table", "step_table"]
+__all__ = ["oriented_ao_numba", "direction_table", "step_table"]
 
 # Same constants as vsao_torch.ao.
 _BAYER4 = np.array(((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5)), dtype=np.int64)
@@ -196,9 +194,10 @@ def _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, lib
 
 
 @njit(cache=True, inline="always")
-def _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2):
-    """Ray m of _cosine_directions: (r cos phi) t + (r sin phi) b + sqrt(1 - r^2) n."""
-    T = z.dtype.type
+def _direction(like, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2):
+    """Ray m of _cosine_directions: (r cos phi) t + (r sin phi) b + sqrt(1 - r^2) n
+    (``like``: an array of the compute dtype)."""
+    T = like.dtype.type
     if libm:
         M = dtab.shape[1]
         rot = T(2 * math.pi) * ((T(rank) + T(0.5)) / T(16))
@@ -212,95 +211,6 @@ def _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2):
         rs = dtab[rank, m, 1]
         sz = dtab[rank, m, 2]
     return rc * t0 + rs * b0 + sz * n0, rc * t1 + rs * b1 + sz * n1, rc * t2 + rs * b2 + sz * n2
-
-
-@njit(cache=True, inline="always")
-def _step(z, o0, o1, o2, d0, d1, d2, ts, prev_z, fx, fy, cx, cy, H, W, nb, bs, bins):
-    """One step of a ray: the point q = o + ts d, its pixel (ii, jj) and the
-    bin range lo..hi from halfway back to the previous point's depth
-    ``prev_z``. Returns (qz, ok, lo, hi, ii, jj); ok is _march's ``inside``
-    (then lo, hi, ii, jj are valid ints, 0 <= lo <= hi <= bins - 1). Floats
-    are compared before any int conversion (a NaN or huge value never
-    reaches an fptosi). The tests run in an order that skips work early
-    (column, then row, then bins); each is the oracle's expression."""
-    T = z.dtype.type
-    qz = -(o2 + ts * d2)
-    if qz > T(1e-9):  # in front of the camera (then qz_safe = qz)
-        q0 = o0 + ts * d0
-        jj = np.floor(fx * q0 / qz + cx)
-        if jj >= 0 and jj < W:
-            q1 = o1 + ts * d1
-            ii = np.floor(cy - fy * q1 / qz)
-            if ii >= 0 and ii < H:
-                bq = np.floor((qz - nb) / bs)
-                bh = np.floor((T(0.5) * (prev_z + qz) - nb) / bs)
-                lo = _minimum(bh, bq)
-                hi = _maximum(bh, bq)
-                lo = _clamp_min(_maximum(lo, hi - T(_SPAN - 1)), T(0))
-                if hi >= 0 and lo <= bins - 1:
-                    return qz, True, np.int64(lo), np.int64(_clamp_max(hi, T(bins - 1))), np.int64(ii), np.int64(jj)
-    return qz, False, np.int64(0), np.int64(-1), np.int64(0), np.int64(0)
-
-
-@njit(cache=True, inline="always")
-def _step_literal(z, o0, o1, o2, d0, d1, d2, ts, prev_z, fx, fy, cx, cy, H, W, nb, bs, bins):
-    """_step as the oracle orders it: every quantity of the step computed,
-    then the combined ``inside`` test (the straight port's version)."""
-    T = z.dtype.type
-    q0 = o0 + ts * d0
-    q1 = o1 + ts * d1
-    qz = -(o2 + ts * d2)
-    in_front = qz > T(1e-9)
-    qz_safe = qz if in_front else T(1)
-    jj = np.floor(fx * q0 / qz_safe + cx)
-    ii = np.floor(cy - fy * q1 / qz_safe)
-    inside = in_front and ii >= 0 and ii < H and jj >= 0 and jj < W
-    bq = np.floor((qz - nb) / bs)
-    bh = np.floor((T(0.5) * (prev_z + qz) - nb) / bs)
-    lo = _minimum(bh, bq)
-    hi = _maximum(bh, bq)
-    lo = _clamp_min(_maximum(lo, hi - T(_SPAN - 1)), T(0))
-    inside = inside and hi >= 0 and lo <= bins - 1
-    if inside:
-        return qz, True, np.int64(lo), np.int64(_clamp_max(hi, T(bins - 1))), np.int64(ii), np.int64(jj)
-    return qz, False, np.int64(0), np.int64(-1), np.int64(0), np.int64(0)
-
-
-@njit(cache=True, inline="always")
-def _hit_3words(vox, b, ii, jj, lo, hi):
-    """The oracle's test literally: words lo//32 + 0, 1, 2 (those past the
-    column masked out), each ANDed with bin_range_masks' [a, b) bits;
-    voxels in their (B, NW, H, W) layout."""
-    NW = vox.shape[1]
-    w0 = lo // 32
-    for wo in range(3):
-        w = w0 + wo
-        if w > NW - 1:
-            return False
-        base = w * 32
-        a_bit = min(max(lo - base, 0), 32)
-        b_bit = min(max(hi - base + 1, 0), 32)
-        if b_bit > a_bit:
-            mask = ((np.int64(1) << b_bit) - 1) - ((np.int64(1) << a_bit) - 1)
-            if (np.int64(vox[b, w, ii, jj]) & 0xFFFFFFFF) & mask:
-                return True
-    return False
-
-
-@njit(cache=True, inline="always")
-def _hit_words(tab, row, lo, hi):
-    """Same answer, reading only words lo//32 .. hi//32 (one when the range
-    stays in a word) of the pixel-major (B*H*W, NW) table. Bits 32..63 of
-    the sign-extended int32 word lie outside every mask."""
-    w0 = lo >> 5
-    w1 = hi >> 5
-    for w in range(w0, w1 + 1):
-        a_bit = lo - (w << 5) if w == w0 else 0
-        b_bit = hi - (w << 5) + 1 if w == w1 else 32
-        mask = ((np.int64(1) << b_bit) - 1) - ((np.int64(1) << a_bit) - 1)
-        if np.int64(tab[row, w]) & mask:
-            return True
-    return False
 
 
 # --------------------------------------------------------------------------
@@ -319,66 +229,6 @@ def _slope_radicand(idx, H, W, z, nrm, cam, out):
 # pass 2: the march, one foreground pixel per prange iteration
 # --------------------------------------------------------------------------
 
-@njit(parallel=True, cache=True, fastmath=False)
-def _march_straight(idx, H, W, vox, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
-                    out):
-    """Straight port: the oracle's step order (_step_literal) and 3-word test
-    (_hit_3words) on voxels in their (B, NW, H, W) layout."""
-    T = z.dtype.type
-    bins = vox.shape[1] * 32
-    M = dtab.shape[1]
-    S = tstab.shape[1]
-    for k in prange(idx.shape[0]):
-        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
-        visible = 0
-        for m in range(M):
-            d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
-            prev_z = -o2  # the first step starts halfway back to the origin
-            hit = False
-            for st in range(S):
-                qz, ok, lo, hi, ii, jj = _step_literal(z, o0, o1, o2, d0, d1, d2, tstab[jrank, st], prev_z, fx, fy, cx, cy,
-                                              H, W, nb, bs, bins)
-                if ok and _hit_3words(vox, b, ii, jj, lo, hi):
-                    hit = True
-                    break  # the first hit ends the ray
-                prev_z = qz
-            if not hit:
-                visible += 1
-        out[idx[k]] = T(visible) / T(M)
-
-
-@njit(parallel=True, cache=True, fastmath=False)
-def _march_fast(idx, H, W, tab, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer, out):
-    """Optimised: the step's tests ordered to skip work early (_step),
-    pixel-major voxels (a step's words adjacent in memory) and only the
-    words the range touches (_hit_words). Same float operations, same bits."""
-    T = z.dtype.type
-    HW = H * W
-    bins = tab.shape[1] * 32
-    M = dtab.shape[1]
-    S = tstab.shape[1]
-    for k in prange(idx.shape[0]):
-        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
-        img_row0 = b * HW
-        visible = 0
-        for m in range(M):
-            d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
-            prev_z = -o2
-            hit = False
-            for st in range(S):
-                qz, ok, lo, hi, ii, jj = _step(z, o0, o1, o2, d0, d1, d2, tstab[jrank, st], prev_z, fx, fy, cx, cy,
-                                              H, W, nb, bs, bins)
-                if ok and _hit_words(tab, img_row0 + ii * W + jj, lo, hi):
-                    hit = True
-                    break
-                prev_z = qz
-            if not hit:
-                visible += 1
-        out[idx[k]] = T(visible) / T(M)
-
-
 @njit(cache=True, inline="always")
 def _hit_words_strided(tabf, base, ws, lo, hi):
     """_hit_words on a flat voxel array in either layout: word w of the
@@ -395,11 +245,11 @@ def _hit_words_strided(tabf, base, ws, lo, hi):
 
 
 @njit(cache=True, inline="always")
-def _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsr, tsp, first, fx, fy, cx,
+def _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsr, tsp, first, fx, fy, cx,
                  cy, H, W, nb, bs, bins, dscr, code):
-    """All M x S steps of one pixel into ``code`` (see _march_vec): the ray
-    directions into dscr (3, M * S), then one branch-free loop over u = m * S + s."""
-    T = z.dtype.type
+    """All M x S steps of one pixel (depth ``zz``) into ``code`` (see _march_vec):
+    the ray directions into dscr (3, M * S), then one branch-free loop over u = m * S + s."""
+    T = dscr.dtype.type
     M = dtab.shape[1]
     S = tsr.shape[0] // M
     lo_max = T(bins - 1)
@@ -407,7 +257,7 @@ def _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1
     D1 = dscr[1]
     D2 = dscr[2]
     for m in range(M):
-        d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+        d0, d1, d2 = _direction(dscr, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
         for st in range(S):
             D0[m * S + st] = d0
             D1[m * S + st] = d1
@@ -420,7 +270,7 @@ def _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1
         qz = -(o2 + ts * d2)
         pz = -(o2 + tsp[u] * d2)  # the previous step's qz, recomputed from its ts: same bits
         prev_z = -o2 if first[u] else pz
-        in_front = qz > T(1e-9)
+        in_front = qz > T(1e-9) * zz  # geometry.IN_FRONT, relative to the pixel's depth
         qz_safe = qz if in_front else T(1)
         jj = np.floor(fx * q0 / qz_safe + cx)
         ii = np.floor(cy - fy * q1 / qz_safe)
@@ -464,9 +314,10 @@ def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radiu
     for k in prange(idx.shape[0]):
         (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
          jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
+        zz = z[idx[k]]  # the pixel's depth: points nearer than 1e-9 of it are behind the camera
         tid = numba.get_thread_id()
         code = iscr[tid]
-        _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
+        _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
                      tspflat[jrank], first, fx, fy, cx, cy, H, W, nb, bs, bins, fscr[tid], code)
         img0 = b * HW * NW
         visible = 0
@@ -482,64 +333,6 @@ def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radiu
             if not hit:
                 visible += 1
         out[idx[k]] = T(visible) / T(M)
-
-
-@njit(cache=True, fastmath=False)
-def _trace_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
-               tsflat, tspflat, first, fscr, iscr, codes_out, hit_out):
-    """Test aid (serial): _march_vec's step codes and per-step hits, all steps."""
-    HW = H * W
-    bins = NW * 32
-    M = dtab.shape[1]
-    S = tstab.shape[1]
-    for k in range(idx.shape[0]):
-        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
-        code = iscr[0]
-        _pixel_codes(z, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
-                     tspflat[jrank], first, fx, fy, cx, cy, H, W, nb, bs, bins, fscr[0], code)
-        img0 = b * HW * NW
-        for u in range(M * S):
-            c = code[u]
-            codes_out[k, u] = c
-            if c >= 0:
-                lo_i = (c >> 6) & 0x3FFFFFF
-                hit_out[k, u] = _hit_words_strided(tabf, img0 + (c >> 32) * ps, ws, lo_i, lo_i + (c & 63))
-
-
-@njit(cache=True, fastmath=False)
-def _trace(idx, H, W, vox, tab, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
-           o_out, d_out, qz_out, ok_out, lo_out, hi_out, row_out, hit3_out, hitw_out):
-    """Test aid (serial): the same pieces, every step of every ray recorded
-    (no early exit), for comparison with the oracle's intermediate tensors."""
-    HW = H * W
-    bins = vox.shape[1] * 32
-    M = dtab.shape[1]
-    S = tstab.shape[1]
-    for k in range(idx.shape[0]):
-        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
-        o_out[k, 0] = o0
-        o_out[k, 1] = o1
-        o_out[k, 2] = o2
-        for m in range(M):
-            d0, d1, d2 = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
-            d_out[k, m, 0] = d0
-            d_out[k, m, 1] = d1
-            d_out[k, m, 2] = d2
-            prev_z = -o2
-            for st in range(S):
-                qz, ok, lo, hi, ii, jj = _step(z, o0, o1, o2, d0, d1, d2, tstab[jrank, st], prev_z, fx, fy, cx, cy,
-                                              H, W, nb, bs, bins)
-                qz_out[k, m, st] = qz
-                ok_out[k, m, st] = ok
-                if ok:
-                    lo_out[k, m, st] = lo
-                    hi_out[k, m, st] = hi
-                    row_out[k, m, st] = b * HW + ii * W + jj
-                    hit3_out[k, m, st] = _hit_3words(vox, b, ii, jj, lo, hi)
-                    hitw_out[k, m, st] = _hit_words(tab, b * HW + ii * W + jj, lo, hi)
-                prev_z = qz
 
 
 # --------------------------------------------------------------------------
@@ -598,14 +391,9 @@ def _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dt
                 args=(z_np, nrm, cam, near_b, bin_size, npdt(radius), sroot, dtab, tstab, bool(libm), _BAYER4))
 
 
-def _pixel_major(voxels):
-    """(B, NW, H, W) -> (B*H*W, NW): one pixel's words adjacent."""
-    B, NW, H, W = voxels.shape
-    return voxels.detach().permute(0, 2, 3, 1).reshape(B * H * W, NW).contiguous().numpy()
-
-
-def _vec_args(voxels, pr, layout):
-    """_march_vec's arguments after (idx, H, W)."""
+def _vec_args(voxels, pr):
+    """_march_vec's arguments after (idx, H, W): the voxels as their flat
+    (B, NW, H, W) planes (word w of pixel pix at pix + w * H * W)."""
     B, NW, H, W = voxels.shape
     tstab = pr["args"][8]
     M = pr["args"][7].shape[1]
@@ -618,20 +406,16 @@ def _vec_args(voxels, pr, layout):
     nt = numba.config.NUMBA_NUM_THREADS
     fscr = np.empty((nt, 3, M * S), pr["npdt"])
     iscr = np.empty((nt, M * S), np.int64)
-    if layout == "pixel":
-        tabf, ps, ws = _pixel_major(voxels).reshape(-1), NW, 1
-    elif layout == "planes":
-        tabf, ps, ws = voxels.detach().contiguous().numpy().reshape(-1), 1, H * W
-    else:
-        raise ValueError(f"`layout` must be 'pixel' or 'planes', got {layout!r}")
+    tabf, ps, ws = voxels.detach().contiguous().numpy().reshape(-1), 1, H * W
     return (NW, tabf, ps, ws) + pr["args"] + (tsflat, tspflat, first, fscr, iscr)
 
 
 def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
-                      libm: bool = False, variant: str = "vec", layout: str = "planes") -> torch.Tensor:
-    """Same contract as ``vsao_torch.ao._oriented_ao``: accessibility of every
-    foreground pixel, (B, 1, H, W) of ``dtype`` (float64 or float32), NaN on
-    background. CPU tensors in, CPU tensor out. Threads: numba.set_num_threads.
+                      libm: bool = False) -> torch.Tensor:
+    """Same contract as :func:`vsao_torch.methods.vsao.march_voxels_torch`:
+    accessibility of every foreground pixel, (B, 1, H, W) of ``dtype``
+    (float64 or float32), NaN on background. CPU tensors in, CPU tensor out.
+    Threads: numba.set_num_threads.
 
     Args:
         voxels: (B, NW, H, W) int32 packed voxels; near, far: (B,) their range.
@@ -640,52 +424,10 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
         dtype: compute dtype, torch.float64 (bitwise the oracle) or float32.
         libm: take sqrt/cos/sin from numba's libm inside the kernel (one fused
             pass, no torch op) instead of torch's MKL ones (bitwise the oracle).
-        variant: "fast" (optimised) or "straight" (the literal port).
     """
-    if variant not in ("vec", "fast", "straight"):
-        raise ValueError(f"`variant` must be 'vec', 'fast' or 'straight', got {variant!r}")
     pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm)
     B, H, W, idx = pr["B"], pr["H"], pr["W"], pr["idx"]
     out = np.full(B * H * W, np.nan, dtype=pr["npdt"])
     if idx.size:
-        if variant == "straight":
-            _march_straight(idx, H, W, voxels.detach().contiguous().numpy(), *pr["args"], out)
-        elif variant == "fast":
-            _march_fast(idx, H, W, _pixel_major(voxels), *pr["args"], out)
-        else:
-            _march_vec(idx, H, W, *_vec_args(voxels, pr, layout), out)
+        _march_vec(idx, H, W, *_vec_args(voxels, pr), out)
     return torch.from_numpy(out).view(B, 1, H, W)
-
-
-def trace_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
-                libm: bool = False):
-    """Test aid: the kernels' intermediates for every foreground pixel (see _trace):
-    dict of o (N, 3), d (N, M, 3), qz, ok, lo, hi, row, hit3, hitw (N, M, S)."""
-    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm)
-    N, M, S = pr["idx"].size, directions, steps
-    f = pr["npdt"]
-    r = dict(o=np.zeros((N, 3), f), d=np.zeros((N, M, 3), f), qz=np.zeros((N, M, S), f),
-             ok=np.zeros((N, M, S), np.bool_), lo=np.zeros((N, M, S), np.int64), hi=np.zeros((N, M, S), np.int64),
-             row=np.zeros((N, M, S), np.int64), hit3=np.zeros((N, M, S), np.bool_),
-             hitw=np.zeros((N, M, S), np.bool_))
-    _trace(pr["idx"], pr["H"], pr["W"], voxels.detach().contiguous().numpy(), _pixel_major(voxels), *pr["args"],
-           r["o"], r["d"], r["qz"], r["ok"], r["lo"], r["hi"], r["row"], r["hit3"], r["hitw"])
-    return r
-
-
-def trace_vec(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
-              libm: bool = False, layout: str = "planes"):
-    """Test aid: _march_vec's per-step results decoded: dict of ok, lo, hi,
-    row (flat pixel b * H * W + pix) and hit, each (N, M, S)."""
-    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm)
-    B, NW, H, W = voxels.shape
-    N, M, S = pr["idx"].size, directions, steps
-    codes = np.zeros((N, M * S), np.int64)
-    hit = np.zeros((N, M * S), np.bool_)
-    _trace_vec(pr["idx"], H, W, *_vec_args(voxels, pr, layout), codes, hit)
-    ok = codes >= 0
-    lo = (codes >> 6) & 0x3FFFFFF
-    b_img = (pr["idx"] // (H * W))[:, None]
-    r = dict(ok=ok, lo=np.where(ok, lo, 0), hi=np.where(ok, lo + (codes & 63), -1),
-             row=np.where(ok, b_img * H * W + (codes >> 32), 0), hit=hit & ok)
-    return {key: v.reshape(N, M, S) for key, v in r.items()}
