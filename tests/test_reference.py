@@ -81,3 +81,15 @@ def test_bad_arguments_name_themselves(kw, msg):
     args = dict(radius=1.0, spp=8) | kw
     with pytest.raises(ValueError, match=msg):
         reference_ao(trimesh.creation.box(), Camera.from_fov(4, 4), **args)
+
+
+def test_threads_and_chunks_change_nothing(bunny_on_floor):
+    """Only speed depends on the thread pool and the chunk size: the same bits."""
+    scene, cam_at = bunny_on_floor
+    cam = cam_at(24, 18)
+    base = reference_ao(scene, cam, 0.5, spp=32, seed=5, threads=1)
+    for kw in (dict(threads=2), dict(threads=3, rays_per_chunk=64), dict(threads=1, rays_per_chunk=1 << 21)):
+        r = reference_ao(scene, [cam], 0.5, spp=32, seed=5, **kw)
+        assert torch.equal(r.ao, base.ao) and torch.equal(r.stderr, base.stderr) and torch.equal(r.depth, base.depth)
+    with pytest.raises(ValueError, match="threads"):
+        reference_ao(scene, cam, 0.5, spp=8, threads=0)

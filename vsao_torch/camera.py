@@ -146,8 +146,17 @@ def world_rays(camera: Camera):
 
     Returns (origin (3,), directions (H * W, 3)) as float64 numpy, row-major
     pixels; directions are not unit: their camera-space z is -1, so a hit at
-    ray parameter t lies at view depth t.
+    ray parameter t lies at view depth t. The values of :func:`pixel_rays`
+    (float32 intrinsics widened), computed in numpy (a torch call per image
+    waits for its threads on a busy machine).
     """
-    d_cam = pixel_rays(camera.K.double(), camera.height, camera.width)[0].permute(1, 2, 0).reshape(-1, 3).numpy()
-    return camera.cam_to_world[:3, 3], d_cam @ camera.cam_to_world[:3, :3].T
-
+    K = camera.K.double().numpy()
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    H, W = camera.height, camera.width
+    u = np.arange(W, dtype=np.float64) + 0.5
+    v = np.arange(H, dtype=np.float64) + 0.5
+    d_cam = np.empty((3, H, W))  # the memory layout pixel_rays(...).permute(1, 2, 0) hands the matmul
+    d_cam[0] = ((u - cx) / fx)[None, :]
+    d_cam[1] = (-(v - cy) / fy)[:, None]
+    d_cam[2] = -1.0
+    return camera.cam_to_world[:3, 3], d_cam.reshape(3, -1).T @ camera.cam_to_world[:3, :3].T

@@ -21,8 +21,9 @@ class EmbreeScene:
         from embreex.mesh_construction import TriangleMesh
 
         self.mesh = as_mesh(mesh)
-        self._scene = rtcore_scene.EmbreeScene()
-        TriangleMesh(self._scene, np.ascontiguousarray(self.mesh.triangles, dtype=np.float32))
+        #: The embreex scene itself, for callers that hand it ready float32 rays.
+        self.embree = rtcore_scene.EmbreeScene()
+        TriangleMesh(self.embree, np.ascontiguousarray(self.mesh.triangles, dtype=np.float32))
         self.scale = float(np.linalg.norm(self.mesh.extents))
 
     @classmethod
@@ -32,13 +33,13 @@ class EmbreeScene:
 
     def intersect(self, origins, dirs):
         """Closest hits: (t, geometric normal); t = inf where the ray misses."""
-        r = self._scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
+        r = self.embree.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
                             output=1)
         t = np.where(r["geomID"] >= 0, r["tfar"].astype(np.float64), np.inf)
         return t, r["Ng"].astype(np.float64)
 
     def occluded(self, origins, dirs, tfar):
         """True where a ray hits anything within ``tfar``."""
-        r = self._scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
+        r = self.embree.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32),
                             dists=np.ascontiguousarray(tfar, np.float32), query="OCCLUDED")
         return np.asarray(r) >= 0

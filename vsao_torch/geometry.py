@@ -3,6 +3,7 @@ projection and normals estimated from depth (OpenGL camera axes, pixel
 centres at ``j + 0.5``, as in the conventions)."""
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from .camera import pixel_rays
@@ -16,14 +17,17 @@ __all__ = ["tangent_frames", "project", "normals_from_depth"]
 IN_FRONT = 1e-9
 
 
-def tangent_frames(n: torch.Tensor):
+def tangent_frames(n):
     """Orthonormal tangents (t, b) completing unit normals n (N, 3) to a frame
-    (Duff et al. 2017, branchless)."""
-    s = torch.where(n[:, 2] >= 0, 1.0, -1.0).to(n)
+    (Duff et al. 2017, branchless); n a torch tensor or a numpy array (the
+    same operations in the same order either way)."""
+    xp = torch if isinstance(n, torch.Tensor) else np
+    s = xp.where(n[:, 2] >= 0, 1.0, -1.0)
+    s = s.to(n) if xp is torch else s
     a = -1.0 / (s + n[:, 2])
     bxy = n[:, 0] * n[:, 1] * a
-    t = torch.stack([1 + s * n[:, 0] ** 2 * a, s * bxy, -s * n[:, 0]], 1)
-    b = torch.stack([bxy, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
+    t = xp.stack([1 + s * n[:, 0] ** 2 * a, s * bxy, -s * n[:, 0]], 1)
+    b = xp.stack([bxy, s + n[:, 1] ** 2 * a, -n[:, 1]], 1)
     return t, b
 
 

@@ -151,6 +151,20 @@ def _bbox_add(x, y, z, fx, fy, cx, cy, box):
         box[3] = v
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _span(tilted, c, gx, jl, jh, fx, cx):
+    """Narrow the column span [jl, jh] of a scanline to the side of one edge
+    where its function F = gx * x + c is positive (edges too steep to solve
+    for x, ``tilted`` False, leave the span alone)."""
+    if tilted:
+        jb = (-c / gx) * fx + cx - 0.5
+        if gx > 0.0:
+            jl = max(jl, np.ceil(jb - _SLACK))
+        else:
+            jh = min(jh, np.floor(jb + _SLACK))
+    return jl, jh
+
+
 @njit(cache=True, error_model="numpy")
 def _raster_chunk(V, F, f0, f1, xs, ys, fx, fy, cx, cy, zclip, rec_i, rec_j, rec_z, rec_e, row_cnt):
     """Rasterize triangles f0..f1-1 over the pixel centres, appending one
@@ -246,26 +260,9 @@ def _raster_chunk(V, F, f0, f1, xs, ys, fx, fy, cx, cy, zclip, rec_i, rec_j, rec
             c1 = g1y * y - g1z
             c2 = g2y * y - g2z
             # Scanline span: pixel column of each edge's F = 0 on this row.
-            jl = jlo0
-            jh = jhi0
-            if t0:
-                jb = (-c0 / g0x) * fx + cx - 0.5
-                if g0x > 0.0:
-                    jl = max(jl, np.ceil(jb - _SLACK))
-                else:
-                    jh = min(jh, np.floor(jb + _SLACK))
-            if t1:
-                jb = (-c1 / g1x) * fx + cx - 0.5
-                if g1x > 0.0:
-                    jl = max(jl, np.ceil(jb - _SLACK))
-                else:
-                    jh = min(jh, np.floor(jb + _SLACK))
-            if t2:
-                jb = (-c2 / g2x) * fx + cx - 0.5
-                if g2x > 0.0:
-                    jl = max(jl, np.ceil(jb - _SLACK))
-                else:
-                    jh = min(jh, np.floor(jb + _SLACK))
+            jl, jh = _span(t0, c0, g0x, jlo0, jhi0, fx, cx)
+            jl, jh = _span(t1, c1, g1x, jl, jh, fx, cx)
+            jl, jh = _span(t2, c2, g2x, jl, jh, fx, cx)
             if not (jl <= jh):
                 continue
             for j in range(int(jl), int(jh) + 1):
@@ -311,6 +308,17 @@ def _raster_into(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, todo, off, caps, r
 
 
 @njit(cache=True, error_model="numpy")
+def _record_buffers(caps):
+    """Offsets of each chunk's records and the record buffers (row, column,
+    depth, entry flag) with ``caps[c]`` records of room for chunk c."""
+    nch = caps.shape[0]
+    off = np.zeros(nch + 1, np.int64)
+    off[1:] = np.cumsum(caps)
+    return (off, np.empty(off[nch], np.int32), np.empty(off[nch], np.int32), np.empty(off[nch]),
+            np.empty(off[nch], np.uint8))
+
+
+@njit(cache=True, error_model="numpy")
 def _raster(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, cap):
     """All triangle chunks with ``cap`` records of room each; a chunk that
     needed more is redone alone with exactly the room it needs (the others'
@@ -319,12 +327,7 @@ def _raster(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, cap):
     nch = bounds.shape[0] - 1
     H = ys.shape[0]
     caps = np.full(nch, cap, np.int64)
-    off = np.zeros(nch + 1, np.int64)
-    off[1:] = np.cumsum(caps)
-    rec_i = np.empty(off[nch], np.int32)
-    rec_j = np.empty(off[nch], np.int32)
-    rec_z = np.empty(off[nch])
-    rec_e = np.empty(off[nch], np.uint8)
+    off, rec_i, rec_j, rec_z, rec_e = _record_buffers(caps)
     nrec = np.zeros(nch, np.int64)
     row_cnt = np.zeros((nch, H), np.int64)
     _raster_into(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, np.arange(nch), off, caps,
@@ -333,12 +336,7 @@ def _raster(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, cap):
     if redo.shape[0] == 0:
         return rec_i, rec_j, rec_z, rec_e, off, nrec, row_cnt
     caps2 = np.maximum(caps, nrec)
-    off2 = np.zeros(nch + 1, np.int64)
-    off2[1:] = np.cumsum(caps2)
-    ri = np.empty(off2[nch], np.int32)
-    rj = np.empty(off2[nch], np.int32)
-    rz = np.empty(off2[nch])
-    re = np.empty(off2[nch], np.uint8)
+    off2, ri, rj, rz, re = _record_buffers(caps2)
     for c in range(nch):
         if nrec[c] <= caps[c]:
             n, o, o2 = nrec[c], off[c], off2[c]
