@@ -14,10 +14,9 @@ def _progress_bar(desc):
 
     bar = tqdm(total=0, desc=desc, unit="px", unit_scale=True, leave=False, file=sys.stderr)
 
-    def update(done, total):
+    def update(done, total):  # redrawn at most every 0.1 s (tqdm's mininterval), however often it is called
         bar.total = total
-        bar.n = done
-        bar.refresh()
+        bar.update(done - bar.n)
 
     return bar, update
 
