@@ -56,6 +56,8 @@ import numba
 from numba import njit, prange, types
 from numba.core.extending import intrinsic
 
+from ..geometry import IN_FRONT
+
 __all__ = ["oriented_ao_numba", "direction_table", "step_table"]
 
 # Same constants as vsao_torch.ao.
@@ -270,7 +272,7 @@ def _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o
         qz = -(o2 + ts * d2)
         pz = -(o2 + tsp[u] * d2)  # the previous step's qz, recomputed from its ts: same bits
         prev_z = -o2 if first[u] else pz
-        in_front = qz > T(1e-9) * zz  # geometry.IN_FRONT, relative to the pixel's depth
+        in_front = qz > T(IN_FRONT) * zz  # relative to the pixel's depth, as geometry.project
         qz_safe = qz if in_front else T(1)
         jj = np.floor(fx * q0 / qz_safe + cx)
         ii = np.floor(cy - fy * q1 / qz_safe)
@@ -314,7 +316,7 @@ def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radiu
     for k in prange(idx.shape[0]):
         (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
          jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
-        zz = z[idx[k]]  # the pixel's depth: points nearer than 1e-9 of it are behind the camera
+        zz = z[idx[k]]  # the pixel's depth: points nearer than IN_FRONT of it are behind the camera
         tid = numba.get_thread_id()
         code = iscr[tid]
         _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
