@@ -96,6 +96,17 @@ def _on_floor(mesh, size):
     return trimesh.util.concatenate([mesh, _floor(4 * size)])
 
 
+def _chair(leg: float = 0.035):
+    """A chair of thin bars on a floor: legs, a slatted back, stretchers."""
+    parts = [_floor(6)]
+    parts += [_box((leg, 0.9, leg), (x, 0.45, z)) for x in (-0.35, 0.35) for z in (-0.35, 0.35)]
+    parts.append(_box((0.8, 0.04, 0.8), (0, 0.9, 0)))
+    parts += [_box((leg, 0.8, leg), (x, 1.3, -0.35)) for x in (-0.35, 0.35)]
+    parts += [_box((0.72, leg, leg), (0, y, -0.35)) for y in (1.2, 1.45, 1.68)]
+    parts += [_box((0.72, 0.025, 0.025), (0, 0.25, 0.35)), _box((0.025, 0.025, 0.72), (-0.35, 0.25, 0))]
+    return trimesh.util.concatenate(parts)
+
+
 def scene_suite(width: int = 240, height: int = 180):
     """The evaluation suite: (name, mesh, cameras, radius) per scene, three
     views each. By convention views 0 and 1 may be used for tuning and view 2
@@ -129,4 +140,18 @@ def scene_suite(width: int = 240, height: int = 180):
     add("stadium", _y_up(stadium), (0, 0, 0), 40.0, 30, 3.0)
     add("husky_robot", _on_floor(_y_up(as_mesh(pybullet_data_path("husky", "meshes", "base_link.stl"))), 1.2),
         (0, 0.2, 0), 2.0, 30, 0.3)
+    # The hard cases: thin parts (chair legs and rails 3.5 cm across at R = 0.4,
+    # a mug's wall and handle), grazing cameras (2-3 degrees above a floor),
+    # and meshes that are not watertight (a scanned duck, an open terrain).
+    add("thin_chair", _chair(), (0, 0.7, 0), 3.2, 25, 0.4, az=(30, 150, 260))
+    add("duck_grazing", _on_floor(as_mesh(pybullet_data_path("duck.obj")), 1.0), (0, 0.25, 0), 2.6, 3, 0.3,
+        az=(20, 140, 250))
+    add("mug_on_plane", _on_floor(_y_up(as_mesh(pybullet_data_path("objects", "mug.obj"))), 0.6), (0, 0.15, 0),
+        1.2, 30, 0.15, az=(60, 170, 290))
+    terrain = _y_up(as_mesh(pybullet_data_path("terrain.obj")))
+    terrain.apply_scale((1.0, 12.0, 1.0))  # relief 0.2 -> 2.4 over 29 units
+    add("terrain_scan", terrain, (0, 0, 0), 14.0, 30, 1.5, az=(0, 120, 240))
+    add("floor_grazing", trimesh.util.concatenate([_floor(20), _box((1, 1, 1), (0, 0.5, 0)),
+                                                   _box((0.3, 1.4, 0.3), (1.2, 0.7, 0.6))]),
+        (0, 0.3, 0), 5.0, 2, 0.8, az=(35, 160, 280))
     return out
