@@ -4,7 +4,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vsao_torch.testing import dense_voxels
-from vsao_torch.voxel import bin_range_masks, depth_bins, popcount, unpack_voxels, voxelize_depth
+from vsao_torch.voxel import bin_range_masks, depth_bins, pack_bins, popcount, unpack_voxels, voxelize_depth
+from vsao_torch.voxel.pack import pack_bins_torch
 
 
 @pytest.mark.parametrize("bins", [32, 64, 128, 256])
@@ -76,3 +77,16 @@ def test_bad_depth_shape_names_argument():
         voxelize_depth(torch.ones(2, 2), 0.5, 2.0)
     with pytest.raises(ValueError, match="near"):
         voxelize_depth(torch.ones(1, 1, 2, 2), 3.0, 2.0)
+
+
+@pytest.mark.parametrize("pack", [pack_bins, pack_bins_torch], ids=["dispatch", "torch"])
+@pytest.mark.parametrize("bins", [32, 96, 128, 1024])
+@pytest.mark.parametrize("thickness", [1, 31, 32, 33, 2000, None])
+def test_pack_bins_paths_match_dense_oracle(pack, bins, thickness):
+    """The packing kernel (CPU dispatch) and the torch spec against the dense form, at word edges."""
+    g = torch.Generator().manual_seed(bins + (thickness or 0))
+    k = torch.randint(-1, bins, (2, 1, 13, 7), generator=g)
+    k[0, 0, 0, :4] = torch.tensor([0, 31, 32, bins - 1])
+    v = pack(k, bins, thickness)
+    assert v.dtype == torch.int32 and v.shape == (2, bins // 32, 13, 7) and v.is_contiguous()
+    assert torch.equal(unpack_voxels(v), dense_voxels(k, bins, thickness))

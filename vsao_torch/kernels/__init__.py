@@ -8,6 +8,8 @@ oracle it replaces (tests/test_kernels.py):
   triangles once per view (Eisemann and Decoret's single pass, crossings
   resolved by the Embree voxelizer's own rules; ``meshvox_cpu``), against
   :func:`vsao_torch.voxel.mesh.voxelize_mesh` (Embree multi-hit).
+- :func:`pack_bins`: bin indices into voxel words, no temporaries
+  (``pack_cpu``), bitwise :func:`vsao_torch.voxel.pack.pack_bins_torch`.
 
 The backend is chosen once, at import (as trimesh picks Embree for rays):
 numba for CPU tensors when numba is importable, else the torch oracles; the
@@ -21,7 +23,7 @@ from __future__ import annotations
 import importlib.util
 import os
 
-__all__ = ["BACKEND", "available", "march", "voxelize_mesh"]
+__all__ = ["BACKEND", "available", "march", "voxelize_mesh", "pack_bins"]
 
 #: "numba" or "torch" (the oracles).
 BACKEND = "torch" if os.environ.get("VSAO_KERNELS", "").lower() == "torch" or \
@@ -46,3 +48,10 @@ def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
     from .meshvox_cpu import voxelize_mesh_raster
 
     return voxelize_mesh_raster(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
+
+
+def pack_bins(k, bins, thickness):
+    """Bin indices packed into voxel words (contract of :func:`vsao_torch.voxel.pack.pack_bins`)."""
+    from .pack_cpu import pack_bins_numba
+
+    return pack_bins_numba(k, bins, thickness)

@@ -82,6 +82,8 @@ def depth_bins(depth: torch.Tensor, near, far, bins: int = 128) -> torch.Tensor:
         raise ValueError(f"expected `near` < `far` for every image, got near={near.flatten().tolist()}, "
                          f"far={far.flatten().tolist()}")
     z = depth.double()
-    inside = foreground(z) & (z >= near) & (z <= far)
-    k = torch.floor((z - near) / (far - near) * bins).clamp(0, bins - 1)
-    return torch.where(inside, k, torch.full_like(k, -1)).long()
+    outside = ~(foreground(z) & (z >= near) & (z <= far))
+    # In place after the first op: one float64 buffer, not four (memory per pixel).
+    k = (z - near).div_(far - near).mul_(bins).floor_().clamp_(0, bins - 1)
+    del z
+    return k.masked_fill_(outside, -1).long()

@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import torch
 
+from .. import kernels
 from ..checks import check_count
 from .grid import depth_bins
 
-__all__ = ["voxelize_depth", "pack_bins", "unpack_voxels", "popcount", "bin_range_masks", "as_int32_bits"]
+__all__ = ["voxelize_depth", "pack_bins", "pack_bins_torch", "unpack_voxels", "popcount", "bin_range_masks", "as_int32_bits"]
 
 _LUT16: dict = {}
 
@@ -69,9 +70,23 @@ def pack_bins(k: torch.Tensor, bins: int, thickness: int | None = 1) -> torch.Te
     ``thickness`` bins from each pixel's own away from the camera (None: to the far end)."""
     if thickness is not None:
         check_count(thickness, "thickness", " of bins (or None, solid)")
+    if kernels.available(k.device):
+        return kernels.pack_bins(k, bins, thickness)
+    return pack_bins_torch(k, bins, thickness)
+
+
+def pack_bins_torch(k: torch.Tensor, bins: int, thickness: int | None = 1) -> torch.Tensor:
+    """The readable spec of :func:`pack_bins` and its kernel's oracle."""
+    k = k[:, 0]
     hi = torch.full_like(k, bins - 1) if thickness is None else k + thickness - 1
     hi = torch.where(k >= 0, hi, torch.full_like(k, -1))  # empty range for background
-    return bin_range_masks(k[:, 0], hi[:, 0], bins).permute(0, 3, 1, 2).contiguous()
+    # One word at a time: the int64 temporaries of bin_range_masks then take
+    # 8 bytes per pixel each, not 8 per pixel per word (a 128-bin column of
+    # 4 words peaked at 340 bytes per pixel done all at once).
+    out = torch.empty((k.shape[0], bins // 32) + k.shape[1:], dtype=torch.int32, device=k.device)
+    for w in range(bins // 32):
+        out[:, w] = bin_range_masks(k - 32 * w, hi - 32 * w, 32)[..., 0]
+    return out
 
 
 def voxelize_depth(depth: torch.Tensor, near, far, bins: int = 128, thickness: int | None = 1) -> torch.Tensor:
