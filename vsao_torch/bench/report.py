@@ -163,6 +163,11 @@ def pareto_figure(rows, path, mean_path=None):
         plt.close(fig)
 
 
+def _bytes_per_px(row) -> float:
+    w, h = map(int, row["size"].split("x"))
+    return row["peak_mib"] * 2**20 / (w * h)
+
+
 def cost_tables(rows, meta) -> str:
     md = [f"Machine: {meta['machine']}. Scene: {meta['scene']}. ms = median after a warm-up; peak = extra "
           "memory during one run (CPU: resident set above its level before the run, sampled every ms, "
@@ -173,13 +178,13 @@ def cost_tables(rows, meta) -> str:
         pts = [r for r in rows if r["axis"] == axis]
         xs = list(dict.fromkeys(r["x"] for r in pts))
         methods = list(dict.fromkeys(f"{r['family']} {r['setting']}" for r in pts))
-        md += [f"Against {axis}: ms / peak MiB", "", f"| {head} | " + " | ".join(methods) + " |",
+        md += [f"Against {axis}: ms / peak MiB (bytes per pixel of the image)", "", f"| {head} | " + " | ".join(methods) + " |",
                "|---" * (len(methods) + 1) + "|"]
         for x in xs:
             cells = []
             for m in methods:
                 r = [q for q in pts if q["x"] == x and f"{q['family']} {q['setting']}" == m]
-                cells.append(f"{r[0]['ms']:.0f} / {r[0]['peak_mib']:.0f}" if r else "-")
+                cells.append(f"{r[0]['ms']:.0f} / {r[0]['peak_mib']:.0f} ({_bytes_per_px(r[0]):.0f})" if r else "-")
             fg = next(q["fg_px"] for q in pts if q["x"] == x)
             md.append(f"| {x} ({fg} fg px) | " + " | ".join(cells) + " |")
         md.append("")
