@@ -9,7 +9,7 @@ import torch
 import vsao_torch as vs
 from vsao_torch import kernels
 from vsao_torch.methods.vsao import march_voxels_torch
-from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, unpack_voxels, voxelize_mesh
 
 pytestmark = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kernels not installed")
 
@@ -69,7 +69,8 @@ def _columns_differ(a, b):
     return (a != b).any(1).float().mean().item()
 
 
-@pytest.mark.parametrize("scene", ["open_plane", "sphere_on_plane", "torus_on_plane", "samurai_monastery"])
+@pytest.mark.parametrize("scene", ["open_plane", "sphere_on_plane", "torus_on_plane", "samurai_monastery",
+                                   "duck_grazing", "terrain_scan"])
 def test_raster_voxelizer_matches_embree(scene):
     """Scenes without touching solids: at most 0.5 % of pixel columns differ
     (float32 Embree against float64 depth at bin edges; measured 0 to 0.03 %)."""
@@ -81,6 +82,23 @@ def test_raster_voxelizer_matches_embree(scene):
     want = voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness=t)
     assert got.shape == want.shape and got.dtype == torch.int32
     assert _columns_differ(got, want) <= 0.005
+
+
+def test_raster_voxelizer_past_64_crossings_per_pixel():
+    """40 slabs in a row: 80 crossings per pixel column (the kernel sorts
+    lists past 64 its own way, and grows its buffers); both keep the nearest
+    32 layers (voxelize_mesh's max_layers)."""
+    import trimesh
+
+    slabs = trimesh.util.concatenate([trimesh.creation.box((2, 2, 0.02), trimesh.transformations.translation_matrix(
+        (0, 0, -1.0 - 0.05 * i))) for i in range(40)])
+    cam = vs.Camera.from_fov(24, 18, 40, vs.look_at((0, 0, 1.0), (0, 0, -1)), znear=0.1, zfar=10)
+    near, far, bins = torch.tensor([1.5], dtype=torch.float64), torch.tensor([4.5], dtype=torch.float64), 1024
+    for solid in (True, False):
+        got = kernels.voxelize_mesh(slabs, [cam], near, far, bins, solid=solid, thickness=1)
+        want = voxelize_mesh(slabs, [cam], near, far, bins, solid=solid, thickness=1)
+        assert unpack_voxels(want).sum(1).max() >= 32  # 16 slabs kept, each resolved
+        assert _columns_differ(got, want) <= 0.005
 
 
 def test_mesh_layers_ao_with_raster_voxels_tracks_embree_voxels():

@@ -9,21 +9,23 @@ intersection, and whether the face turns toward the camera: an entry). Per
 pixel the crossings are then sorted by depth and run through exactly the
 oracle's rules to set the packed bins.
 
-Pipeline per camera (one compiled call, ``_voxelize_view``; no fastmath, so
-the shared-edge arithmetic stays exactly antisymmetric, see below):
+Pipeline per camera (serial compiled kernels called from Python, no
+fastmath, so the shared-edge arithmetic stays exactly antisymmetric, see
+below; the two big ones run on a thread pool, see "Threads"):
 
-1. ``_to_view``: float32-rounded world vertices (what Embree stores) to view
-   space in float64 with the inverse pose (any invertible pose, as the
-   oracle's rays allow).
-2. ``_raster`` (parallel over as many triangle chunks as threads): scanline
-   rasterization of every triangle; each chunk appends records (row, column,
-   depth, entry) to its own slice of flat buffers and counts them per row
-   (atomic-free). A chunk that runs out of room is redone alone with exactly
-   the room it needs.
-3. ``_bucket_rows`` (parallel over chunks): counting sort of the records by
-   image row (small tables); deterministic (chunk, then triangle order).
-4. ``_resolve_rows`` (parallel over rows): a row-local counting sort by
-   column, then per pixel a stable sort by depth, the oracle's re-trace
+1. ``_view_vertices``: float32-rounded world vertices (what Embree stores)
+   to view space in float64 with the inverse pose (any invertible pose, as
+   the oracle's rays allow).
+2. ``_raster_chunk`` (one call per triangle chunk, as many chunks as
+   threads): scanline rasterization of the chunk's triangles, appending
+   records (row, column, depth, entry) to the chunk's own slice of flat
+   buffers and counting them per row (atomic-free). A chunk that runs out of
+   room is redone alone with exactly the room it needs.
+3. ``_bucket_rows`` (serial: memory bound, a few ms): counting sort of the
+   records by image row (small tables); deterministic (chunk, then triangle
+   order).
+4. ``_resolve_rows`` (one call per block of rows): a row-local counting sort
+   by column, then per pixel a stable sort by depth, the oracle's re-trace
    visibility (drop crossings within ``step`` of the previous kept one, see
    "Oracle mirroring"), the first ``max_layers``, and the oracle's set / fill
    rules into the packed words, written in place into the (B, NW, H, W)
@@ -79,19 +81,29 @@ exactly (``coincident="nearest"``); ``"entry"`` / ``"exit"`` let the group
 count as an entry / exit if any member is one (``"entry"`` fills touching
 solids as their union).
 
-Threads: on a busy machine numba's default OpenMP layer spin-waits in its
-barriers and can be several times slower with 2 threads than with 1; run
-with ``OMP_WAIT_POLICY=PASSIVE`` (set before Python starts: torch loads
-libgomp at import) or ``NUMBA_THREADING_LAYER=workqueue``.
+Threads and first-call cost: the kernels are plain serial ``nogil``
+functions, run on a ``ThreadPoolExecutor`` (kept between calls) with numba's
+thread count (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``), not
+``prange``. A ``parallel=True`` function costs up to a second more to
+compile and, called from another compiled function, recompiles its callees
+into itself: the earlier single compiled call per view took 14 s of CPU to
+compile in a fresh process, these kernels about 4 s. Pool threads also do not
+spin-wait between passes as OpenMP's do, which made the parallel version
+several times slower on a busy machine. Compiled code is cached on disk
+(``cache=True``); each kernel compiles one type signature (float64 / int64 /
+C-contiguous arrays, as the front end builds them), so a later call never
+compiles again.
 """
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numba as nb
 import numpy as np
 import torch
-from numba import njit, prange
+from numba import njit
 
 from ..camera import Camera
 from ..checks import check_bins, check_count, per_image
@@ -105,11 +117,10 @@ __all__ = ["voxelize_mesh_raster", "prepare_mesh", "crossing_lists"]
 # ---------------------------------------------------------------------------
 
 @njit(cache=True, error_model="numpy")
-def _to_view(Vw, M):
+def _view_vertices(Vw, M):
     """(N, 3) world points -> view space with the 4x4 world_to_cam ``M``.
-    Scalar loops (not BLAS) so equal input rows give bitwise equal output rows.
-    Serial: it is cheap, and every parallel region costs a barrier, which is
-    slow on an oversubscribed machine."""
+    Scalar loops (not BLAS) so equal input rows give bitwise equal output
+    rows; compiled: numpy's strided column arithmetic is 20x slower."""
     n = Vw.shape[0]
     out = np.empty((n, 3))
     for i in range(n):
@@ -127,15 +138,18 @@ _SLACK = 1e-3
 # solved column's error stays far below _SLACK.
 _COND = 1e-7
 
+# The small helpers below are ordinary compiled functions (LLVM inlines them);
+# numba's IR-level ``inline="always"`` only made the compile slower.
 
-@njit(cache=True, inline="always", error_model="numpy")
+
+@njit(cache=True, error_model="numpy")
 def _owns(gx, gy):
     """Tie rule for a pixel centre exactly on an edge (F == 0): top-left-like,
     on the edge function's gradient. Exactly one of g and -g owns the edge."""
     return gx > 0.0 or (gx == 0.0 and gy > 0.0)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _bbox_add(x, y, z, fx, fy, cx, cy, box):
     """Grow the pixel-space box (umin, umax, vmin, vmax) by the projection of a view point (z < 0)."""
     w = -z
@@ -151,7 +165,7 @@ def _bbox_add(x, y, z, fx, fy, cx, cy, box):
         box[3] = v
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _span(tilted, c, gx, jl, jh, fx, cx):
     """Narrow the column span [jl, jh] of a scanline to the side of one edge
     where its function F = gx * x + c is positive (edges too steep to solve
@@ -165,7 +179,7 @@ def _span(tilted, c, gx, jl, jh, fx, cx):
     return jl, jh
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _raster_chunk(V, F, f0, f1, xs, ys, fx, fy, cx, cy, zclip, rec_i, rec_j, rec_z, rec_e, row_cnt):
     """Rasterize triangles f0..f1-1 over the pixel centres, appending one
     record (row, column, depth, entry flag) per covered centre while there is
@@ -290,84 +304,11 @@ def _raster_chunk(V, F, f0, f1, xs, ys, fx, fy, cx, cy, zclip, rec_i, rec_j, rec
     return n
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _raster_into(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, todo, off, caps, rec_i, rec_j, rec_z, rec_e,
-                 nrec, row_cnt):
-    """Rasterize the triangle chunks ``todo`` (chunk c: triangles
-    ``bounds[c]..bounds[c+1]``), in parallel, chunk c into its own slice
-    ``off[c] : off[c] + caps[c]`` of the flat record buffers (atomic-free).
-    Sets ``nrec[c]`` (> caps[c]: the slice was too small) and ``row_cnt[c]``
-    (records written per image row)."""
-    for t in prange(todo.shape[0]):
-        c = todo[t]
-        o = off[c]
-        e = o + caps[c]
-        row_cnt[c, :] = 0
-        nrec[c] = _raster_chunk(V, F, bounds[c], bounds[c + 1], xs, ys, fx, fy, cx, cy, zclip,
-                                rec_i[o:e], rec_j[o:e], rec_z[o:e], rec_e[o:e], row_cnt[c])
-
-
 @njit(cache=True, error_model="numpy")
-def _record_buffers(caps):
-    """Offsets of each chunk's records and the record buffers (row, column,
-    depth, entry flag) with ``caps[c]`` records of room for chunk c."""
-    nch = caps.shape[0]
-    off = np.zeros(nch + 1, np.int64)
-    off[1:] = np.cumsum(caps)
-    return (off, np.empty(off[nch], np.int32), np.empty(off[nch], np.int32), np.empty(off[nch]),
-            np.empty(off[nch], np.uint8))
-
-
-@njit(cache=True, error_model="numpy")
-def _raster(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, cap):
-    """All triangle chunks with ``cap`` records of room each; a chunk that
-    needed more is redone alone with exactly the room it needs (the others'
-    records are copied over). Returns the flat record buffers, per-chunk
-    offsets and counts, and records per (chunk, row)."""
-    nch = bounds.shape[0] - 1
-    H = ys.shape[0]
-    caps = np.full(nch, cap, np.int64)
-    off, rec_i, rec_j, rec_z, rec_e = _record_buffers(caps)
-    nrec = np.zeros(nch, np.int64)
-    row_cnt = np.zeros((nch, H), np.int64)
-    _raster_into(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, np.arange(nch), off, caps,
-                 rec_i, rec_j, rec_z, rec_e, nrec, row_cnt)
-    redo = np.flatnonzero(nrec > caps)
-    if redo.shape[0] == 0:
-        return rec_i, rec_j, rec_z, rec_e, off, nrec, row_cnt
-    caps2 = np.maximum(caps, nrec)
-    off2, ri, rj, rz, re = _record_buffers(caps2)
-    for c in range(nch):
-        if nrec[c] <= caps[c]:
-            n, o, o2 = nrec[c], off[c], off2[c]
-            ri[o2:o2 + n] = rec_i[o:o + n]
-            rj[o2:o2 + n] = rec_j[o:o + n]
-            rz[o2:o2 + n] = rec_z[o:o + n]
-            re[o2:o2 + n] = rec_e[o:o + n]
-    _raster_into(V, F, bounds, xs, ys, fx, fy, cx, cy, zclip, redo, off2, caps2, ri, rj, rz, re, nrec, row_cnt)
-    return ri, rj, rz, re, off2, nrec, row_cnt
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def _bucket_rows(rec_i, rec_j, rec_z, rec_e, off, nrec, row_cnt):
-    """Group the records by image row (a counting sort over H rows: small
-    tables, cache friendly), parallel over the chunks. Returns ``rstart``
-    (H + 1,) and the grouped columns, depths and entry flags. Within a row,
-    records stay in chunk then triangle order (deterministic)."""
-    nch, H = row_cnt.shape
-    rstart = np.zeros(H + 1, np.int64)
-    cursor = np.empty((nch, H), np.int64)
-    s = 0
-    for i in range(H):
-        rstart[i] = s
-        for c in range(nch):
-            cursor[c, i] = s
-            s += row_cnt[c, i]
-    rstart[H] = s
-    col = np.empty(s, np.int32)
-    dep = np.empty(s)
-    ent = np.empty(s, np.uint8)
-    for c in prange(nch):
+def _bucket_rows(rec_i, rec_j, rec_z, rec_e, off, nrec, cursor, col, dep, ent):
+    """Scatter the records into row order: chunk c's records of row i go to
+    ``cursor[c, i]`` on, in triangle order."""
+    for c in range(cursor.shape[0]):
         cur = cursor[c]
         for r in range(off[c], off[c] + nrec[c]):
             i = rec_i[r]
@@ -376,22 +317,82 @@ def _bucket_rows(rec_i, rec_j, rec_z, rec_e, off, nrec, row_cnt):
             dep[k] = rec_z[r]
             ent[k] = rec_e[r]
             cur[i] = k + 1
-    return rstart, col, dep, ent
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _resolve_rows(rstart, col, dep, ent_in, near, far, thickness, solid, max_layers, step, coincident, out):
-    """Per pixel: sort its crossings, keep what the oracle sees, set / fill the
-    bins into ``out`` ((bins // 32, H, W) uint32, zeroed). Parallel over rows;
-    each row first sorts its records by column (a counting sort over W
-    columns)."""
-    H = rstart.shape[0] - 1
+@njit(cache=True, error_model="numpy")
+def _insertion_sort(zs, es, lo, hi):
+    """Stable in-place sort of ``zs[lo:hi]`` (and ``es`` along) by depth."""
+    for a in range(lo + 1, hi):
+        z = zs[a]
+        e = es[a]
+        b = a
+        while b > lo and zs[b - 1] > z:
+            zs[b] = zs[b - 1]
+            es[b] = es[b - 1]
+            b -= 1
+        zs[b] = z
+        es[b] = e
+
+
+# Lists up to this long are sorted by insertion; longer ones by a bottom-up
+# merge of insertion-sorted runs of this length.
+_RUN = 64
+
+
+@njit(cache=True, error_model="numpy")
+def _merge_sort(zs, es, lo, hi):
+    """Stable in-place sort of ``zs[lo:hi]`` (``es`` along) for long lists:
+    insertion-sorted runs merged bottom-up. Depths are finite, so any stable
+    sort gives the same order (ties keep triangle order)."""
+    n = hi - lo
+    for s in range(lo, hi, _RUN):
+        _insertion_sort(zs, es, s, min(s + _RUN, hi))
+    az = zs[lo:hi]
+    ae = es[lo:hi]
+    bz = np.empty(n)
+    be = np.empty(n, np.uint8)
+    width = _RUN
+    flip = False  # the current runs are in b
+    while width < n:
+        sz, se, dz, de = (bz, be, az, ae) if flip else (az, ae, bz, be)
+        for s in range(0, n, 2 * width):
+            m = min(s + width, n)
+            e = min(s + 2 * width, n)
+            p = s
+            q = m
+            for k in range(s, e):
+                if q >= e or (p < m and sz[p] <= sz[q]):
+                    dz[k] = sz[p]
+                    de[k] = se[p]
+                    p += 1
+                else:
+                    dz[k] = sz[q]
+                    de[k] = se[q]
+                    q += 1
+        flip = not flip
+        width *= 2
+    if flip:
+        for k in range(n):  # a loop: a slice assignment compiles a shape check costing seconds
+            az[k] = bz[k]
+            ae[k] = be[k]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _resolve_rows(i0, i1, rstart, col, dep, ent_in, near, far, thickness, solid, max_layers, step, coincident, out):
+    """Rows ``i0 .. i1 - 1``: per pixel sort its crossings, keep what the
+    oracle sees, set / fill the bins into ``out[:, i]`` ((bins // 32, H, W)
+    uint32, zeroed); each row first sorts its records by column (a counting
+    sort over W columns)."""
     NW, _, W = out.shape
     bins = 32 * NW
     # Any k >= bins acts as bins, any k <= -thickness - 1 as -thickness - 1 (see the rules).
     kmin = -thickness - 1.0
     ML = max(max_layers, 1)
-    for i in prange(H):
+    kk = np.empty(ML, np.int64)
+    ent = np.empty(ML, np.uint8)
+    hi = np.empty(ML, np.int64)
+    words = np.zeros(NW, np.uint32)
+    for i in range(i0, i1):
         r0 = rstart[i]
         nr = rstart[i + 1] - r0
         if nr == 0 or max_layers <= 0:
@@ -411,34 +412,17 @@ def _resolve_rows(rstart, col, dep, ent_in, near, far, thickness, solid, max_lay
             zs[k] = dep[r0 + r]
             es[k] = ent_in[r0 + r]
             cur[j] = k + 1
-        kk = np.empty(ML, np.int64)
-        ent = np.empty(ML, np.uint8)
-        hi = np.empty(ML, np.int64)
-        words = np.zeros(NW, np.uint32)
         for j in range(W):
             s0 = cst[j]
             n = cst[j + 1] - s0
             if n == 0:
                 continue
-            # Stable sort by depth, in place (insertion sort: lists are short;
-            # ties keep triangle order); long lists by a stable mergesort.
-            if n <= 64:
-                for a in range(s0 + 1, s0 + n):
-                    z = zs[a]
-                    e = es[a]
-                    b = a
-                    while b > s0 and zs[b - 1] > z:
-                        zs[b] = zs[b - 1]
-                        es[b] = es[b - 1]
-                        b -= 1
-                    zs[b] = z
-                    es[b] = e
+            # Stable sort by depth, in place: insertion sort (lists are short;
+            # ties keep triangle order), long lists by a merge of such runs.
+            if n <= _RUN:
+                _insertion_sort(zs, es, s0, s0 + n)
             else:
-                order = np.argsort(zs[s0:s0 + n], kind="mergesort")
-                zt = zs[s0:s0 + n][order]
-                et = es[s0:s0 + n][order]
-                zs[s0:s0 + n] = zt
-                es[s0:s0 + n] = et
+                _merge_sort(zs, es, s0, s0 + n)
             # What the oracle's re-tracing sees: each next hit at >= previous + step.
             L = 0
             last = 0.0
@@ -495,30 +479,11 @@ def _resolve_rows(rstart, col, dep, ent_in, near, far, thickness, solid, max_lay
                 for w in range(lo >> 5, (h >> 5) + 1):
                     a = max(lo - 32 * w, 0)
                     b = min(h - 32 * w, 31)  # bits a..b of word w
-                    m = ((np.uint64(1) << np.uint64(b + 1)) - np.uint64(1)) - ((np.uint64(1) << np.uint64(a)) - np.uint64(1))
+                    one = np.uint64(1)
+                    m = ((one << np.uint64(b + 1)) - one) - ((one << np.uint64(a)) - one)
                     words[w] |= np.uint32(m)
             for w in range(wlo, whi + 1):
                 out[w, i, j] = words[w]
-    return out
-
-
-@njit(cache=True, error_model="numpy")
-def _rasterize_view(Vw, M, F, bounds, xs, ys, fx, fy, cx, cy, step, cap):
-    """View transform, raster (one exact retry if the record buffers were too
-    small) and row bucketing in one compiled call."""
-    V = _to_view(Vw, M)
-    ri, rj, rz, re, off, nrec, row_cnt = _raster(V, F, bounds, xs, ys, fx, fy, cx, cy, step, cap)
-    return _bucket_rows(ri, rj, rz, re, off, nrec, row_cnt)
-
-
-@njit(cache=True, error_model="numpy")
-def _voxelize_view(Vw, M, F, bounds, xs, ys, fx, fy, cx, cy, step, cap, near, far, thickness, solid, max_layers,
-                   coincident, out):
-    """One camera, start to end, in one compiled call: no Python between the
-    parallel regions (on a busy machine OpenMP workers spin-waiting through
-    Python glue cost more than the work)."""
-    rstart, col, dep, ent = _rasterize_view(Vw, M, F, bounds, xs, ys, fx, fy, cx, cy, step, cap)
-    _resolve_rows(rstart, col, dep, ent, near, far, thickness, solid, max_layers, step, coincident, out)
 
 
 # ---------------------------------------------------------------------------
@@ -535,7 +500,9 @@ class PreparedMesh:
             mesh = mesh.mesh
         m = as_mesh(mesh)
         self.vertices = np.ascontiguousarray(np.asarray(m.vertices, np.float32), np.float64)
-        self.faces = np.ascontiguousarray(m.faces, np.int64)
+        faces = np.ascontiguousarray(m.faces, np.int64)
+        # A read-only array is another numba type: it would compile the raster again.
+        self.faces = faces if faces.flags.writeable else faces.copy()
         self.scale = float(np.linalg.norm(m.extents))  # what EmbreeScene.scale is
 
 
@@ -544,34 +511,102 @@ def prepare_mesh(mesh) -> PreparedMesh:
 
 
 _COINCIDENT = {"nearest": 0, "entry": 1, "exit": 2}
+# Row blocks per thread in the resolve pass, taken as threads free up (rows
+# differ in crossings, so equal shares would leave a thread idle).
+_ROW_BLOCKS = 4
 
 
 def _chunk_bounds(nf: int, nch: int) -> np.ndarray:
     return np.linspace(0, nf, nch + 1).round().astype(np.int64)
 
 
-def _view_args(pm, cam, nch):
-    """Arguments of the compiled per-view kernels: pixel ray coordinates as
-    the oracle's rays have them, the world_to_cam matrix, triangle chunks and
-    the record buffer size."""
+_POOL = {}  # thread count -> ThreadPoolExecutor, made on first use
+
+
+def _thread_pool(threads):
+    """A pool of ``threads`` workers kept for later calls (starting them anew
+    cost about 0.4 ms a call); none for one thread."""
+    if threads < 2:
+        return None
+    if threads not in _POOL:
+        _POOL[threads] = ThreadPoolExecutor(threads, thread_name_prefix="vsao-meshvox")
+    return _POOL[threads]
+
+
+# A forked child has the dict but not the threads.
+os.register_at_fork(after_in_child=_POOL.clear)
+
+
+def _run(pool, fn, jobs):
+    """``[fn(*args) for args in jobs]``, on the thread pool if there is one
+    (the kernels release the GIL)."""
+    if pool is None or len(jobs) < 2:
+        return [fn(*a) for a in jobs]
+    return list(pool.map(lambda a: fn(*a), jobs))
+
+
+def _record_buffers(caps):
+    """Offsets of each chunk's records and the record buffers (row, column,
+    depth, entry flag) with ``caps[c]`` records of room for chunk c."""
+    off = np.zeros(len(caps) + 1, np.int64)
+    np.cumsum(caps, out=off[1:])
+    n = int(off[-1])
+    return off, (np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n), np.empty(n, np.uint8))
+
+
+def _rasterize_view(pm, cam, nch, pool=None):
+    """Every crossing of the pixel rays of ``cam`` with ``pm``, grouped by
+    image row: ``(rstart (H + 1,), column, depth, entry flag, step)``; within
+    a row in chunk then triangle order (deterministic). ``nch`` triangle
+    chunks, rasterized on ``pool`` (or here)."""
     H, W = cam.height, cam.width
     # Intrinsics as the oracle's rays get them: Camera.K is float32.
     fx, fy, cx, cy = (float(np.float32(v)) for v in (cam.fx, cam.fy, cam.cx, cam.cy))
     xs = ((np.arange(W, dtype=np.float64) + 0.5) - cx) / fx
     ys = -(((np.arange(H, dtype=np.float64) + 0.5) - cy) / fy)
-    M = np.ascontiguousarray(np.linalg.inv(cam.cam_to_world))
+    V = _view_vertices(pm.vertices, np.ascontiguousarray(np.linalg.inv(cam.cam_to_world), np.float64))
     bounds = _chunk_bounds(len(pm.faces), nch)
-    cap = max(1024, (4 * H * W) // nch)  # a few crossings per pixel per chunk; too small -> exact retry
-    return (pm.vertices, M, pm.faces, bounds, xs, ys, fx, fy, cx, cy, 1e-6 * pm.scale, cap)
+    step = 1e-6 * pm.scale
+    # A few crossings per pixel per chunk; a chunk that needs more is redone
+    # alone with exactly the room it needs (the others' records copied over).
+    caps = np.full(nch, max(1024, (4 * H * W) // nch), np.int64)
+    off, rec = _record_buffers(caps)
+    nrec = np.zeros(nch, np.int64)
+    row_cnt = np.zeros((nch, H), np.int64)
+
+    def raster(todo, off, caps, rec):  # chunks ``todo`` into their slices off[c] : off[c] + caps[c]
+        row_cnt[todo] = 0
+        jobs = [(V, pm.faces, bounds[c], bounds[c + 1], xs, ys, fx, fy, cx, cy, step,
+                 *(a[off[c]:off[c] + caps[c]] for a in rec), row_cnt[c]) for c in todo]
+        nrec[todo] = _run(pool, _raster_chunk, jobs)
+
+    raster(np.arange(nch), off, caps, rec)
+    redo = np.flatnonzero(nrec > caps)
+    if len(redo):
+        caps2 = np.maximum(caps, nrec)
+        off2, rec2 = _record_buffers(caps2)
+        for c in np.flatnonzero(nrec <= caps):
+            for a, a2 in zip(rec, rec2):
+                a2[off2[c]:off2[c] + nrec[c]] = a[off[c]:off[c] + nrec[c]]
+        raster(redo, off2, caps2, rec2)
+        off, rec = off2, rec2
+    # Where each (chunk, row) group of records goes: rows in order, chunks in
+    # order within a row.
+    flat = row_cnt.T.ravel()
+    start = np.cumsum(flat) - flat
+    rstart = np.append(start[::nch], flat.sum())
+    cursor = np.ascontiguousarray(start.reshape(H, nch).T)
+    s = int(rstart[-1])
+    col, dep, ent = np.empty(s, np.int32), np.empty(s), np.empty(s, np.uint8)
+    _bucket_rows(*rec, off, nrec, cursor, col, dep, ent)
+    return rstart, col, dep, ent, step
 
 
 def crossing_lists(mesh, cam, chunks: int = 1):
     """Debug / test view of the raster's crossings before the oracle's rules:
     ``(start (H*W + 1,), depth, entry, step)`` with pixel p's crossings (in
     triangle order, unsorted by depth) at ``start[p]:start[p + 1]``."""
-    pm = prepare_mesh(mesh)
-    step = 1e-6 * pm.scale
-    rstart, col, dep, ent = _rasterize_view(*_view_args(pm, cam, chunks))
+    rstart, col, dep, ent, step = _rasterize_view(prepare_mesh(mesh), cam, chunks)
     row = np.repeat(np.arange(cam.height), np.diff(rstart))
     p = row * cam.width + col
     order = np.argsort(p, kind="stable")
@@ -613,7 +648,12 @@ def voxelize_mesh_raster(mesh, cameras, near, far, bins: int = 128, solid: bool 
     if any((c.height, c.width) != (H, W) for c in cams):
         raise ValueError("all cameras must have the same image size")
     words = np.zeros((B, bins // 32, H, W), np.uint32)  # written in place (no stacking copy)
+    threads = nb.get_num_threads()
+    rows = np.linspace(0, H, min(H, _ROW_BLOCKS * threads) + 1).round().astype(np.int64)
+    pool = _thread_pool(threads)
     for b, cam in enumerate(cams):
-        _voxelize_view(*_view_args(pm, cam, nch), float(near_t[b]), float(far_t[b]), thickness, bool(solid),
-                       int(max_layers), _COINCIDENT[coincident], words[b])
+        rstart, col, dep, ent, step = _rasterize_view(pm, cam, nch, pool)
+        rest = (rstart, col, dep, ent, float(near_t[b]), float(far_t[b]), int(thickness), bool(solid),
+                int(max_layers), step, _COINCIDENT[coincident], words[b])
+        _run(pool, _resolve_rows, [(rows[k], rows[k + 1], *rest) for k in range(len(rows) - 1)])
     return torch.from_numpy(words.view(np.int32))
