@@ -29,7 +29,7 @@ __all__ = ["TARGETS", "SIZES", "LIGHT_SCENES", "FAMILIES", "trade_settings", "ru
 
 TARGETS = (0.90, 0.95, 0.97)
 SIZES = ((320, 240), (640, 480), (1280, 720), (1920, 1080))
-LIGHT_SCENES = ("room_corner", "city_block", "kiva_shelf", "samurai_monastery")
+LIGHT_SCENES = ("room_corner", "city_block", "kiva_shelf", "samurai_monastery", "thin_chair", "duck_grazing")
 #: Method families as the tables name them (the registry's labels), in table order.
 FAMILIES = tuple(m.label for m in METHODS.values())
 _BY_LABEL = {m.label: m for m in METHODS.values()}

@@ -4,17 +4,25 @@ oracle it replaces (tests/test_kernels.py):
 - :func:`march`: the oriented march, per pixel, all rays and steps fused,
   stopping at a ray's first hit (``march_cpu``, numba ``prange``); bitwise
   equal to :func:`vsao_torch.methods.vsao.march_voxels_torch` in float64.
+  On CUDA tensors a Triton kernel (``march_triton``, float32, tiles of 8 x 16
+  pixels), tested under ``TRITON_INTERPRET=1`` on CPU (tests/test_kernels_triton.py).
 - :func:`voxelize_mesh`: every surface layer of a mesh by rasterizing its
   triangles once per view (Eisemann and Decoret's single pass, crossings
   resolved by the Embree voxelizer's own rules; ``meshvox_cpu``), against
   :func:`vsao_torch.voxel.mesh.voxelize_mesh` (Embree multi-hit).
 - :func:`pack_bins`: bin indices into voxel words, no temporaries
   (``pack_cpu``), bitwise :func:`vsao_torch.voxel.pack.pack_bins_torch`.
+- :func:`box_counts`: the poster's box count, per pixel (``poster_cpu``),
+  bitwise :func:`vsao_torch.methods.poster.box_counts_torch` (integers).
+- :func:`edge_aware_blur`: the 5x5 edge-aware blur, per pixel, each pair's
+  depth weight computed once (``blur_cpu``); bitwise
+  :func:`vsao_torch.methods.screen.edge_aware_blur_torch` in float64.
 
 The backend is chosen once, at import (as trimesh picks Embree for rays):
 numba for CPU tensors when numba is importable, else the torch oracles; the
 environment variable ``VSAO_KERNELS=torch`` forces the oracles. CUDA
-tensors take the torch path. Compiled code is cached on disk by numba
+tensors take the Triton march where triton is installed (CUDA builds of
+torch bring it) and the torch oracles for the other stages. Compiled code is cached on disk by numba
 (``cache=True``: beside the package, or under ``~/.cache/numba`` where the
 package folder is read-only; ``NUMBA_CACHE_DIR`` moves it).
 """
@@ -23,23 +31,46 @@ from __future__ import annotations
 import importlib.util
 import os
 
-__all__ = ["BACKEND", "available", "march", "voxelize_mesh", "pack_bins"]
+__all__ = ["BACKEND", "TRITON", "available", "march", "voxelize_mesh", "pack_bins", "box_counts", "edge_aware_blur"]
 
 #: "numba" or "torch" (the oracles).
 BACKEND = "torch" if os.environ.get("VSAO_KERNELS", "").lower() == "torch" or \
     importlib.util.find_spec("numba") is None else "numba"
 
 
-def available(device) -> bool:
-    """Whether a fused kernel serves tensors on ``device``."""
-    return BACKEND == "numba" and str(device) == "cpu"
+#: Whether the Triton march serves CUDA tensors (it takes numba's direction
+#: tables too). Found, never imported here: triton loads at the first CUDA
+#: launch (importing it after a GL render crashes; see vsao_torch.render).
+TRITON = BACKEND == "numba" and importlib.util.find_spec("triton") is not None
 
 
-def march(voxels, near, far, depth, normals, K, radius, directions, steps):
-    """The oriented march (contract of ``march_voxels_torch``): (B, 1, H, W) float64, NaN on background."""
+def available(device, kernel: str) -> bool:
+    """Whether a fused kernel serves ``kernel`` for tensors on ``device``:
+    every kernel on CPU (numba: "march", "march_dda", "pack_bins",
+    "box_counts", "edge_aware_blur"); on CUDA the step march (Triton)."""
+    import torch
+
+    if torch.compiler.is_compiling():  # dynamo cannot trace into numba or Triton: give it the torch oracle
+        return False
+    device = str(device)
+    if device == "cpu":
+        return BACKEND == "numba"
+    return kernel == "march" and TRITON and device.startswith("cuda")
+
+
+def march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
+    """The oriented march (contract of ``march_voxels_torch``): (B, 1, H, W) float64, NaN on background.
+    CPU tensors: numba, bitwise the oracle in float64. CUDA: Triton in float32
+    (at most 0.1 % of pixels one ray apart from the oracle; tests/test_kernels_triton.py)."""
+    if depth.device.type == "cuda":
+        if traversal != "steps":
+            raise ValueError(f"the CUDA march has traversal 'steps' only, got {traversal!r}")
+        from .march_triton import march_triton  # triton loads (and compiles, once) on first use
+
+        return march_triton(voxels, near, far, depth, normals, K, radius, directions, steps)
     from .march_cpu import oriented_ao_numba  # numba loads (and compiles, once) on first use
 
-    return oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps)
+    return oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, traversal=traversal)
 
 
 def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
@@ -55,3 +86,17 @@ def pack_bins(k, bins, thickness):
     from .pack_cpu import pack_bins_numba
 
     return pack_bins_numba(k, bins, thickness)
+
+
+def box_counts(voxels, bins_idx, window):
+    """The poster's box count (contract of :func:`vsao_torch.methods.poster.box_counts_torch`)."""
+    from .poster_cpu import box_counts_numba
+
+    return box_counts_numba(voxels, bins_idx, window)
+
+
+def edge_aware_blur(ao, depth, normals, radius):
+    """The edge-aware blur of float64 ``ao`` (contract of :func:`vsao_torch.methods.screen.edge_aware_blur_torch`)."""
+    from .blur_cpu import edge_aware_blur_numba
+
+    return edge_aware_blur_numba(ao, depth, normals, radius)

@@ -15,6 +15,15 @@ pixel are computed in one branch-free loop that LLVM vectorises
 hit. Measured 1.8-2.8x faster than a literal per-step port of the oracle
 (also bitwise equal; not kept), which was itself 10-12x the torch march.
 
+``traversal="dda"`` (_march_dda) walks each ray through the pixel columns
+it crosses instead, as :func:`vsao_torch.methods.vsao.march_voxels_dda_torch`
+(bitwise in float64): a scalar loop per ray, each column's exit time from
+one division (the boundary crossed), its entry bin carried from the last
+column's exit. Its cost grows with R in pixels (about 44 columns per ray
+against 16 steps at 240x180, R = 0.3 on the grazing duck: 6x the step
+march's time on one thread, 359 against 54 ms); the loop is bound by the
+division on its critical path, not by the voxel reads (259 ms without them).
+
 Bitwise identity with the oracle (float64) needs every operation done in
 the oracle's order with the oracle's roundings. Three things in torch (CPU,
 this build: MKL, AVX512) are not what plain IEEE scalar code gives:
@@ -159,24 +168,30 @@ def _frame(p, H, W, z, nrm, cam):
 
 
 @njit(cache=True, inline="always")
-def _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer):
+def _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer, M, S):
     """Everything per pixel before the rays: image, intrinsics, bin range,
     ray origin o (lifted off the surface), unit normal n, tangents t and b,
-    rotation and jitter ranks."""
+    rotation and jitter ranks. M: rays; S: steps, or 0 for the exact traversal."""
     T = z.dtype.type
     b, i, j, fx, fy, cx, cy, zz, x0, x1, x2, xn, n0, n1, n2 = _frame(idx[k], H, W, z, nrm, cam)
     nb = near_b[b]
     bs = bin_size[b]
-    # ---- the lift eps (see _march): one bin plus a pixel's slope, capped at R / 4 for the slope part
-    n_z = _clamp_min(abs(n2), T(0.05))
+    # ---- the lift eps (vsao.ray_lift): one bin plus the tangent plane's slope
+    # across 0.71 pixel, in depth on the pixel's own ray, as a lift along n;
+    # plus, for the step march, the half step of its lowest ray
     if libm:
-        root = math.sqrt(_clamp_min(T(1) - n2 * n2, T(0)))
+        n_xy = math.sqrt(_clamp_min(T(1) - n2 * n2, T(0)))
     else:
-        root = sroot[k]  # torch.sqrt of _slope_radicand's value
-    slope = root / n_z
+        n_xy = sroot[k]  # torch.sqrt of _slope_radicand's value
     rz = zz / xn
-    bin_lift = T(1.05) * bs / rz
-    eps = _maximum(_clamp_max(bin_lift + T(0.71) * (zz / fx) * slope / rz, T(0.25) * radius), bin_lift)
+    # (n * view).sum(1): products rounded, summed left to right; view = -x / |x|
+    cos_view = n0 * (-x0 / xn) + n1 * (-x1 / xn) + n2 * (-x2 / xn)
+    eps = T(1.05) * bs * cos_view / rz + T(0.71) * (zz / fx) * n_xy
+    if S > 0:
+        # math.sqrt is correctly rounded, as Python's in the oracle
+        mu = math.sqrt(T(0.5) / T(M))
+        w_z = mu * n2 + math.sqrt(T(1) - mu * mu) * n_xy
+        eps = eps + _clamp_min(T(0.5) * w_z * cos_view / rz - mu, T(0)) * (radius / T(S))
     o0 = x0 + eps * n0
     o1 = x1 + eps * n1
     o2 = x2 + eps * n2
@@ -315,7 +330,7 @@ def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radiu
     S = tstab.shape[1]
     for k in prange(idx.shape[0]):
         (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer)
+         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer, M, S)
         zz = z[idx[k]]  # the pixel's depth: points nearer than IN_FRONT of it are behind the camera
         tid = numba.get_thread_id()
         code = iscr[tid]
@@ -333,6 +348,105 @@ def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radiu
                         hit = True
                         break  # the first hit ends the ray
             if not hit:
+                visible += 1
+        out[idx[k]] = T(visible) / T(M)
+
+
+# --------------------------------------------------------------------------
+# pass 2, exact traversal: each ray walks the pixel columns it crosses
+# --------------------------------------------------------------------------
+
+@njit(cache=True, inline="always")
+def _sign(v):  # torch.sign as an int (0 for +-0)
+    return 1 if v > 0 else (-1 if v < 0 else 0)
+
+
+@njit(cache=True, inline="always")
+def _dda_exit(j, su, fx, cx, z0, o0, wx, wz):
+    """The t where a ray in column j leaves it through its next boundary in u
+    (inf: never), as march_voxels_dda_torch's t_u."""
+    T = type(fx)
+    U = T(j + 1) if su > 0 else T(j)
+    slope = fx * wx + (U - cx) * wz
+    return ((U - cx) * z0 - fx * o0) / slope if su * slope > T(0) else T(np.inf)
+
+
+@njit(cache=True, inline="always")
+def _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz):
+    """The t where a ray in row i leaves it through its next boundary in v
+    (inf: never), as march_voxels_dda_torch's t_v."""
+    T = type(fy)
+    V = T(i + 1) if sv > 0 else T(i)
+    slope = fy * wy + (cy - V) * wz
+    return ((cy - V) * z0 - fy * o1) / slope if sv * slope < T(0) else T(np.inf)
+
+
+@njit(cache=True, inline="always")
+def _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1, o2, wx, wy, wz):
+    """One ray of march_voxels_dda_torch: whether it meets a set bin in the
+    depth interval it spans in a column it crosses, up to distance R. The
+    same values in the same order; what the oracle recomputes per column is
+    carried here where its inputs did not change (the exit time through a
+    boundary not crossed, the entry bin = the last column's exit bin)."""
+    T = type(fx)
+    z0 = -o2
+    if not z0 > zmin:  # starts behind the camera
+        return False
+    te = radius
+    if wz > T(0):
+        te = _clamp_max((z0 - zmin) / wz, radius)
+    j = np.int64(np.floor(fx * o0 / z0 + cx))
+    i = np.int64(np.floor(cy - fy * o1 / z0))
+    su = _sign(wx * z0 + o0 * wz)
+    sv = -_sign(wy * z0 + o1 * wz)
+    t = T(0)
+    lo_max = T(bins - 1)
+    t_u = _dda_exit(j, su, fx, cx, z0, o0, wx, wz)
+    t_v = _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz)
+    b_in = np.floor((z0 - t * wz - nb) / bs)
+    for _ in range(H + W + 8):
+        t_out = _maximum(_minimum(_minimum(t_u, t_v), te), t)
+        b_out = np.floor((z0 - t_out * wz - nb) / bs)
+        lo = _minimum(b_in, b_out)
+        hi = _maximum(b_in, b_out)
+        if i >= 0 and i < H and j >= 0 and j < W and hi >= T(0) and lo <= lo_max:
+            if _hit_words_strided(tabf, img0 + (i * W + j) * ps, ws, np.int64(_clamp_min(lo, T(0))),
+                                  np.int64(_clamp_max(hi, lo_max))):
+                return True
+        step_u = t_u <= t_v
+        step_v = t_v <= t_u
+        if step_u:
+            j += su
+            t_u = _dda_exit(j, su, fx, cx, z0, o0, wx, wz)
+        if step_v:
+            i += sv
+            t_v = _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz)
+        if not t_out < te or (j < 0 and su <= 0) or (j >= W and su >= 0) or (i < 0 and sv <= 0) or \
+                (i >= H and sv >= 0):
+            return False
+        t = t_out
+        b_in = b_out
+    return False
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _march_dda(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, libm, bayer, out):
+    """The exact traversal, one foreground pixel per prange iteration (voxel
+    layout as _march_vec's)."""
+    T = z.dtype.type
+    HW = H * W
+    bins = NW * 32
+    M = dtab.shape[1]
+    for k in prange(idx.shape[0]):
+        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer, M, 0)
+        zmin = T(IN_FRONT) * z[idx[k]]
+        img0 = b * HW * NW
+        visible = 0
+        for m in range(M):
+            wx, wy, wz = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+            if not _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1, o2,
+                                wx, wy, wz):
                 visible += 1
         out[idx[k]] = T(visible) / T(M)
 
@@ -413,7 +527,7 @@ def _vec_args(voxels, pr):
 
 
 def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
-                      libm: bool = False) -> torch.Tensor:
+                      libm: bool = False, traversal: str = "steps") -> torch.Tensor:
     """Same contract as :func:`vsao_torch.methods.vsao.march_voxels_torch`:
     accessibility of every foreground pixel, (B, 1, H, W) of ``dtype``
     (float64 or float32), NaN on background. CPU tensors in, CPU tensor out.
@@ -426,10 +540,19 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
         dtype: compute dtype, torch.float64 (bitwise the oracle) or float32.
         libm: take sqrt/cos/sin from numba's libm inside the kernel (one fused
             pass, no torch op) instead of torch's MKL ones (bitwise the oracle).
+        traversal: "steps" (the step march) or "dda" (the exact column
+            traversal, ``steps`` unused; bitwise march_voxels_dda_torch).
     """
-    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm)
+    if traversal not in ("steps", "dda"):
+        raise ValueError(f"`traversal` must be 'steps' or 'dda', got {traversal!r}")
+    dda = traversal == "dda"
+    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, 1 if dda else steps, dtype, libm)
     B, H, W, idx = pr["B"], pr["H"], pr["W"], pr["idx"]
     out = np.full(B * H * W, np.nan, dtype=pr["npdt"])
-    if idx.size:
+    if idx.size and dda:
+        z_np, nrm, cam, near_b, bin_size, radius_t, sroot, dtab, _, libm_b, bayer = pr["args"]
+        _march_dda(idx, H, W, voxels.shape[1], voxels.detach().contiguous().numpy().reshape(-1), 1, H * W, z_np,
+                   nrm, cam, near_b, bin_size, radius_t, sroot, dtab, libm_b, bayer, out)
+    elif idx.size:
         _march_vec(idx, H, W, *_vec_args(voxels, pr), out)
     return torch.from_numpy(out).view(B, 1, H, W)

@@ -25,14 +25,18 @@ import math
 
 import torch
 
+from .. import kernels
 from ..checks import check_bins, check_thickness, check_voxels, check_window, per_image
 from ..voxel import bin_range_masks, depth_bins, fit_depth_range, pack_bins, popcount, thickness_bins
 
-__all__ = ["poster_ao", "box_counts"]
+__all__ = ["poster_ao", "box_counts", "box_counts_torch"]
 
 
 def box_counts(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):
     """Set and sampled voxel counts in each foreground pixel's box.
+
+    The fused kernel where one serves the device (integer counts: bitwise
+    the same), else :func:`box_counts_torch`.
 
     Args:
         voxels: (B, NW, H, W) int32 packed voxels.
@@ -43,6 +47,16 @@ def box_counts(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):
         ``(set, sampled)``: (B, 1, H, W) int64 counts, the pixel's own voxel
         excluded from both; 0 where ``bins_idx`` is -1.
     """
+    window = check_window(window)
+    if kernels.available(voxels.device, "box_counts"):
+        return kernels.box_counts(voxels, bins_idx, window)
+    return box_counts_torch(voxels, bins_idx, window)
+
+
+def box_counts_torch(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):
+    """The readable torch spec of :func:`box_counts` (same arguments and
+    result) and its kernel's oracle: tensors over foreground pixels, a Python
+    loop over the P x P neighbours."""
     P, D = check_window(window)
     B, NW, H, W = voxels.shape
     bins = NW * 32

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "get_preset"]
+__all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "TRAVERSALS", "get_preset"]
 
 
 class _Mapping:
@@ -47,6 +47,10 @@ class PosterPreset(_Mapping):
     thickness: float = math.inf
 
 
+#: The ray traversals of :class:`OrientedPreset`.
+TRAVERSALS = ("steps", "dda")
+
+
 @dataclass(frozen=True)
 class OrientedPreset(_Mapping):
     """Oriented VSAO: ``directions`` cosine-distributed rays per pixel, each
@@ -68,12 +72,28 @@ class OrientedPreset(_Mapping):
     #: The edge-aware 5x5 blur that merges the 16 rotations (and removes the
     #: poster's banding).
     blur: bool = True
+    #: How a ray is followed through the columns: "steps" (``steps`` points,
+    #: each testing the depths from halfway back to the previous one in its
+    #: column) or "dda" (every column the ray crosses, with the exact depth
+    #: interval it spans there; ``steps`` is then unused).
+    traversal: str = "steps"
+
+    def __post_init__(self):
+        if self.traversal not in TRAVERSALS:
+            raise ValueError(f"`traversal` must be one of {list(TRAVERSALS)}, got {self.traversal!r}")
 
 
+#: The oriented settings sit on the Pareto front of SSIM against time over
+#: the suite's tuning views, depth only and with mesh layers alike
+#: (``benchmarks/tune_presets.py``, benchmarks/results/tune/tune.md; view 2
+#: of every scene never seen). Steps buy more than directions there: the
+#: blur already merges 16 rotations of the rays, while steps decide which
+#: thin occluders a ray sees, so `balanced` went from 12 x 10 to 8 x 16
+#: (both modes: higher SSIM, lower MAE, less time).
 PRESETS = {
     "poster": PosterPreset(),
     "fast": OrientedPreset(directions=6, steps=6, bins_per_radius=12),
-    "balanced": OrientedPreset(directions=12, steps=10, bins_per_radius=24),
+    "balanced": OrientedPreset(directions=8, steps=16, bins_per_radius=48),
     "accurate": OrientedPreset(directions=24, steps=16, bins_per_radius=48),
 }
 

@@ -12,10 +12,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..geometry import normals_from_depth, tangent_frames
 
 __all__ = ["CHUNK", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
+           "edge_aware_blur_torch",
            "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
            "ScreenAOModule"]
 
@@ -94,7 +96,27 @@ def edge_aware_blur(ao, depth, normals, radius):
     """5x5 blur with taps (1, 2, 2, 2, 1) / 8 per axis, which weighs every
     residue mod 4 equally and so averages out the 4x4 rotation pattern;
     taps across depth edges (|dz| >> radius / 4) or creases (normals apart)
-    are dropped. NaN (background) never contributes."""
+    are dropped. NaN (background) never contributes.
+
+    The fused kernel for float64 ``ao`` where one serves the device (bitwise
+    the same), else :func:`edge_aware_blur_torch`.
+
+    Args:
+        ao: (B, 1, H, W) per-pixel estimate, NaN (non-finite) on background.
+        depth: (B, 1, H, W); normals: (B, 3, H, W); radius: the AO radius.
+
+    Returns:
+        (B, 1, H, W) float64 (ao's dtype promoted), background as in ``ao``.
+    """
+    if ao.dtype == torch.float64 and kernels.available(ao.device, "edge_aware_blur"):
+        return kernels.edge_aware_blur(ao, depth, normals, radius)
+    return edge_aware_blur_torch(ao, depth, normals, radius)
+
+
+def edge_aware_blur_torch(ao, depth, normals, radius):
+    """The readable torch spec of :func:`edge_aware_blur` (same arguments and
+    result) and its kernel's oracle: a Python loop over the 25 taps, tensors
+    over pixels."""
     B, _, H, W = ao.shape
     tap = torch.tensor([1.0, 2, 2, 2, 1], dtype=torch.float64, device=ao.device) / 8
     z = depth.double()
@@ -114,7 +136,14 @@ def edge_aware_blur(ao, depth, normals, radius):
             sl = (slice(None), slice(None), slice(dy, dy + H), slice(dx, dx + W))
             w = tap[dy] * tap[dx] * vp[sl]
             w = w * torch.exp(-((zp[sl] - z) / sigma) ** 2)
-            w = w * ((np_[sl] * n).sum(1, keepdim=True).clamp(min=0) ** 8)
+            # The crease weight c^8 as three squarings: torch's `c ** 8` takes
+            # its SIMD lanes and its loop tails from two pow implementations
+            # (1 ulp apart on ~2 % of inputs), so its result would depend on
+            # where a pixel falls in the thread split.
+            c = (np_[sl] * n).sum(1, keepdim=True).clamp(min=0)
+            c = c * c
+            c = c * c
+            w = w * (c * c)
             acc += w * ap[sl]
             wsum += w
     return torch.where(valid, acc / wsum.clamp_min(1e-12), ao)

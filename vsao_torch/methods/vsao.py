@@ -119,20 +119,28 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
     if thickness is not None:
         check_thickness(thickness)
     B = depth.shape[0]
-    if voxels is None and near is None and far is None and B > 1:
-        # Each image gets its own fitted range and bin count, so that a batch
-        # gives exactly what its images give one by one.
-        return torch.cat([oriented_ao(depth[b:b + 1], normals[b:b + 1], K[b:b + 1], radius=radius, config=config,
-                                      bins=bins, thickness=thickness, who=who) for b in range(B)])
     if voxels is not None:
         if near is None or far is None:
             raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
         bins = check_voxels(voxels, depth)
     elif near is None or far is None:
-        fit_near, fit_far, fit_bins = fit_voxel_range(depth, radius, config.bins_per_radius)
+        # All images at once, each with its own range and bin count (the one host read).
+        fit_near, fit_far, fit_bins = fit_voxel_range(depth, radius, config.bins_per_radius, by_image=True)
+        if near is None and far is None and bins is None and len(set(fit_bins)) > 1:
+            # A batch gives exactly what its images give one by one, and an
+            # image's bin count changes its march (bin size, lift, thickness):
+            # so one march per bin count present (one in most batches), as
+            # the march takes one bin count per call.
+            out = torch.empty_like(depth)
+            for n_bins in sorted(set(fit_bins)):
+                sel = torch.tensor([b for b, n in enumerate(fit_bins) if n == n_bins], device=depth.device)
+                out[sel] = oriented_ao(depth[sel], normals[sel], K[sel], radius=radius, config=config,
+                                       near=fit_near[sel], far=fit_far[sel], bins=n_bins, thickness=thickness,
+                                       who=who)
+            return out
         near = fit_near if near is None else near
         far = fit_far if far is None else far
-        bins = fit_bins if bins is None else bins
+        bins = max(fit_bins) if bins is None else bins
     elif bins is None:
         span = float(torch.as_tensor(far, dtype=torch.float64).max() - torch.as_tensor(near, dtype=torch.float64).min())
         bins = bins_for_span(span, radius, config.bins_per_radius)
@@ -142,27 +150,89 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
     if voxels is None:
         k = depth_bins(depth, near_t, far_t, bins)
         th = radius * config.thickness_per_radius if thickness is None else thickness
-        voxels = pack_bins(k, bins, None if math.isinf(th) else thickness_bins(th, near_t, far_t, bins))
-    ao = march_voxels(voxels, near_t, far_t, depth, normals, K, radius, config.directions, config.steps)
+        voxels = pack_bins(k, bins, None)
+        if not math.isinf(th):
+            # Each image's thickness in its own bins (as one by one): bins k to
+            # k + t - 1 are the solid column from k less the one from k + t.
+            t = thickness_bins(th, near_t, far_t, bins, by_image=True).view(B, 1, 1, 1)
+            voxels ^= pack_bins(torch.where((k >= 0) & (k + t < bins), k + t, torch.full_like(k, -1)), bins, None)
+    ao = march_voxels(voxels, near_t, far_t, depth, normals, K, radius, config.directions, config.steps,
+                      config.traversal)
     if config.blur:
         ao = edge_aware_blur(ao, depth, normals, radius)
     return finish(ao, depth)
 
 
-def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps):
+def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
     """Visible fraction of ``directions`` rays per foreground pixel, marched in
-    ``steps`` through the packed voxels (near, far: (B,) float64; K (B, 3, 3)).
-    Returns (B, 1, H, W) float64, NaN on background. The fused kernel where
-    one serves the device (bitwise the same), else :func:`march_voxels_torch`."""
-    if kernels.available(depth.device):
-        return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps)
-    return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps)
+    ``steps`` (or, ``traversal="dda"``, column by column) through the packed
+    voxels (near, far: (B,) float64; K (B, 3, 3)). Returns (B, 1, H, W)
+    float64, NaN on background. The fused kernel where one serves the device
+    (bitwise the same on CPU), else :func:`march_voxels_torch`."""
+    if kernels.available(depth.device, "march" if traversal == "steps" else "march_dda"):
+        return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
+    return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
 
 
-def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps):
-    """The readable torch spec of the march and the kernels' oracle: a Python
-    loop over directions, tensors over pixels x steps (arguments as
-    :func:`march_voxels`)."""
+def ray_lift(f, bin_size, radius, directions, steps=None):
+    """How far above its surface, along the normal, each pixel's rays start:
+    far enough that no point on them lands in the bin of the surface under
+    it, as a pixel column stores it (the bin at the pixel centre, up to half
+    a pixel diagonal from where a ray crosses the column).
+
+    A lift h along n puts the origin D = h * rz / (n . r) in depth in front of
+    the tangent plane on its own line of sight (r: unit ray to the pixel, rz
+    = depth / distance). Across 0.71 pixel the plane's depth moves by
+    0.71 * depth^2 * |n_xy| / (fx * c), c = depth * (n . r) / rz being the
+    plane's distance from the camera. D = 1.05 bins + that slope takes
+
+        h = 1.05 * bin * (n . r) / rz + 0.71 * (depth / fx) * |n_xy|,
+
+    so the slope part is 0.71 of a pixel's footprint at most, whatever the
+    incidence. (Taking D itself as h, as if the lift were along r, overshoots
+    by 1 / (n . r): at grazing incidence, n . r -> 0, the rays of a floor
+    started up to R / 4 above it, inside whatever stands on it, and its
+    contact shadows came out far too dark.) Nothing is capped: a lift of a
+    footprint past R / 4 only arises where a pixel spans more than about R / 3,
+    and a smaller one there lets a surface see itself.
+
+    ``steps`` (the step march) adds the half step: a step tests the depths from
+    halfway back to the previous point in its own column, so a ray heading
+    toward the camera tests up to ``0.5 * (R / steps) * w_z`` behind its
+    point, while its clearance above the plane grows by ``(w . n) / c`` per
+    unit depth. For the lowest ray of the set (w . n = mu = sqrt(0.5 / M),
+    the rim of the Fibonacci disk) turned most toward the camera
+    (w_z = mu n_z + sqrt(1 - mu^2) |n_xy|), the shortfall in height is
+    ``max(0, 0.5 * w_z * (n . r) / rz - mu) * R / steps``; it is 0 facing the
+    camera and at grazing incidence. The exact traversal needs no such term.
+
+    Args:
+        f: the :class:`~vsao_torch.methods.screen.PixelFrame` of N pixels;
+            bin_size: (N,) their bin depth; radius: R; directions: M;
+            steps: S, or None for the exact traversal.
+    Returns:
+        (N,) float64 lift along each pixel's normal.
+    """
+    rz = f.z / f.x.norm(dim=1)
+    cos_view = (f.n * f.view).sum(1)  # n . r >= 0: n faces the camera
+    n_xy = (1 - f.n[:, 2] ** 2).clamp(min=0).sqrt()
+    lift = 1.05 * bin_size * cos_view / rz + 0.71 * (f.z / f.fx) * n_xy
+    if steps is not None:
+        mu = math.sqrt(0.5 / directions)
+        w_z = mu * f.n[:, 2] + math.sqrt(1 - mu * mu) * n_xy
+        lift = lift + (0.5 * w_z * cos_view / rz - mu).clamp(min=0) * (radius / steps)
+    return lift
+
+
+def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
+    """The readable torch spec of the march and the kernels' oracle (arguments
+    as :func:`march_voxels`). ``traversal="steps"``: a Python loop over
+    directions, tensors over pixels x steps; ``"dda"``:
+    :func:`march_voxels_dda_torch` (``steps`` unused)."""
+    if traversal == "dda":
+        return march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directions)
+    if traversal != "steps":
+        raise ValueError(f"`traversal` must be 'steps' or 'dda', got {traversal!r}")
     B, NW, H, W = voxels.shape
     bins = NW * 32
     dev = depth.device
@@ -172,21 +242,7 @@ def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions,
 
     def per_chunk(idx, f):
         near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
-        # Start the rays above the surface, far enough that no point on them is
-        # in the bin of the surface under it, as a pixel column stores it (at the
-        # pixel centre, up to half a pixel diagonal away). A lift h along n puts a
-        # point h * rz / (n . r) >= h * rz in depth in front of the surface on its
-        # own pixel ray (r: unit ray, rz = depth / distance); across 0.71 pixel a
-        # plane's depth moves by 0.71 * (depth / fx) * |n_xy| / n_z.
-        n_z = f.n[:, 2].abs().clamp(min=0.05)
-        slope = (1 - f.n[:, 2] ** 2).clamp(min=0).sqrt() / n_z
-        # The slope part is capped at R / 4 (grazing views); the bin part never
-        # is: where the bin cap makes bins deeper than R, a ray must still
-        # leave its own bin, and then sees nothing nearer than a bin.
-        rz = f.z / f.x.norm(dim=1)
-        bin_lift = 1.05 * bin_size / rz
-        eps = torch.maximum((bin_lift + 0.71 * (f.z / f.fx) * slope / rz).clamp(max=0.25 * radius), bin_lift)
-        o = f.x + eps[:, None] * f.n
+        o = f.x + ray_lift(f, bin_size, radius, directions, steps)[:, None] * f.n
         rot, jitter = pixel_noise(f.i, f.j)
         dirs = cosine_directions(directions, 2 * math.pi * rot, f.n)
         ts = radius * (torch.arange(steps, device=dev, dtype=torch.float64)[None] + jitter[:, None]) / steps  # (N, S)
@@ -214,6 +270,99 @@ def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions,
             hit = (popcount(table[row[..., None] * NW + words.clamp(max=NW - 1)] & masks).sum(-1) > 0) & inside
             visible += (~hit.any(1)).double()
         return visible / directions
+
+    return run_per_pixel(depth, normals, K, per_chunk)
+
+
+def march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directions):
+    """The exact column traversal, readable torch spec and the kernel's oracle:
+    each ray walks the pixel columns it crosses (a 2D DDA in screen space)
+    up to distance R and is blocked where a set bin lies in the exact depth
+    interval it spans in one of them. The rays of a chunk still going advance
+    one column per iteration (arguments as :func:`march_voxels`; no steps, no
+    jitter). They start at :func:`ray_lift` without its half-step term.
+
+    Along a ray q(t) = o + t w the depth z0 - t w_z is linear in t, and the
+    screen position moves monotonically in u and in v (u = fx x / z + cx
+    has du/dt of the sign of w_x z0 + o_x w_z throughout). So a column is
+    left where its next boundary u = U (or v = V) is crossed, at the t that
+    solves fx x(t) = (U - cx) z(t), and the ray's depths in it are those at
+    its entry and exit t: perspective-correct. A boundary is crossed only if
+    the linear function fx x(t) - (U - cx) z(t) moves toward 0 (a boundary
+    past the vanishing point never is). Rays stop at R, behind the camera
+    (depth <= IN_FRONT x the pixel's), at a first hit, or leaving the image
+    (a projected line never comes back), and after H + W + 8 columns at most.
+    """
+    from ..geometry import IN_FRONT
+
+    B, NW, H, W = voxels.shape
+    bins = NW * 32
+    dev = depth.device
+    table = torch.cat([voxels.permute(0, 2, 3, 1).reshape(-1), torch.zeros(NW, dtype=torch.int32, device=dev)])
+    empty = B * H * W  # the all-zero row: off the image
+    words = torch.arange(NW, device=dev)
+    max_cells = H + W + 8  # a path is monotone in rows and columns: it crosses at most H + W of them
+    inf = torch.tensor(math.inf, dtype=torch.float64, device=dev)
+
+    def per_chunk(idx, f):
+        N, M = idx.numel(), directions
+        near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
+        o = f.x + ray_lift(f, bin_size, radius, directions)[:, None] * f.n
+        rot, _ = pixel_noise(f.i, f.j)
+        w = cosine_directions(directions, 2 * math.pi * rot, f.n).reshape(N * M, 3)
+        wx, wy, wz = w.unbind(1)
+
+        def per_ray(a):  # (N,) -> (N * M,): ray m of pixel n at n * M + m
+            return a[:, None].expand(N, M).reshape(-1)
+
+        ox, oy, z0 = per_ray(o[:, 0]), per_ray(o[:, 1]), per_ray(-o[:, 2])
+        fx, fy, cx, cy = per_ray(f.fx), per_ray(f.fy), per_ray(f.cx), per_ray(f.cy)
+        z_min = IN_FRONT * per_ray(f.z)
+        t_end = torch.where(wz > 0, ((z0 - z_min) / wz).clamp(max=radius), torch.full_like(wz, radius))
+        z_safe = torch.where(z0 > z_min, z0, torch.ones_like(z0))
+        j = torch.floor(fx * ox / z_safe + cx)  # the origin's column, as geometry.project
+        i = torch.floor(cy - fy * oy / z_safe)
+        su = torch.sign(wx * z0 + ox * wz)  # +1: u grows along the ray
+        sv = -torch.sign(wy * z0 + oy * wz)  # +1: v grows (down the image)
+        # Per live ray: what stays fixed, and where it is (t, column j, row i).
+        fixed = torch.stack([ox, oy, z0, wx, wy, wz, fx, fy, cx, cy, per_ray(near_b), per_ray(bin_size),
+                             per_ray(f.b).double(), t_end, su, sv], 1)
+        pos = torch.stack([torch.zeros_like(z0), j, i], 1)
+        ray = torch.arange(N * M, device=dev)
+        live = z0 > z_min  # a ray starting behind the camera sees nothing
+        fixed, pos, ray = fixed[live], pos[live], ray[live]
+        hit = torch.zeros(N * M, dtype=torch.bool, device=dev)
+        for _ in range(max_cells):
+            if ray.numel() == 0:
+                break
+            ox, oy, z0, wx, wy, wz, fx, fy, cx, cy, nb, bs, img, t_end, su, sv = fixed.unbind(1)
+            t, j, i = pos.unbind(1)
+            # the t where the ray leaves the column through its next vertical / horizontal boundary
+            U = j + (su > 0).double()
+            slope_u = fx * wx + (U - cx) * wz
+            t_u = torch.where(su * slope_u > 0, ((U - cx) * z0 - fx * ox) / slope_u, inf)
+            V = i + (sv > 0).double()
+            slope_v = fy * wy + (cy - V) * wz
+            t_v = torch.where(sv * slope_v < 0, ((cy - V) * z0 - fy * oy) / slope_v, inf)
+            t_out = torch.maximum(torch.minimum(torch.minimum(t_u, t_v), t_end), t)
+            # the bins of the depths at the column's entry and exit: the ray spans all between
+            b_in = torch.floor((z0 - t * wz - nb) / bs)
+            b_out = torch.floor((z0 - t_out * wz - nb) / bs)
+            lo, hi = torch.minimum(b_in, b_out), torch.maximum(b_in, b_out)
+            inside = (i >= 0) & (i < H) & (j >= 0) & (j < W) & (hi >= 0) & (lo <= bins - 1)
+            row = torch.where(inside, (img * (H * W) + i.clamp(0, H - 1) * W + j.clamp(0, W - 1)).long(),
+                              torch.full_like(ray, empty))
+            masks = bin_range_masks(torch.where(inside, lo.clamp(min=0), torch.zeros_like(lo)).long(),
+                                    torch.where(inside, hi, -torch.ones_like(hi)).long(), bins)  # (rays, NW)
+            blocked = inside & ((table[row[:, None] * NW + words] & masks) != 0).any(1)
+            hit[ray[blocked]] = True
+            # into the next column (both at a corner)
+            j = j + torch.where(t_u <= t_v, su, torch.zeros_like(su))
+            i = i + torch.where(t_v <= t_u, sv, torch.zeros_like(sv))
+            gone = ((j < 0) & (su <= 0)) | ((j >= W) & (su >= 0)) | ((i < 0) & (sv <= 0)) | ((i >= H) & (sv >= 0))
+            keep = ~blocked & (t_out < t_end) & ~gone
+            fixed, pos, ray = fixed[keep], torch.stack([t_out, j, i], 1)[keep], ray[keep]
+        return (~hit).double().view(N, M).sum(1) / directions
 
     return run_per_pixel(depth, normals, K, per_chunk)
 

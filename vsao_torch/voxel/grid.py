@@ -9,7 +9,8 @@ import torch
 
 from ..checks import check_bins, check_depth, foreground, per_image
 
-__all__ = ["fit_depth_range", "fit_voxel_range", "depth_bins", "bins_for_span", "thickness_bins", "MAX_BINS"]
+__all__ = ["fit_depth_range", "fit_voxel_range", "foreground_quantiles", "depth_bins", "bins_for_span",
+           "thickness_bins", "MAX_BINS", "RANGE_QUANTILES"]
 
 #: Bins per pixel at most: 32 words, 4 KiB per pixel column. Past it bins
 #: get coarser than R / bins_per_radius instead of memory growing further.
@@ -31,42 +32,129 @@ def fit_depth_range(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return near, far
 
 
-def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, max_bins: int = MAX_BINS):
+#: Foreground depth quantiles the fitted range spans: 0.1 % and 99.9 %, so
+#: that a few stray pixels do not stretch it.
+RANGE_QUANTILES = (0.001, 0.999)
+
+
+def foreground_quantiles(depth: torch.Tensor, q) -> torch.Tensor:
+    """Quantiles of each image's foreground depths, all images at once.
+
+    Bitwise what ``torch.quantile(fg, q)`` (linear interpolation) gives for
+    each image's foreground depths ``fg``, without its limit of 2^24
+    elements and with no per-image loop or host read: the rank ``q (n - 1)``
+    from each image's own foreground count n, the two order statistics around
+    it, and :func:`torch.lerp` between them, as torch.quantile does. The order
+    statistics come from :func:`torch.topk` of the few smallest (for q <= 1/2)
+    or largest foreground depths that any count n <= H W can need; k is set
+    by the image size alone (for q = 0.1 %: 0.1 % of the pixels, plus 3), so
+    the cost is far below a sort's for quantiles near the ends.
+
+    Args:
+        depth: (B, 1, H, W); <= 0, NaN, inf = background.
+        q: quantiles in [0, 1], a sequence of floats.
+
+    Returns:
+        (B, len(q)) float64; NaN for an image without foreground.
+    """
+    check_depth(depth)
+    q = [float(v) for v in q]
+    if not q or not all(0 <= v <= 1 for v in q):
+        raise ValueError(f"`q` must be quantiles in [0, 1], got {q!r}")
+    z = depth.detach().double().flatten(1)
+    N = z.shape[1]
+    if N == 0:  # no pixels, no foreground
+        return torch.full((z.shape[0], len(q)), float("nan"), dtype=torch.float64, device=z.device)
+    valid = foreground(z)
+    n = valid.sum(1, keepdim=True)  # (B, 1) foreground count
+    qs = torch.tensor(q, dtype=torch.float64, device=z.device)
+    ranks = qs * (n - 1)  # (B, Q), as torch.quantile: q * (count - 1); n = 0 is dropped at the end
+    below = ranks.long().clamp(min=0)  # truncation = floor, ranks >= 0
+    above = ranks.ceil().long().clamp(min=0)
+    weights = ranks - below
+    inf = float("inf")
+    # Order statistic r of an image's foreground: the r-th smallest, or the
+    # (n - 1 - r)-th largest. rank(n) = q (n - 1) grows with n, so the
+    # largest image bounds what either side must hold: above <= ceil(q (N - 1))
+    # and n - 1 - below < (N - 1)(1 - q) + 1 (+ 1 for rounding).
+    small = [v for v in q if v <= 0.5]
+    large = [v for v in q if v > 0.5]
+    if small:
+        k = min(N, math.ceil(max(small) * (N - 1)) + 1)
+        ascending = torch.where(valid, z, inf).topk(k, 1, largest=False).values
+    if large:
+        k = min(N, math.floor((N - 1) * (1 - min(large))) + 3)
+        descending = torch.where(valid, z, -inf).topk(k, 1).values
+    cols = []
+    for c, v in enumerate(q):
+        r = torch.stack([below[:, c], above[:, c]], 1)
+        if v <= 0.5:
+            pair = ascending.gather(1, r.clamp(max=ascending.shape[1] - 1))
+        else:
+            pair = descending.gather(1, (n - 1 - r).clamp(0, descending.shape[1] - 1))
+        cols.append(torch.lerp(pair[:, 0], pair[:, 1], weights[:, c]))
+    out = torch.stack(cols, 1)
+    return torch.where(n > 0, out, torch.full_like(out, float("nan")))
+
+
+def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, max_bins: int = MAX_BINS, *,
+                    by_image: bool = False):
     """Voxel range and bin count that model only what the image needs.
 
-    The range spans the foreground depths (0.1 % and 99.9 % quantiles, so a
-    few stray pixels do not stretch it) widened by ``radius`` on both sides,
-    since rays reach that far. Bins are ``radius / bins_per_radius`` deep,
-    rounded up to a multiple of 32 and capped at ``max_bins`` (then coarser).
-    Returns (near (B,), far (B,), bins).
+    The range spans the foreground depths (the :data:`RANGE_QUANTILES`, so a
+    few stray pixels do not stretch it; :func:`foreground_quantiles`, all
+    images at once) widened by ``radius`` on both sides, since rays reach that
+    far. Bins are ``radius / bins_per_radius`` deep, rounded up to a multiple
+    of 32 and capped at ``max_bins`` (then coarser). An image without
+    foreground gets the range (1, 2).
+
+    The bin count sets a tensor shape, so it is read from the device: once
+    per call (the only host read here).
+
+    Args:
+        depth: (B, 1, H, W).
+        radius: AO radius R > 0; bins_per_radius: bins per R (> 0).
+        max_bins: the cap on the bin count.
+        by_image: return each image's own bin count (a list of B ints)
+            instead of the count of the widest range (an int, their maximum).
+
+    Returns:
+        (near (B,), far (B,), bins) with near, far float64 on depth's device.
     """
-    z = depth.detach().double().flatten(1)
-    valid = foreground(z)
-    near, far = [], []
-    for row, ok in zip(z, valid):
-        fg = row[ok]
-        if fg.numel() == 0:
-            near.append(1.0)
-            far.append(2.0)
-            continue
-        q = torch.quantile(fg, torch.tensor([0.001, 0.999], dtype=fg.dtype, device=fg.device)) if fg.numel() > 1 \
-            else fg.repeat(2)
-        near.append(max(float(q[0]) - radius, float(q[0]) * 1e-3))
-        far.append(float(q[1]) + radius)
-    near_t = torch.tensor(near, dtype=torch.float64, device=depth.device)
-    far_t = torch.tensor(far, dtype=torch.float64, device=depth.device)
-    return near_t, far_t, bins_for_span(float((far_t - near_t).max()), radius, bins_per_radius, max_bins)
+    if not radius > 0 or not bins_per_radius > 0:
+        raise ValueError(f"fit_voxel_range needs `radius` > 0 and `bins_per_radius` > 0, got {radius!r} "
+                         f"and {bins_per_radius!r}")
+    q = foreground_quantiles(depth, RANGE_QUANTILES)
+    lo, hi = q[:, 0], q[:, 1]
+    empty = torch.isnan(lo)
+    near = torch.where(empty, torch.ones_like(lo), torch.maximum(lo - radius, lo * 1e-3))
+    far = torch.where(empty, 2 * torch.ones_like(hi), hi + radius)
+    bins = bins_for_span(far - near, radius, bins_per_radius, max_bins).tolist()  # the one host read
+    return near, far, bins if by_image else max(bins)
 
 
-def bins_for_span(span: float, radius: float, bins_per_radius: float, max_bins: int = MAX_BINS) -> int:
-    """Bins of depth radius / bins_per_radius over ``span``: a multiple of 32 in [32, max_bins]."""
-    need = math.ceil(span / (radius / bins_per_radius))
-    return int(min(max_bins, max(32, -(-need // 32) * 32)))
+def bins_for_span(span, radius: float, bins_per_radius: float, max_bins: int = MAX_BINS):
+    """Bins of depth radius / bins_per_radius over ``span``: a multiple of 32 in [32, max_bins].
+    ``span``: a number (returns an int) or a tensor (returns int64 of its shape, no host read)."""
+    if not isinstance(span, torch.Tensor):
+        need = math.ceil(span / (radius / bins_per_radius))
+        return int(min(max_bins, max(32, -(-need // 32) * 32)))
+    # The same in tensor ops; ``need`` is capped first (at a multiple of 32
+    # far above any bin count) so that its int64 conversion cannot overflow.
+    need = torch.ceil(span.double() / (radius / bins_per_radius)).clamp(max=2.0 ** 40)
+    return (torch.ceil(need / 32) * 32).clamp(32, max_bins).long()
 
 
-def thickness_bins(thickness: float, near, far, bins: int) -> int:
-    """A thickness in scene units as a whole number of bins (at least one) of the finest image's grid."""
-    return max(1, math.ceil(float(thickness) / float(((far - near) / bins).min())))
+def thickness_bins(thickness: float, near, far, bins: int, *, by_image: bool = False):
+    """A thickness in scene units as a whole number of bins (at least one):
+    of the finest image's grid (an int, one host read), or with ``by_image``
+    of each image's own grid ((B,) int64 on near's device, no host read)."""
+    size = torch.as_tensor(far, dtype=torch.float64) - torch.as_tensor(near, dtype=torch.float64)
+    # A tensor numerator: torch computes ``number / tensor`` as a reciprocal
+    # times the number (two roundings), not as the division the int form was.
+    t = torch.tensor(float(thickness), dtype=torch.float64, device=size.device)
+    per = torch.ceil(t / (size.reshape(-1) / bins)).clamp(min=1, max=2.0 ** 40).long()
+    return per if by_image else int(per.max())
 
 
 def depth_bins(depth: torch.Tensor, near, far, bins: int = 128) -> torch.Tensor:

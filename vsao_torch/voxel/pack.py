@@ -70,7 +70,7 @@ def pack_bins(k: torch.Tensor, bins: int, thickness: int | None = 1) -> torch.Te
     ``thickness`` bins from each pixel's own away from the camera (None: to the far end)."""
     if thickness is not None:
         check_count(thickness, "thickness", " of bins (or None, solid)")
-    if kernels.available(k.device):
+    if kernels.available(k.device, "pack_bins"):
         return kernels.pack_bins(k, bins, thickness)
     return pack_bins_torch(k, bins, thickness)
 

@@ -1,0 +1,154 @@
+"""Fused numba CPU kernel for the edge-aware blur; its oracle is
+:func:`vsao_torch.methods.screen.edge_aware_blur_torch`.
+
+Per pixel, the 25 taps in the oracle's order with the oracle's roundings
+(float64, no FMA contraction): tap weight, depth weight
+``exp(-((z_q - z_p) / sigma)^2)``, crease weight ``max(n_q . n_p, 0)^8``
+(three squarings, as the oracle), then ``acc += w * ao_q`` and ``wsum += w``.
+
+The depth weight's exp is torch's own (MKL VML on this build, not glibc's:
+1 ulp apart on a few % of inputs, see march_cpu), so it is taken by
+``torch.exp`` between two numba passes, and the weight of a pixel pair is the
+same from either end (its argument is symmetric, bit for bit): pass 1 writes
+the argument of the 12 pairs to a pixel's "forward" neighbours (below, or
+right on its row), torch.exp turns them into weights in place, pass 2 blurs,
+reading a backward neighbour's weight from that neighbour's forward entry.
+The buffer covers a band of rows at a time (:data:`BAND_PIXELS`), so it
+stays small at any image size. A tap on a background or off-image pixel
+weighs 0 in the oracle unless a NaN makes it NaN (a NaN centre depth, NaN
+normals): pass 2 keeps those NaNs, so background NaN handling is the
+oracle's too.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from numba import njit, prange
+
+__all__ = ["edge_aware_blur_numba", "BAND_PIXELS"]
+
+#: Pixels per band of rows: the pair buffer is 12 float64 per pixel of a
+#: band (6 MiB), kept in cache-sized pieces instead of growing with the image.
+BAND_PIXELS = 1 << 16
+
+_TAP = np.array([1.0, 2.0, 2.0, 2.0, 1.0]) / 8  # as the oracle: every residue mod 4 weighs the same
+# The 12 forward offsets (dy, dx): later rows, or the same row to the right.
+_FORWARD = np.array([(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if dy > 0 or (dy == 0 and dx > 0)],
+                    dtype=np.int64)
+# For tap (dy + 2, dx + 2): f >= 0 reads the pixel's own forward entry f, -1 - f
+# the neighbour's entry f (offset (-dy, -dx)), and 12 marks the centre.
+_PAIR = np.full((5, 5), 12, dtype=np.int64)
+for _f, (_dy, _dx) in enumerate(_FORWARD):
+    _PAIR[_dy + 2, _dx + 2] = _f
+    _PAIR[2 - _dy, 2 - _dx] = -1 - _f
+
+
+@njit(parallel=True, cache=True)
+def _pair_arguments(r0, r1, ao, z, sigma, fwd, arg):
+    """arg[f, (row - r0) * W + j] = -((z_q - z_p) / sigma)^2 for rows r0..r1-1
+    of the flattened (B * H, W) image, q = p + fwd[f], both foreground and in
+    the same image (else 0: unused)."""
+    B, _, H, W = ao.shape
+    for r in prange(r0, r1):
+        b = r // H
+        i = r - b * H
+        for j in range(W):
+            base = (r - r0) * W + j
+            ok = math.isfinite(ao[b, 0, i, j])
+            zp = z[b, 0, i, j]
+            for f in range(fwd.shape[0]):
+                ii = i + fwd[f, 0]
+                jj = j + fwd[f, 1]
+                a = 0.0
+                if ok and ii < H and 0 <= jj < W and math.isfinite(ao[b, 0, ii, jj]):
+                    d = (z[b, 0, ii, jj] - zp) / sigma
+                    a = -(d * d)
+                arg[f, base] = a
+
+
+@njit(parallel=True, cache=True)
+def _blur_band(r0, r1, e0, ao, z, nrm, sigma, tap, pair, weight, out):
+    """Blur rows r0..r1-1; ``weight``: the pair weights of rows e0.. (e0 <= r0 - 2 or 0)."""
+    B, _, H, W = ao.shape
+    for r in prange(r0, r1):
+        b = r // H
+        i = r - b * H
+        for j in range(W):
+            a_p = ao[b, 0, i, j]
+            if not math.isfinite(a_p):
+                out[b, 0, i, j] = a_p
+                continue
+            zp = z[b, 0, i, j]
+            n0 = nrm[b, 0, i, j]
+            n1 = nrm[b, 1, i, j]
+            n2 = nrm[b, 2, i, j]
+            acc = 0.0
+            wsum = 0.0
+            for dy in range(5):
+                ii = i + dy - 2
+                for dx in range(5):
+                    jj = j + dx - 2
+                    w = tap[dy] * tap[dx]
+                    inside = 0 <= ii < H and 0 <= jj < W
+                    m0 = m1 = m2 = 0.0  # the oracle pads normals with zeros
+                    a_q = 0.0
+                    valid = False
+                    if inside:
+                        m0 = nrm[b, 0, ii, jj]
+                        m1 = nrm[b, 1, ii, jj]
+                        m2 = nrm[b, 2, ii, jj]
+                        a_q = ao[b, 0, ii, jj]
+                        valid = math.isfinite(a_q)
+                    if valid:
+                        f = pair[dy, dx]
+                        if f == 12:  # the centre: the argument is -0 (exp: 1) or NaN, exact in any exp
+                            d = (zp - zp) / sigma
+                            e = math.exp(-(d * d))
+                        elif f >= 0:
+                            e = weight[f, (r - e0) * W + j]
+                        else:
+                            e = weight[-1 - f, (b * H + ii - e0) * W + jj]
+                        w = w * e
+                    else:
+                        # The oracle's tap weighs 0 * exp(-((0 - z_p) / sigma)^2): 0, or NaN where that is NaN.
+                        d = (0.0 - zp) / sigma
+                        w = w * 0.0 if d * d == d * d else math.nan
+                        a_q = 0.0
+                    c = (m0 * n0 + m1 * n1) + m2 * n2
+                    c = 0.0 if c < 0.0 else c  # clamp(min=0); NaN stays NaN
+                    c = c * c
+                    c = c * c
+                    w = w * (c * c)
+                    acc += w * a_q
+                    wsum += w
+            out[b, 0, i, j] = acc / (1e-12 if wsum < 1e-12 else wsum)
+
+
+def edge_aware_blur_numba(ao: torch.Tensor, depth: torch.Tensor, normals: torch.Tensor, radius: float) -> torch.Tensor:
+    """Same contract as :func:`vsao_torch.methods.screen.edge_aware_blur_torch`
+    for float64 ``ao`` (B, 1, H, W) (CPU tensors): bitwise its result.
+    depth (B, 1, H, W) and normals (B, 3, H, W) of any float dtype."""
+    if ao.dtype != torch.float64:
+        raise TypeError(f"`ao` must be float64 for the blur kernel, got {ao.dtype}")
+    B, _, H, W = ao.shape
+    a = ao.detach().contiguous().numpy()
+    # float64, as the oracle widens them: one compiled specialisation (each
+    # costs seconds of compile on a cold cache) whatever the input dtypes.
+    z = depth.detach().double().contiguous().numpy()
+    n = normals.detach().double().contiguous().numpy()
+    sigma = np.float64(radius / 4)  # as the oracle: radius / 4 in Python floats
+    out = np.empty_like(a)
+    rows = B * H
+    band = max(1, BAND_PIXELS // max(W, 1))
+    buf = np.empty(_FORWARD.shape[0] * (band + 2) * W)
+    for r0 in range(0, rows, band):
+        r1 = min(rows, r0 + band)
+        e0 = max(r0 - 2, 0)  # backward neighbours lie up to 2 rows above
+        arg = buf[:_FORWARD.shape[0] * (r1 - e0) * W].reshape(_FORWARD.shape[0], (r1 - e0) * W)
+        _pair_arguments(e0, r1, a, z, sigma, _FORWARD, arg)
+        t = torch.from_numpy(arg)
+        torch.exp(t, out=t)
+        _blur_band(r0, r1, e0, a, z, n, sigma, _TAP, _PAIR, arg, out)
+    return torch.from_numpy(out)
