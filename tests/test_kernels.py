@@ -107,8 +107,9 @@ def test_mesh_layers_ao_with_raster_voxels_tracks_embree_voxels():
     face order; the AO differs by under 0.005 on average."""
     mesh, cam = vs.demo_scene(96, 72)
     gb = vs.render_gbuffer(mesh, cam)
-    near, far, bins = fit_voxel_range(gb.depth, 1.0, 24)
-    t = thickness_bins(0.5, near, far, bins)
+    p = vs.PRESETS["balanced"]
+    near, far, bins = fit_voxel_range(gb.depth, 1.0, p.bins_per_radius)
+    t = thickness_bins(p.thickness_per_radius, near, far, bins)
     args = dict(radius=1.0, preset="balanced", near=near, far=far)
     a = vs.voxel_ao(gb.depth, gb.normals, gb.K, voxels=kernels.voxelize_mesh(mesh, cam, near, far, bins, True, t),
                     **args)
