@@ -266,8 +266,10 @@ def first_calls(names, threads):
 
 
 def fmt_ms(r, name):
-    ms = r["ms"].get(name)
-    return "-" if ms is None else f"{ms:.0f} ({r['ms']['eager'] / ms:.1f}x)"
+    if name in r.get("error", {}):
+        return "failed: " + r["error"][name][:60]
+    ms = r["ms"][name]
+    return f"{ms:.0f} ({r['ms']['eager'] / ms:.1f}x)"
 
 
 def markdown(res, names):
@@ -278,10 +280,10 @@ def markdown(res, names):
           "| size | preset | " + " | ".join(names) + " | equal to the oracle |",
           "|---|---|" + "---|" * (len(names) + 1)]
     for r in res["march"]:
-        eq = ", ".join(f"{n}: {'bitwise' if r['bitwise'][n] else 'max diff %.3g' % r['max_diff'][n]}"
-                       for n in names if n != "eager")
-        if all(r["bitwise"][n] for n in names if n != "eager"):
-            eq = "all bitwise"
+        ran = [n for n in names if n != "eager" and n in r["bitwise"]]
+        eq = ", ".join(f"{n}: {'bitwise' if r['bitwise'][n] else 'max diff %.3g' % r['max_diff'][n]}" for n in ran)
+        if all(r["bitwise"][n] for n in ran):
+            eq = "all that ran: bitwise" if len(ran) < len(names) - 1 else "all bitwise"
         md.append(f"| {r['size']} | {r['preset']} | " + " | ".join(fmt_ms(r, n) for n in names) + f" | {eq} |")
     fc = res.get("first_call")
     if fc:
@@ -336,10 +338,15 @@ def main():
     for w, h in (tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")):
         for preset in a.presets.split(","):
             args = scene_args(w, h, preset)
-            row = dict(size=f"{w}x{h}", preset=preset, ms={}, bitwise={}, max_diff={})
+            row = dict(size=f"{w}x{h}", preset=preset, ms={}, bitwise={}, max_diff={}, error={})
             ref = None
             for name in names:
-                got, ms, _ = measure(lambda: fns[name](args), repeats=a.repeats, budget_s=None)
+                try:
+                    got, ms, _ = measure(lambda: fns[name](args), repeats=a.repeats, budget_s=None)
+                except Exception as e:  # a compiler failure is a result too (gcc has crashed on inductor's C++)
+                    row["error"][name] = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200]}"
+                    print(f"{w}x{h} {preset} {name}: {row['error'][name]}", file=sys.stderr, flush=True)
+                    continue
                 ref = got if ref is None else ref
                 row["ms"][name] = ms
                 row["bitwise"][name], row["max_diff"][name] = compare(ref, got)
