@@ -97,8 +97,6 @@ compiles again.
 from __future__ import annotations
 
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numba as nb
 import numpy as np
@@ -108,6 +106,7 @@ from numba import njit
 from ..camera import Camera
 from ..checks import check_bins, check_count, per_image
 from ..scenes import as_mesh
+from .threads import run_jobs, thread_pool
 
 __all__ = ["voxelize_mesh_raster", "prepare_mesh", "crossing_lists"]
 
@@ -520,31 +519,6 @@ def _chunk_bounds(nf: int, nch: int) -> np.ndarray:
     return np.linspace(0, nf, nch + 1).round().astype(np.int64)
 
 
-_POOL = {}  # thread count -> ThreadPoolExecutor, made on first use
-
-
-def _thread_pool(threads):
-    """A pool of ``threads`` workers kept for later calls (starting them anew
-    cost about 0.4 ms a call); none for one thread."""
-    if threads < 2:
-        return None
-    if threads not in _POOL:
-        _POOL[threads] = ThreadPoolExecutor(threads, thread_name_prefix="vsao-meshvox")
-    return _POOL[threads]
-
-
-# A forked child has the dict but not the threads.
-os.register_at_fork(after_in_child=_POOL.clear)
-
-
-def _run(pool, fn, jobs):
-    """``[fn(*args) for args in jobs]``, on the thread pool if there is one
-    (the kernels release the GIL)."""
-    if pool is None or len(jobs) < 2:
-        return [fn(*a) for a in jobs]
-    return list(pool.map(lambda a: fn(*a), jobs))
-
-
 def _record_buffers(caps):
     """Offsets of each chunk's records and the record buffers (row, column,
     depth, entry flag) with ``caps[c]`` records of room for chunk c."""
@@ -578,7 +552,7 @@ def _rasterize_view(pm, cam, nch, pool=None):
         row_cnt[todo] = 0
         jobs = [(V, pm.faces, bounds[c], bounds[c + 1], xs, ys, fx, fy, cx, cy, step,
                  *(a[off[c]:off[c] + caps[c]] for a in rec), row_cnt[c]) for c in todo]
-        nrec[todo] = _run(pool, _raster_chunk, jobs)
+        nrec[todo] = run_jobs(pool, _raster_chunk, jobs)
 
     raster(np.arange(nch), off, caps, rec)
     redo = np.flatnonzero(nrec > caps)
@@ -650,10 +624,10 @@ def voxelize_mesh_raster(mesh, cameras, near, far, bins: int = 128, solid: bool 
     words = np.zeros((B, bins // 32, H, W), np.uint32)  # written in place (no stacking copy)
     threads = nb.get_num_threads()
     rows = np.linspace(0, H, min(H, _ROW_BLOCKS * threads) + 1).round().astype(np.int64)
-    pool = _thread_pool(threads)
+    pool = thread_pool(threads)
     for b, cam in enumerate(cams):
         rstart, col, dep, ent, step = _rasterize_view(pm, cam, nch, pool)
         rest = (rstart, col, dep, ent, float(near_t[b]), float(far_t[b]), int(thickness), bool(solid),
                 int(max_layers), step, _COINCIDENT[coincident], words[b])
-        _run(pool, _resolve_rows, [(rows[k], rows[k + 1], *rest) for k in range(len(rows) - 1)])
+        run_jobs(pool, _resolve_rows, [(rows[k], rows[k + 1], *rest) for k in range(len(rows) - 1)])
     return torch.from_numpy(words.view(np.int32))
