@@ -65,6 +65,76 @@ def test_march_kernel_on_a_real_render(preset):
     _bitwise(kernels.march(*args), march_voxels_torch(*args))
 
 
+@pytest.mark.parametrize("traversal", ["steps", "dda"])
+@pytest.mark.parametrize("depth_dtype,normals_dtype", [(torch.float32, torch.float32), (torch.float32, torch.float64),
+                                                       (torch.float16, torch.bfloat16)])
+def test_march_kernel_reads_narrow_inputs_as_the_oracle_widens_them(depth_dtype, normals_dtype, traversal):
+    """Depth and normals as renders give them (float32), mixed, or half types:
+    the kernel widens each value in registers, the oracle converts the arrays
+    with .double(); the same bits either way."""
+    from vsao_torch.kernels.march_cpu import oriented_ao_numba
+
+    vox, near, far, depth, normals, K, radius, directions, steps = _random_case(4)
+    depth, normals, K = depth.to(depth_dtype), normals.to(normals_dtype), K.float()
+    args = (vox, near, far, depth, normals, K, radius, directions, steps)
+    _bitwise(oriented_ao_numba(*args, traversal=traversal), march_voxels_torch(*args, traversal=traversal))
+
+
+def test_march_kernel_reads_contiguous_inputs_in_place_and_others_by_copy():
+    from vsao_torch.kernels.march_cpu import _as_read
+
+    for dt in (torch.float32, torch.float64):
+        t = torch.rand(2, 3, 5, 7, dtype=dt)
+        assert _as_read(t, "normals").dtype == t.numpy().dtype and \
+            _as_read(t, "normals").ctypes.data == t.data_ptr()
+    # channels-last normals (a permuted view) are read through a contiguous copy: the same AO
+    case = _random_case(5)
+    nhwc = case[4].permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
+    assert not nhwc.is_contiguous()
+    _bitwise(kernels.march(*case[:4], nhwc, *case[5:]), march_voxels_torch(*case))
+    with pytest.raises(TypeError, match="depth"):
+        _as_read(torch.ones(1, 1, 2, 2, dtype=torch.int32), "depth")
+
+
+def test_march_kernel_threads_and_jobs_change_no_bit():
+    """One thread (a single job of every row) and all threads (interleaved row
+    jobs on the pool) give the same bits; batches of many images too."""
+    import numba
+
+    case = _random_case(6, B=2, H=31, W=23)
+    was = numba.get_num_threads()
+    try:
+        outs = []
+        for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
+            numba.set_num_threads(threads)
+            outs.append((kernels.march(*case), kernels.march(*case, traversal="dda")))
+    finally:
+        numba.set_num_threads(was)
+    for steps, dda in outs[1:]:
+        _bitwise(steps, outs[0][0])
+        _bitwise(dda, outs[0][1])
+    _bitwise(outs[0][0], march_voxels_torch(*case))
+
+
+def test_march_kernels_compile_once_per_dtype_combination():
+    """Shapes, batch sizes, thread counts and settings reuse one compiled
+    version per combination of input and compute dtypes (each costs a
+    compile on a cold cache)."""
+    from vsao_torch.kernels import march_cpu
+
+    for seed, (B, H, W) in enumerate([(1, 4, 5), (2, 13, 17)]):
+        vox, near, far, depth, normals, K, radius, directions, steps = _random_case(seed, B=B, H=H, W=W)
+        for dt in (torch.float32, torch.float64):
+            args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius, directions + seed, steps + seed)
+            for traversal in ("steps", "dda"):
+                march_cpu.oriented_ao_numba(*args, traversal=traversal)
+                march_cpu.oriented_ao_numba(*args, traversal=traversal, libm=True)
+    for kernel, z_at in ((march_cpu._slope_radicand_rows, 4), (march_cpu._march_steps_rows, 8),
+                         (march_cpu._march_dda_rows, 8)):
+        keys = [(sig[z_at], sig[z_at + 1], sig[-1]) for sig in kernel.signatures]  # depth, normals, output
+        assert len(keys) == len(set(keys)), kernel.signatures
+
+
 def _columns_differ(a, b):
     return (a != b).any(1).float().mean().item()
 

@@ -1,13 +1,13 @@
-"""Fused numba CPU kernel for the oriented VSAO march; its oracle is
+"""Fused numba CPU kernels for the oriented VSAO march; their oracle is
 :func:`vsao_torch.methods.vsao.march_voxels_torch`.
 
-One prange iteration per foreground pixel does everything the torch oracle
-does for it in (N, S, 3)-shaped temporaries: the pixel frame (view-space
-position, view vector, normal turned toward the camera), the lift ``eps``
-off the surface, the per-pixel Bayer rotation and jitter, the Fibonacci
-cosine directions, and per direction the step loop with its half-step bin
-range and the masked AND against at most 3 packed words, stopping at the
-first hit. Nothing of size pixels x rays x steps is ever stored.
+Per foreground pixel, one kernel does everything the torch oracle does for
+it in (N, S, 3)-shaped temporaries: the pixel frame (view-space position,
+view vector, normal turned toward the camera), the lift ``eps`` off the
+surface, the per-pixel Bayer rotation and jitter, the Fibonacci cosine
+directions, and per direction the step loop with its half-step bin range
+and the masked AND against at most 3 packed words, stopping at the first
+hit. Nothing of size pixels x rays x steps is ever stored.
 
 About 96 % of steps run anyway (few rays hit), so all M x S steps of a
 pixel are computed in one branch-free loop that LLVM vectorises
@@ -15,14 +15,37 @@ pixel are computed in one branch-free loop that LLVM vectorises
 hit. Measured 1.8-2.8x faster than a literal per-step port of the oracle
 (also bitwise equal; not kept), which was itself 10-12x the torch march.
 
-``traversal="dda"`` (_march_dda) walks each ray through the pixel columns
-it crosses instead, as :func:`vsao_torch.methods.vsao.march_voxels_dda_torch`
-(bitwise in float64): a scalar loop per ray, each column's exit time from
-one division (the boundary crossed), its entry bin carried from the last
-column's exit. Its cost grows with R in pixels (about 44 columns per ray
-against 16 steps at 240x180, R = 0.3 on the grazing duck: 6x the step
-march's time on one thread, 359 against 54 ms); the loop is bound by the
-division on its critical path, not by the voxel reads (259 ms without them).
+``traversal="dda"`` (_march_dda_rows) walks each ray through the pixel
+columns it crosses instead, as
+:func:`vsao_torch.methods.vsao.march_voxels_dda_torch` (bitwise in float64):
+a scalar loop per ray, each column's exit time from one division (the
+boundary crossed), its entry bin carried from the last column's exit. Its
+cost grows with R in pixels (about 44 columns per ray against 16 steps at
+240x180, R = 0.3 on the grazing duck: 6x the step march's time on one
+thread, 359 against 54 ms); the loop is bound by the division on its
+critical path, not by the voxel reads (259 ms without them).
+
+Threads and compile cost. The kernels are serial ``nogil`` functions, each
+called on a set of interleaved image rows (job c of C takes the rows
+c, c + C, ...) from the shared pool of :mod:`vsao_torch.kernels.threads`
+(``numba.set_num_threads`` / ``NUMBA_NUM_THREADS`` set the count), not
+``parallel=True`` functions over ``prange``: a parallel function compiles
+its whole call tree again into its parfor, which was most of the first
+call's cost (cold cache, process CPU: step march 5.0-5.8 -> 2.6 s, exact
+traversal 6.4-6.7 -> 1.7-2.1 s; a cached load takes 0.03 s). Interleaved rows give every job about the same mix of
+foreground, background and costly rays wherever they lie in the image;
+:data:`_JOBS_PER_THREAD` jobs per thread let a thread that finishes early
+(the other core busy) take more.
+
+Memory. The kernels read depth, normals and voxels in the dtype they come
+in (float32 or float64; no copy when contiguous) and widen each value in
+registers to the compute dtype, as the oracle's ``.double()`` does to the
+same values. Background pixels are skipped in the kernels, so no index
+list of the foreground is made. The only array of image size is the
+output: pass 1 writes each foreground pixel's slope radicand into it,
+``torch.sqrt_`` takes the roots in place (NaN background stays NaN), and
+the march reads its pixel's root there before writing its AO over it.
+Per job: one pixel's M x S step scratch.
 
 Bitwise identity with the oracle (float64) needs every operation done in
 the oracle's order with the oracle's roundings. Three things in torch (CPU,
@@ -41,18 +64,21 @@ this build: MKL, AVX512) are not what plain IEEE scalar code gives:
       on the Bayer rank (16 values) and the ray index: a (16, M, 3) table is
       built with torch's own ops, as ``_cosine_directions`` does them;
     - the one per-pixel transcendental, ``sqrt(1 - n_z^2)`` in the lift's
-      slope term, is taken by ``torch.sqrt`` between two numba passes
-      (pass 1, _slope_radicand, writes the radicand per pixel).
+      slope term, is taken by ``torch.sqrt_`` between two numba passes
+      (pass 1, _slope_radicand_rows, writes the radicand per pixel).
   ``libm=True`` uses numba's math.sqrt/cos/sin inside the kernel instead
   (one fused pass, no torch op); it is not bitwise the oracle by design.
 * ``fastmath=False`` keeps LLVM from contracting ``a + b * c`` anywhere
   else (torch computes those as separate tensor ops, two roundings).
 Everything else (+ - * /, floor, comparisons, int conversion after the
-range checks) is IEEE in both and done in the oracle's order.
+range checks) is IEEE in both and done in the oracle's order; division by
+zero gives IEEE inf/NaN as in torch (``error_model="numpy"``).
 
-float32 (``dtype=torch.float32``) runs the same kernels on float32 arrays:
-every constant is cast with ``T = arr.dtype.type`` so that numba's typing
-rules never promote an operation to float64.
+float32 (``dtype=torch.float32``) runs the same kernels with a float32
+output: every constant is cast with ``T = out.dtype.type`` (the compute
+dtype) so that numba's typing rules never promote an operation to float64.
+One compiled version per kernel and combination of input and compute
+dtypes met, each cached on disk.
 """
 from __future__ import annotations
 
@@ -61,11 +87,11 @@ import math
 import numpy as np
 import torch
 from llvmlite import ir
-import numba
-from numba import njit, prange, types
+from numba import njit, types
 from numba.core.extending import intrinsic
 
 from ..geometry import IN_FRONT
+from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["oriented_ao_numba", "direction_table", "step_table"]
 
@@ -73,6 +99,15 @@ __all__ = ["oriented_ao_numba", "direction_table", "step_table"]
 _BAYER4 = np.array(((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5)), dtype=np.int64)
 _GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
 _SPAN = 64  # bins tested per step at most (3 words)
+# Jobs per pool thread: enough that a thread whose core is taken by another
+# process leaves at most about a quarter of its share to the others at the end.
+_JOBS_PER_THREAD = 4
+
+_KERNEL = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")  # the row kernels
+_HELPER = dict(cache=True, inline="always", error_model="numpy")  # inlined in numba's IR, then optimised with the caller
+# _dda_blocked is called, not inlined: its first compile costs 0.85 s less
+# CPU (1.6 against 2.4 s), and the traversal runs as fast (measured).
+_CALLEE = dict(cache=True, fastmath=False, error_model="numpy")
 
 
 # --------------------------------------------------------------------------
@@ -93,41 +128,55 @@ def _fma(typingctx, a, b, c):
     return a(a, b, c), codegen
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _clamp_min(v, lo):  # torch.clamp(v, min=lo): NaN stays NaN
     return lo if v < lo else v
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _clamp_max(v, hi):  # torch.clamp(v, max=hi)
     return hi if v > hi else v
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _maximum(a, b):  # torch.maximum: NaN if either is NaN
     if a != a or b != b:
         return a + b
     return a if a > b else b
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _minimum(a, b):  # torch.minimum
     if a != a or b != b:
         return a + b
     return a if a < b else b
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _norm3(a, b, c):
     """Tensor.norm(dim=1) of a (N, 3) row, as torch's CPU kernel computes it."""
     return math.sqrt(_fma(c, c, _fma(b, b, a * a)))
 
 
-@njit(cache=True)
-def _frame(p, H, W, z, nrm, cam):
-    """``_pixel_frame`` for flat pixel ``p``: image, row, column, intrinsics,
-    depth, view-space position x (and |x|), unit normal facing the camera."""
-    T = z.dtype.type
+# --------------------------------------------------------------------------
+# per-pixel setup, shared by every pass
+# --------------------------------------------------------------------------
+
+@njit(**_HELPER)
+def _depth(z, p, like):
+    """Pixel p's depth in the compute dtype of ``like``, or 0 where it is
+    background (not finite and positive, as checks.foreground)."""
+    T = like.dtype.type
+    zz = T(z[p])
+    return zz if zz > T(0) and zz < T(np.inf) else T(0)
+
+
+@njit(**_HELPER)
+def _frame(p, zz, H, W, nrm, cam):
+    """``pixel_frame`` for flat pixel ``p`` of depth ``zz``: image, row,
+    column, intrinsics, view-space position x (and |x|), unit normal facing
+    the camera. Values of ``nrm`` are widened to cam's dtype (the compute dtype)."""
+    T = cam.dtype.type
     HW = H * W
     b = p // HW
     rem = p - b * HW
@@ -137,7 +186,6 @@ def _frame(p, H, W, z, nrm, cam):
     fy = cam[b, 1]
     cx = cam[b, 2]
     cy = cam[b, 3]
-    zz = z[p]
     # torch: (j + 0.5) is a float32 tensor (int64 + python float), exact for j < 2^23.
     x0 = (T(j) + T(0.5) - cx) / fx * zz
     x1 = -(T(i) + T(0.5) - cy) / fy * zz
@@ -146,9 +194,9 @@ def _frame(p, H, W, z, nrm, cam):
     v0 = -x0 / xn
     v1 = -x1 / xn
     v2 = -x2 / xn
-    n0 = nrm[b, 0, i, j]
-    n1 = nrm[b, 1, i, j]
-    n2 = nrm[b, 2, i, j]
+    n0 = T(nrm[b, 0, i, j])
+    n1 = T(nrm[b, 1, i, j])
+    n2 = T(nrm[b, 2, i, j])
     nl = _norm3(n0, n1, n2)
     if nl > T(1e-6):
         d = _clamp_min(nl, T(1e-30))
@@ -164,16 +212,17 @@ def _frame(p, H, W, z, nrm, cam):
         n0 = -n0
         n1 = -n1
         n2 = -n2
-    return b, i, j, fx, fy, cx, cy, zz, x0, x1, x2, xn, n0, n1, n2
+    return b, i, j, fx, fy, cx, cy, x0, x1, x2, xn, n0, n1, n2
 
 
-@njit(cache=True, inline="always")
-def _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer, M, S):
+@njit(**_HELPER)
+def _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, n_xy, libm, bayer, M, S):
     """Everything per pixel before the rays: image, intrinsics, bin range,
     ray origin o (lifted off the surface), unit normal n, tangents t and b,
-    rotation and jitter ranks. M: rays; S: steps, or 0 for the exact traversal."""
-    T = z.dtype.type
-    b, i, j, fx, fy, cx, cy, zz, x0, x1, x2, xn, n0, n1, n2 = _frame(idx[k], H, W, z, nrm, cam)
+    rotation and jitter ranks. n_xy: torch.sqrt of the slope radicand (unused
+    with ``libm``); M: rays; S: steps, or 0 for the exact traversal."""
+    T = cam.dtype.type
+    b, i, j, fx, fy, cx, cy, x0, x1, x2, xn, n0, n1, n2 = _frame(p, zz, H, W, nrm, cam)
     nb = near_b[b]
     bs = bin_size[b]
     # ---- the lift eps (vsao.ray_lift): one bin plus the tangent plane's slope
@@ -181,8 +230,6 @@ def _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, lib
     # plus, for the step march, the half step of its lowest ray
     if libm:
         n_xy = math.sqrt(_clamp_min(T(1) - n2 * n2, T(0)))
-    else:
-        n_xy = sroot[k]  # torch.sqrt of _slope_radicand's value
     rz = zz / xn
     # (n * view).sum(1): products rounded, summed left to right; view = -x / |x|
     cos_view = n0 * (-x0 / xn) + n1 * (-x1 / xn) + n2 * (-x2 / xn)
@@ -210,7 +257,7 @@ def _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, lib
     return (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank, jrank)
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _direction(like, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2):
     """Ray m of _cosine_directions: (r cos phi) t + (r sin phi) b + sqrt(1 - r^2) n
     (``like``: an array of the compute dtype)."""
@@ -230,26 +277,10 @@ def _direction(like, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2):
     return rc * t0 + rs * b0 + sz * n0, rc * t1 + rs * b1 + sz * n1, rc * t2 + rs * b2 + sz * n2
 
 
-# --------------------------------------------------------------------------
-# pass 1: the radicand of the slope term, for torch.sqrt
-# --------------------------------------------------------------------------
-
-@njit(parallel=True, cache=True, fastmath=False)
-def _slope_radicand(idx, H, W, z, nrm, cam, out):
-    T = z.dtype.type
-    for k in prange(idx.shape[0]):
-        n2 = _frame(idx[k], H, W, z, nrm, cam)[14]
-        out[k] = _clamp_min(T(1) - n2 * n2, T(0))
-
-
-# --------------------------------------------------------------------------
-# pass 2: the march, one foreground pixel per prange iteration
-# --------------------------------------------------------------------------
-
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _hit_words_strided(tabf, base, ws, lo, hi):
-    """_hit_words on a flat voxel array in either layout: word w of the
-    pixel at ``base`` is tabf[base + w * ws]."""
+    """Whether any bin lo..hi is set in the pixel whose word w is
+    tabf[base + w * ws] (flat voxels in either layout)."""
     w0 = lo >> 5
     w1 = hi >> 5
     for w in range(w0, w1 + 1):
@@ -261,11 +292,33 @@ def _hit_words_strided(tabf, base, ws, lo, hi):
     return False
 
 
-@njit(cache=True, inline="always")
+# --------------------------------------------------------------------------
+# pass 1: the radicand of the slope term, for torch.sqrt_
+# --------------------------------------------------------------------------
+
+@njit(**_KERNEL)
+def _slope_radicand_rows(r0, rstep, H, W, z, nrm, cam, out):
+    """out[p] = clamp(1 - n_z^2, min=0) for the foreground pixels of rows
+    r0, r0 + rstep, ... (rows of all images, b * H + i)."""
+    T = out.dtype.type
+    for r in range(r0, out.shape[0] // W, rstep):
+        for p in range(r * W, r * W + W):
+            zz = _depth(z, p, out)
+            if zz > T(0):
+                n2 = _frame(p, zz, H, W, nrm, cam)[13]
+                out[p] = _clamp_min(T(1) - n2 * n2, T(0))
+
+
+# --------------------------------------------------------------------------
+# pass 2: the step march
+# --------------------------------------------------------------------------
+
+@njit(**_HELPER)
 def _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsr, tsp, first, fx, fy, cx,
                  cy, H, W, nb, bs, bins, dscr, code):
-    """All M x S steps of one pixel (depth ``zz``) into ``code`` (see _march_vec):
-    the ray directions into dscr (3, M * S), then one branch-free loop over u = m * S + s."""
+    """All M x S steps of one pixel (depth ``zz``) into ``code`` (see
+    _march_steps_rows): the ray directions into dscr (3, M * S), then one
+    branch-free loop over u = m * S + s."""
     T = dscr.dtype.type
     M = dtab.shape[1]
     S = tsr.shape[0] // M
@@ -303,14 +356,16 @@ def _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o
         code[u] = ((pix << 32) | (lo_i << 6) | (hi_i - lo_i)) if ok else np.int64(-1)
 
 
-@njit(parallel=True, cache=True, fastmath=False)
-def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, tstab, libm, bayer,
-               tsflat, tspflat, first, fscr, iscr, out):
-    """Optimised further. ~96 % of steps run anyway (few rays hit, on the demo
-    scene), so all M x S steps of a pixel are first computed in one
-    branch-free loop that LLVM vectorises (4-wide SIMD divisions), into
-    per-thread scratch: one int64 code per step; then a scalar scan per ray
-    tests the columns up to its first hit.
+@njit(**_KERNEL)
+def _march_steps_rows(r0, rstep, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, dtab, libm, bayer,
+                      tsflat, tspflat, first, out):
+    """The step march over rows r0, r0 + rstep, ...: out[p] (holding the
+    pixel's slope root from pass 1) becomes its visible fraction.
+
+    ~96 % of steps run anyway (few rays hit, on the demo scene), so all
+    M x S steps of a pixel are first computed in one branch-free loop that
+    LLVM vectorises (4-wide SIMD divisions), into scratch: one int64 code
+    per step; then a scalar scan per ray tests the columns up to its first hit.
 
     Every value is the oracle's expression: selects replace the branches
     (qz_safe; the first step's previous depth -o2; the previous step's qz is
@@ -322,46 +377,49 @@ def _march_vec(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radiu
     (b * H * W * NW) + pix * ps + w * ws: pixel-major (ps = NW, ws = 1) or the
     (B, NW, H, W) planes (ps = 1, ws = H * W).
     tsflat, tspflat: (16, M * S) ts and the previous step's ts per jitter rank;
-    first: (M * S,) step index 0; fscr (threads, 3, M * S), iscr (threads, M * S)."""
-    T = z.dtype.type
+    first: (M * S,) step index 0."""
+    T = out.dtype.type
     HW = H * W
     bins = NW * 32
     M = dtab.shape[1]
-    S = tstab.shape[1]
-    for k in prange(idx.shape[0]):
-        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer, M, S)
-        zz = z[idx[k]]  # the pixel's depth: points nearer than IN_FRONT of it are behind the camera
-        tid = numba.get_thread_id()
-        code = iscr[tid]
-        _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
-                     tspflat[jrank], first, fx, fy, cx, cy, H, W, nb, bs, bins, fscr[tid], code)
-        img0 = b * HW * NW
-        visible = 0
-        for m in range(M):
-            hit = False
-            for st in range(S):
-                c = code[m * S + st]
-                if c >= 0:
-                    lo_i = (c >> 6) & 0x3FFFFFF
-                    if _hit_words_strided(tabf, img0 + (c >> 32) * ps, ws, lo_i, lo_i + (c & 63)):
-                        hit = True
-                        break  # the first hit ends the ray
-            if not hit:
-                visible += 1
-        out[idx[k]] = T(visible) / T(M)
+    S = tsflat.shape[1] // M
+    dscr = np.empty((3, M * S), out.dtype)
+    code = np.empty(M * S, np.int64)
+    for r in range(r0, out.shape[0] // W, rstep):
+        for p in range(r * W, r * W + W):
+            zz = _depth(z, p, out)
+            if not zz > T(0):
+                continue
+            (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+             jrank) = _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, out[p], libm, bayer, M, S)
+            _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
+                         tspflat[jrank], first, fx, fy, cx, cy, H, W, nb, bs, bins, dscr, code)
+            img0 = b * HW * NW
+            visible = 0
+            for m in range(M):
+                hit = False
+                for st in range(S):
+                    c = code[m * S + st]
+                    if c >= 0:
+                        lo_i = (c >> 6) & 0x3FFFFFF
+                        if _hit_words_strided(tabf, img0 + (c >> 32) * ps, ws, lo_i, lo_i + (c & 63)):
+                            hit = True
+                            break  # the first hit ends the ray
+                if not hit:
+                    visible += 1
+            out[p] = T(visible) / T(M)
 
 
 # --------------------------------------------------------------------------
 # pass 2, exact traversal: each ray walks the pixel columns it crosses
 # --------------------------------------------------------------------------
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _sign(v):  # torch.sign as an int (0 for +-0)
     return 1 if v > 0 else (-1 if v < 0 else 0)
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _dda_exit(j, su, fx, cx, z0, o0, wx, wz):
     """The t where a ray in column j leaves it through its next boundary in u
     (inf: never), as march_voxels_dda_torch's t_u."""
@@ -371,7 +429,7 @@ def _dda_exit(j, su, fx, cx, z0, o0, wx, wz):
     return ((U - cx) * z0 - fx * o0) / slope if su * slope > T(0) else T(np.inf)
 
 
-@njit(cache=True, inline="always")
+@njit(**_HELPER)
 def _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz):
     """The t where a ray in row i leaves it through its next boundary in v
     (inf: never), as march_voxels_dda_torch's t_v."""
@@ -381,7 +439,7 @@ def _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz):
     return ((cy - V) * z0 - fy * o1) / slope if sv * slope < T(0) else T(np.inf)
 
 
-@njit(cache=True, inline="always")
+@njit(**_CALLEE)
 def _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1, o2, wx, wy, wz):
     """One ray of march_voxels_dda_torch: whether it meets a set bin in the
     depth interval it spans in a column it crosses, up to distance R. The
@@ -429,26 +487,31 @@ def _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius,
     return False
 
 
-@njit(parallel=True, cache=True, fastmath=False)
-def _march_dda(idx, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, sroot, dtab, libm, bayer, out):
-    """The exact traversal, one foreground pixel per prange iteration (voxel
-    layout as _march_vec's)."""
-    T = z.dtype.type
+@njit(**_KERNEL)
+def _march_dda_rows(r0, rstep, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, dtab, libm, bayer,
+                    out):
+    """The exact traversal over rows r0, r0 + rstep, ... (out and voxel
+    layout as _march_steps_rows')."""
+    T = out.dtype.type
     HW = H * W
     bins = NW * 32
     M = dtab.shape[1]
-    for k in prange(idx.shape[0]):
-        (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-         jrank) = _pixel_setup(k, idx, H, W, z, nrm, cam, near_b, bin_size, radius, sroot, libm, bayer, M, 0)
-        zmin = T(IN_FRONT) * z[idx[k]]
-        img0 = b * HW * NW
-        visible = 0
-        for m in range(M):
-            wx, wy, wz = _direction(z, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
-            if not _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1, o2,
-                                wx, wy, wz):
-                visible += 1
-        out[idx[k]] = T(visible) / T(M)
+    for r in range(r0, out.shape[0] // W, rstep):
+        for p in range(r * W, r * W + W):
+            zz = _depth(z, p, out)
+            if not zz > T(0):
+                continue
+            (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+             jrank) = _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, out[p], libm, bayer, M, 0)
+            zmin = T(IN_FRONT) * zz
+            img0 = b * HW * NW
+            visible = 0
+            for m in range(M):
+                wx, wy, wz = _direction(out, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+                if not _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1,
+                                    o2, wx, wy, wz):
+                    visible += 1
+            out[p] = T(visible) / T(M)
 
 
 # --------------------------------------------------------------------------
@@ -474,19 +537,61 @@ def step_table(steps: int, radius: float, dtype=torch.float64) -> torch.Tensor:
     return (radius * (torch.arange(steps, dtype=dtype)[None] + jitter[:, None]) / steps).contiguous()
 
 
-def _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dtype, libm):
-    """Kernel arguments (numpy, compute dtype), shared by the public entry
-    and the tracer. Everything here is O(pixels) or a small table."""
+# --------------------------------------------------------------------------
+# pass setup and the public entry
+# --------------------------------------------------------------------------
+
+def _as_read(t: torch.Tensor, name: str) -> np.ndarray:
+    """A C-contiguous float32 or float64 numpy view of CPU tensor ``t``, as
+    the kernels read it: no copy when it is contiguous; float16 and bfloat16
+    are widened to float32 (exactly, so widening further in the kernel gives
+    the oracle's float64 values)."""
+    if not t.is_floating_point():
+        raise TypeError(f"`{name}` must be a floating-point tensor, got {t.dtype}")
+    t = t.detach()
+    if t.dtype not in (torch.float32, torch.float64):
+        t = t.to(torch.float32)
+    return t.contiguous().numpy()
+
+
+def _row_jobs(rows: int, threads: int) -> list[tuple[int, int]]:
+    """(first row, row step) of each job: interleaved row sets, one job on
+    one thread, else :data:`_JOBS_PER_THREAD` per thread."""
+    n = 1 if threads < 2 else max(1, min(rows, _JOBS_PER_THREAD * threads))
+    return [(c, n) for c in range(n)]
+
+
+def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
+                      libm: bool = False, traversal: str = "steps") -> torch.Tensor:
+    """Same contract as :func:`vsao_torch.methods.vsao.march_voxels_torch`:
+    accessibility of every foreground pixel, (B, 1, H, W) of ``dtype``
+    (float64 or float32), NaN on background. CPU tensors in, CPU tensor out.
+    Threads: ``numba.set_num_threads`` (see :mod:`vsao_torch.kernels.threads`).
+
+    Args:
+        voxels: (B, NW, H, W) int32 packed voxels; near, far: (B,) their range.
+        depth: (B, 1, H, W); normals: (B, 3, H, W), each float32 or float64
+            (read as they are), float16 or bfloat16 (widened to float32 first);
+            K: (B, 3, 3) (or (3, 3)).
+        radius: float; directions, steps: ints.
+        dtype: compute dtype, torch.float64 (bitwise the oracle) or float32.
+        libm: take sqrt/cos/sin from numba's libm inside the kernel (one fused
+            pass, no torch op) instead of torch's MKL ones (bitwise the oracle).
+        traversal: "steps" (the step march) or "dda" (the exact column
+            traversal, ``steps`` unused; bitwise march_voxels_dda_torch).
+    """
     if dtype not in (torch.float64, torch.float32):
         raise TypeError(f"`dtype` must be torch.float64 or torch.float32, got {dtype}")
+    if traversal not in ("steps", "dda"):
+        raise ValueError(f"`traversal` must be 'steps' or 'dda', got {traversal!r}")
     B, NW, H, W = voxels.shape
     bins = NW * 32
+    npdt = np.float64 if dtype == torch.float64 else np.float32
+    z = _as_read(depth, "depth").reshape(-1)
+    nrm = _as_read(normals, "normals")
+    tabf = voxels.detach().contiguous().numpy().reshape(-1)  # the (B, NW, H, W) planes: ps = 1, ws = H * W
     if K.dim() == 2:
         K = K.expand(B, 3, 3)
-    npdt = np.float64 if dtype == torch.float64 else np.float32
-    z = depth.detach().to(dtype).reshape(-1).contiguous()
-    idx = (torch.isfinite(z) & (z > 0)).nonzero().squeeze(1).numpy()  # foreground, as the oracle's `fg`
-    nrm = normals.detach().to(dtype).contiguous().numpy()
     Kd = K.detach().double()
     cam = torch.stack([Kd[:, 0, 0], Kd[:, 1, 1], Kd[:, 0, 2], Kd[:, 1, 2]], 1).to(dtype).contiguous().numpy()
     # As the oracle: near[b_img] and ((far - near) / bins)[b_img] in their own dtype, then promoted.
@@ -495,64 +600,26 @@ def _prepare(voxels, near, far, depth, normals, K, radius, directions, steps, dt
     near_b = near_t.reshape(-1).expand(B).to(dtype).contiguous().numpy()
     bin_size = ((far_t - near_t) / bins).reshape(-1).expand(B).to(dtype).contiguous().numpy()
     dtab = direction_table(directions, dtype).numpy()
-    tstab = step_table(steps, float(radius), dtype).numpy()
-    z_np = z.numpy()
-    if libm or idx.size == 0:
-        sroot = np.zeros(1, dtype=npdt)
-    else:  # pass 1 + torch.sqrt: the slope term's root exactly as the oracle takes it
-        rad = np.empty(idx.size, dtype=npdt)
-        _slope_radicand(idx, H, W, z_np, nrm, cam, rad)
-        sroot = torch.sqrt(torch.from_numpy(rad)).numpy()
-    return dict(B=B, NW=NW, H=H, W=W, npdt=npdt, idx=idx,
-                args=(z_np, nrm, cam, near_b, bin_size, npdt(radius), sroot, dtab, tstab, bool(libm), _BAYER4))
-
-
-def _vec_args(voxels, pr):
-    """_march_vec's arguments after (idx, H, W): the voxels as their flat
-    (B, NW, H, W) planes (word w of pixel pix at pix + w * H * W)."""
-    B, NW, H, W = voxels.shape
-    tstab = pr["args"][8]
-    M = pr["args"][7].shape[1]
-    S = tstab.shape[1]
-    tsflat = np.tile(tstab, (1, M))  # (16, M * S): u = m * S + s
-    tsprev = np.zeros_like(tstab)
-    tsprev[:, 1:] = tstab[:, :-1]
-    tspflat = np.tile(tsprev, (1, M))
-    first = np.tile(np.arange(S) == 0, M)
-    nt = numba.config.NUMBA_NUM_THREADS
-    fscr = np.empty((nt, 3, M * S), pr["npdt"])
-    iscr = np.empty((nt, M * S), np.int64)
-    tabf, ps, ws = voxels.detach().contiguous().numpy().reshape(-1), 1, H * W
-    return (NW, tabf, ps, ws) + pr["args"] + (tsflat, tspflat, first, fscr, iscr)
-
-
-def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
-                      libm: bool = False, traversal: str = "steps") -> torch.Tensor:
-    """Same contract as :func:`vsao_torch.methods.vsao.march_voxels_torch`:
-    accessibility of every foreground pixel, (B, 1, H, W) of ``dtype``
-    (float64 or float32), NaN on background. CPU tensors in, CPU tensor out.
-    Threads: numba.set_num_threads.
-
-    Args:
-        voxels: (B, NW, H, W) int32 packed voxels; near, far: (B,) their range.
-        depth: (B, 1, H, W); normals: (B, 3, H, W); K: (B, 3, 3) (or (3, 3)).
-        radius: float; directions, steps: ints.
-        dtype: compute dtype, torch.float64 (bitwise the oracle) or float32.
-        libm: take sqrt/cos/sin from numba's libm inside the kernel (one fused
-            pass, no torch op) instead of torch's MKL ones (bitwise the oracle).
-        traversal: "steps" (the step march) or "dda" (the exact column
-            traversal, ``steps`` unused; bitwise march_voxels_dda_torch).
-    """
-    if traversal not in ("steps", "dda"):
-        raise ValueError(f"`traversal` must be 'steps' or 'dda', got {traversal!r}")
-    dda = traversal == "dda"
-    pr = _prepare(voxels, near, far, depth, normals, K, radius, directions, 1 if dda else steps, dtype, libm)
-    B, H, W, idx = pr["B"], pr["H"], pr["W"], pr["idx"]
-    out = np.full(B * H * W, np.nan, dtype=pr["npdt"])
-    if idx.size and dda:
-        z_np, nrm, cam, near_b, bin_size, radius_t, sroot, dtab, _, libm_b, bayer = pr["args"]
-        _march_dda(idx, H, W, voxels.shape[1], voxels.detach().contiguous().numpy().reshape(-1), 1, H * W, z_np,
-                   nrm, cam, near_b, bin_size, radius_t, sroot, dtab, libm_b, bayer, out)
-    elif idx.size:
-        _march_vec(idx, H, W, *_vec_args(voxels, pr), out)
-    return torch.from_numpy(out).view(B, 1, H, W)
+    out_t = torch.full((B * H * W,), math.nan, dtype=dtype)
+    out = out_t.numpy()
+    if out.size == 0:
+        return out_t.view(B, 1, H, W)
+    threads = num_threads()
+    pool = thread_pool(threads)
+    jobs = _row_jobs(B * H, threads)
+    if not libm:  # pass 1 + torch.sqrt_: the slope term's root exactly as the oracle takes it, in out
+        run_jobs(pool, _slope_radicand_rows, [(r0, rs, H, W, z, nrm, cam, out) for r0, rs in jobs])
+        out_t.sqrt_()
+    common = (H, W, NW, tabf, 1, H * W, z, nrm, cam, near_b, bin_size, npdt(radius), dtab, bool(libm), _BAYER4)
+    if traversal == "dda":
+        run_jobs(pool, _march_dda_rows, [(r0, rs) + common + (out,) for r0, rs in jobs])
+    else:
+        tstab = step_table(steps, float(radius), dtype).numpy()
+        M, S = directions, steps
+        tsflat = np.tile(tstab, (1, M))  # (16, M * S): u = m * S + s
+        tsprev = np.zeros_like(tstab)
+        tsprev[:, 1:] = tstab[:, :-1]
+        tspflat = np.tile(tsprev, (1, M))
+        first = np.tile(np.arange(S) == 0, M)
+        run_jobs(pool, _march_steps_rows, [(r0, rs) + common + (tsflat, tspflat, first, out) for r0, rs in jobs])
+    return out_t.view(B, 1, H, W)
