@@ -1,19 +1,27 @@
-"""VSAO on a CUDA device, synchronised (``torch.cuda.synchronize`` after every
-run; medians of ``--repeats`` runs after a warm-up), at `balanced` settings:
+"""VSAO on a CUDA device against issue 10's GPU targets, per stage, with the
+CUDA results checked against the CPU's in the same run.
 
-- the built-in scene at 1920x1080, one frame;
-- a batch of 16 views of it at 512x512 (one launch for the batch).
+Workloads, `balanced` settings, the built-in scene, R = 1:
 
-For each: the Triton march alone (``march_triton``, float32 and float64
-compute) on voxels made on the device, and the whole ``voxel_ao`` frame
-(range fit, voxelization, march, blur) through whatever path
-``vsao_torch.kernels`` dispatches CUDA tensors to. The march's output is
-compared with the CPU kernel (numba, bitwise the torch oracle) where numba
-is installed. Targets (issue 10): 1920x1080 <= 5 ms, 16 x 512x512 <= 20 ms.
+- 1920x1080, one frame (target: the whole frame <= 5 ms, synchronised);
+- a batch of 16 views at 512x512, one call (target <= 20 ms).
+
+For each: every stage of a depth-only frame alone, in ``oriented_ao``'s
+order, on the previous stage's output (range fit, bin indices, packing with
+the thickness, the march in float32 and float64 compute, the blur, finish),
+the poster's box count, and the whole ``voxel_ao`` frame through the CUDA
+dispatch; ms synchronised (``torch.cuda.synchronize`` after every run),
+medians of ``--repeats`` runs after a warm-up. Also: the first frame's time
+in this process (triton compiles, or loads its on-disk cache), the host
+synchronisations one frame makes (``torch.cuda.set_sync_debug_mode``), and
+each stage's agreement with the CPU (numba kernels, bitwise the torch
+oracles): packing and box counts bitwise, the march's pixels differing by a
+ray, the blur's largest difference on the same input, the whole frame's.
 
     python benchmarks/gpu_speed.py [--out benchmarks/results] [--repeats 20]
 
-Without CUDA it says so and exits 0.
+Without a CUDA device it exits with status 2 and says so. About a minute on
+one GPU (most of it renders, compiles and the CPU frames).
 """
 import argparse
 import json
@@ -21,11 +29,14 @@ import math
 import os
 import sys
 import time
+import warnings
 
 import torch
 
 R = 1.0  # AO radius on the built-in scene (as benchmarks/kernels_speed.py)
 TARGET_MS = {"1920x1080": 5.0, "16 x 512x512": 20.0}
+#: As tests/test_kernels_triton_stages.py: a frame pixel "differs" past the float32 blur's tolerance.
+BLUR_F32_ATOL = 2e-6
 
 
 def views():
@@ -44,62 +55,192 @@ def views():
     return out
 
 
+def host_syncs(fn) -> int:
+    """Host synchronisations one call of ``fn`` makes (reads of device values: .tolist(), ``if tensor``)."""
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("warn")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fn()
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    return sum("synchroniz" in str(w.message) for w in caught)
+
+
+class Frame:
+    """The stages of a depth-only oriented frame (as ``methods.vsao.oriented_ao``), each a
+    method on the previous one's output, on one device. The batch takes its widest bin count
+    (``voxel_ao`` splits a batch by bin count; ``bin_counts`` says how many there are)."""
+
+    def __init__(self, g, p):
+        self.g, self.p = g, p
+
+    def fit(self):
+        from vsao_torch.voxel import fit_voxel_range
+
+        near, far, bins = fit_voxel_range(self.g.depth, R, self.p.bins_per_radius, by_image=True)
+        self.bin_counts = len(set(bins))
+        return near, far, max(bins)
+
+    def bins(self, near, far, bins):
+        from vsao_torch.voxel import depth_bins
+
+        return depth_bins(self.g.depth, near, far, bins)
+
+    def pack(self, k, near, far, bins):
+        from vsao_torch.voxel import pack_bins, thickness_bins
+
+        # each image's thickness in its own bins, read on the device
+        return pack_bins(k, bins, thickness_bins(self.p.thickness_per_radius * R, near, far, bins, by_image=True))
+
+    def march(self, vox, near, far, dtype=torch.float32):
+        """The dispatch's march (CUDA: Triton, float32; CPU: numba); ``dtype=torch.float64``: Triton's float64."""
+        from vsao_torch import kernels
+        from vsao_torch.kernels.march_triton import march_triton
+
+        g, p = self.g, self.p
+        args = (vox, near, far, g.depth, g.normals, g.K, R, p.directions, p.steps)
+        return march_triton(*args, dtype=dtype) if dtype != torch.float32 else kernels.march(*args)
+
+    def blur(self, ao):
+        from vsao_torch.methods.screen import edge_aware_blur
+
+        return edge_aware_blur(ao, self.g.depth, self.g.normals, R)
+
+    def finish(self, ao):
+        from vsao_torch.methods.screen import finish
+
+        return finish(ao, self.g.depth)
+
+    def box_counts(self, near, far):
+        from vsao_torch.methods.poster import box_counts
+        from vsao_torch.voxel import depth_bins, pack_bins
+
+        k = depth_bins(self.g.depth, near, far, 128)
+        return box_counts(pack_bins(k, 128, None), k, (7, 33))
+
+    def run(self):
+        """Every stage once: {stage: output}."""
+        out = {"fit": self.fit()}
+        near, far, bins = out["fit"]
+        out["bins"] = self.bins(near, far, bins)
+        out["pack"] = self.pack(out["bins"], near, far, bins)
+        out["march"] = self.march(out["pack"], near, far)
+        out["blur"] = self.blur(out["march"])
+        out["finish"] = self.finish(out["blur"])
+        out["box_counts"] = self.box_counts(near, far)
+        return out
+
+
+def agreement(cuda: dict, cpu: dict, cpu_frame: Frame, directions: int) -> dict:
+    """How each CUDA stage's output compares with the CPU's."""
+    from vsao_torch.methods.screen import edge_aware_blur
+
+    a = {}
+    (n_c, f_c, b_c), (n_h, f_h, b_h) = cuda["fit"], cpu["fit"]
+    a["fit_same"] = bool(b_c == b_h and torch.equal(n_c.cpu(), n_h) and torch.equal(f_c.cpu(), f_h))
+    a["bins_same"] = bool(torch.equal(cuda["bins"].cpu(), cpu["bins"]))
+    a["pack_same"] = bool(torch.equal(cuda["pack"].cpu(), cpu["pack"]))
+    a["box_counts_same"] = all(torch.equal(x.cpu(), y) for x, y in zip(cuda["box_counts"], cpu["box_counts"]))
+    got, want = cuda["march"].cpu(), cpu["march"]
+    fg = ~torch.isnan(want)
+    a["march_background_same"] = bool(torch.equal(torch.isnan(got), ~fg))
+    rays = ((got - want)[fg].abs() * directions).round()
+    a["march_pixels_differing"] = float((rays > 0).double().mean())
+    a["march_max_rays"] = float(rays.max()) if fg.any() else 0.0
+    # the blur on one input (the CPU march's): the CUDA kernel's float32 against the CPU's float64
+    g = cpu_frame.g
+    blur_c = edge_aware_blur(want.cuda(), g.depth.cuda(), g.normals.cuda(), R).cpu()
+    fin = torch.isfinite(cpu["blur"])
+    a["blur_nan_same"] = bool(torch.equal(torch.isnan(blur_c), torch.isnan(cpu["blur"])))
+    a["blur_max_abs"] = float((blur_c - cpu["blur"])[fin].abs().max())
+    d = (cuda["finish"].cpu().double() - cpu["finish"].double()).abs()
+    a["frame_max_abs"] = float(d.max())
+    a["frame_pixels_differing"] = float((d > BLUR_F32_ATOL).double().mean())
+    return a
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     ap.add_argument("--repeats", type=int, default=20)
     a = ap.parse_args()
     if not torch.cuda.is_available():
-        print("gpu_speed: needs a CUDA device; none here, nothing measured")
-        return
+        print("gpu_speed: needs a CUDA device (torch.cuda.is_available() is False); nothing measured", file=sys.stderr)
+        sys.exit(2)
     import vsao_torch as vs
     from vsao_torch import kernels
     from vsao_torch.bench import machine_info, measure
     from vsao_torch.io import atomic_write_text
-    from vsao_torch.kernels.march_triton import march_triton
-    from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins
 
     dev = torch.device("cuda")
     p = vs.PRESETS["balanced"]
     rows = []
     for label, gb in views():
         g = gb.to(dev)
-        near, far, bins = fit_voxel_range(g.depth, R, p.bins_per_radius)
-        vox = pack_bins(depth_bins(g.depth, near, far, bins), bins, thickness_bins(0.5 * R, near, far, bins))
-        args = (vox, near, far, g.depth, g.normals, g.K, R, p.directions, p.steps)
-        row = dict(workload=label, foreground=int(torch.count_nonzero(g.depth > 0)), bins=bins)
-        t = time.perf_counter()
-        march_triton(*args)
-        torch.cuda.synchronize()
-        row["first_call_s"] = time.perf_counter() - t  # compiles, or loads triton's on-disk cache
-        for name, dt in (("march_f32", torch.float32), ("march_f64", torch.float64)):
-            out, row[f"{name}_ms"], _ = measure(lambda: march_triton(*args, dtype=dt), dev, a.repeats, budget_s=None)
-            if name == "march_f32" and kernels.BACKEND == "numba":
-                from vsao_torch.kernels.march_cpu import oriented_ao_numba
+        frame = Frame(g, p)
 
-                want = oriented_ao_numba(*(x.cpu() if isinstance(x, torch.Tensor) else x for x in args))
-                got = out.cpu()
-                fg = ~torch.isnan(want)
-                row["pixels_differing"] = float((got[fg] != want[fg]).float().mean())
-                row["background_same"] = bool(torch.equal(torch.isnan(got), ~fg))
-        row["kernels_serve_cuda"] = bool(kernels.available(dev, "march"))
-        _, row["voxel_ao_ms"], _ = measure(lambda: vs.voxel_ao(g.depth, g.normals, g.K, radius=R, preset="balanced"),
-                                           dev, a.repeats, budget_s=10.0)
+        def voxel_ao():
+            return vs.voxel_ao(g.depth, g.normals, g.K, radius=R, preset="balanced")
+
+        row = dict(workload=label, foreground=int(torch.count_nonzero(g.depth > 0)),
+                   served=[s for s in kernels.CUDA_KERNELS if kernels.available(dev, s)])
+        t = time.perf_counter()
+        voxel_ao()
+        torch.cuda.synchronize()
+        row["first_frame_s"] = time.perf_counter() - t  # triton compiles, or loads its on-disk cache
+        row["host_syncs"] = host_syncs(voxel_ao)
+        _, row["voxel_ao_ms"], _ = measure(voxel_ao, dev, a.repeats, budget_s=None)
+        out = frame.run()
+        row["bins"], row["bin_counts"] = out["fit"][2], frame.bin_counts
+        near, far, bins = out["fit"]
+        ms = {}
+        for name, fn in (("fit", frame.fit), ("bins", lambda: frame.bins(near, far, bins)),
+                         ("pack", lambda: frame.pack(out["bins"], near, far, bins)),
+                         ("march_f32", lambda: frame.march(out["pack"], near, far)),
+                         ("march_f64", lambda: frame.march(out["pack"], near, far, torch.float64)),
+                         ("blur", lambda: frame.blur(out["march"])), ("finish", lambda: frame.finish(out["blur"])),
+                         ("box_counts", lambda: frame.box_counts(near, far))):
+            _, ms[name], _ = measure(fn, dev, a.repeats, budget_s=None)
+        row["stage_ms"] = ms
+        row["stages_sum_ms"] = sum(v for k, v in ms.items() if k not in ("march_f64", "box_counts"))
+        cpu_frame = Frame(gb, p)
+        t = time.perf_counter()
+        cpu_out = cpu_frame.run()
+        row["cpu_frame_s"] = time.perf_counter() - t  # one run, numba compile included on a cold cache
+        row["agreement"] = agreement(out, cpu_out, cpu_frame, p.directions)
         row["target_ms"] = TARGET_MS[label]
+        row["met"] = row["voxel_ao_ms"] <= row["target_ms"]
         rows.append(row)
-        print(row, file=sys.stderr)
+        print(json.dumps(row), file=sys.stderr)
     machine = machine_info(dev)
-    md = [f"Machine: {machine}.", "", f"`balanced` ({p.directions} directions x {p.steps} steps, "
-          f"{p.bins_per_radius} bins per R), built-in scene, R = {R}; ms, synchronised, median of {a.repeats} "
-          "after a warm-up. march: the Triton kernel alone; voxel_ao: the whole frame (range fit, voxels, march, "
-          "blur) through the CUDA dispatch.", "",
-          "| workload | foreground px | bins | march f32 | march f64 | voxel_ao | target | first call s | "
-          "pixels differing from the CPU kernel |", "|---|---|---|---|---|---|---|---|---|"]
+    stages = list(rows[0]["stage_ms"])
+    md = [f"Machine: {machine}.", "",
+          f"`balanced` ({p.directions} directions x {p.steps} steps, {p.bins_per_radius} bins per R, depth only), "
+          f"built-in scene, R = {R}; ms, synchronised, median of {a.repeats} after a warm-up. voxel_ao: the whole "
+          "frame through the CUDA dispatch; the stages alone, each on the previous one's output (march in float32 "
+          "compute, as voxel_ao; float64 for comparison); box_counts: the poster's (128 bins, 7 x 7 x 33).", "",
+          "| workload | foreground px | bins | voxel_ao | target | met | sum of stages | " + " | ".join(stages)
+          + " | host syncs | first frame s |",
+          "|---" * (9 + len(stages)) + "|"]
     for r in rows:
-        diff = f"{100 * r['pixels_differing']:.4f} %" if "pixels_differing" in r else "n/a (no numba)"
-        md.append(f"| {r['workload']} | {r['foreground']} | {r['bins']} | {r['march_f32_ms']:.2f} | "
-                  f"{r['march_f64_ms']:.2f} | {r['voxel_ao_ms']:.2f}{'' if r['kernels_serve_cuda'] else ' (torch)'} | "
-                  f"<= {r['target_ms']:.0f} | {r['first_call_s']:.1f} | {diff} |")
+        md.append(f"| {r['workload']} | {r['foreground']} | {r['bins']} | {r['voxel_ao_ms']:.2f} | "
+                  f"<= {r['target_ms']:.0f} | {'yes' if r['met'] else 'no'} | {r['stages_sum_ms']:.2f} | "
+                  + " | ".join(f"{r['stage_ms'][s]:.3f}" for s in stages)
+                  + f" | {r['host_syncs']} | {r['first_frame_s']:.1f} |")
+    md += ["", "CUDA against the CPU kernels (numba; bitwise the torch oracles), same inputs:", "",
+           "| workload | fit, bins, pack, box counts bitwise | march: pixels one ray apart (most rays) | "
+           "blur max abs (float32) | frame max abs | frame pixels > 2e-6 | CUDA stages served | CPU frame s |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        g = r["agreement"]
+        same = all(g[k] for k in ("fit_same", "bins_same", "pack_same", "box_counts_same", "march_background_same",
+                                  "blur_nan_same"))
+        md.append(f"| {r['workload']} | {'yes' if same else 'NO: ' + str(g)} | "
+                  f"{100 * g['march_pixels_differing']:.4f} % ({g['march_max_rays']:.0f}) | {g['blur_max_abs']:.2g} | "
+                  f"{g['frame_max_abs']:.3g} | {100 * g['frame_pixels_differing']:.3f} % | {', '.join(r['served'])} | "
+                  f"{r['cpu_frame_s']:.1f} |")
     os.makedirs(a.out, exist_ok=True)
     atomic_write_text(os.path.join(a.out, "gpu_speed.json"), json.dumps(dict(machine=machine, rows=rows), indent=1))
     atomic_write_text(os.path.join(a.out, "gpu_speed.md"), "\n".join(md) + "\n")

@@ -1,6 +1,8 @@
 """Range fitting for a whole batch (against torch.quantile, one image at a
-time), the oriented presets' batch == one by one, and the poster box count
-and edge-aware blur kernels bitwise against their torch oracles."""
+time), the oriented presets' batch == one by one, the poster box count,
+edge-aware blur and packing kernels bitwise against their torch oracles (any
+thread count), and the bin indices and range fits done in pieces against the
+formula done at once."""
 import math
 
 import pytest
@@ -14,6 +16,7 @@ from vsao_torch.methods.screen import edge_aware_blur, edge_aware_blur_torch
 from vsao_torch.methods.vsao import march_voxels
 from vsao_torch.voxel import depth_bins, fit_depth_range, fit_voxel_range, pack_bins
 from vsao_torch.voxel.grid import RANGE_QUANTILES, bins_for_span, foreground_quantiles
+from vsao_torch.voxel.pack import pack_bins_torch
 
 needs_numba = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kernels not installed")
 
@@ -170,6 +173,21 @@ def test_box_count_kernel_tiny_images_and_all_background(shape):
 
 
 @needs_numba
+@pytest.mark.parametrize("window", [(7, 33), (1, 1), (9, 97), (31, 5)])
+def test_box_count_kernel_slides_along_runs_of_one_bin(window):
+    """Runs of equal bins along rows (the kernel slides its box along them), broken by background and by
+    bin changes, at the image's edges, near the last bin (past it: the last bin repeats), box wider than the image."""
+    g = torch.Generator().manual_seed(window[0])
+    B, NW, H, W = 2, 4, 17, 29
+    vox, _ = _random_voxels(window[1], B, NW, H, W)
+    runs = torch.randint(-1, NW * 32, (B, 1, H, 6), generator=g)
+    runs[0, 0, :4] = NW * 32 - 1
+    k = runs.repeat_interleave(torch.tensor([1, 7, 3, 9, 4, 5]), dim=3)
+    assert k.shape[-1] == W
+    _same_counts(vox, k, window)
+
+
+@needs_numba
 def test_box_count_kernel_on_renders(rendered):
     for depth, _, _, _ in rendered:
         near, far = fit_depth_range(depth)
@@ -250,3 +268,116 @@ def test_blur_oracle_batch_is_its_images_one_by_one():
     batch = edge_aware_blur_torch(ao, depth, normals, 0.3)
     for b in range(3):
         _same(batch[b:b + 1], edge_aware_blur_torch(ao[b:b + 1], depth[b:b + 1], normals[b:b + 1], 0.3))
+
+
+@needs_numba
+def test_blur_kernel_mixed_and_half_inputs():
+    """Depth and normals of different dtypes (both widened), and float16 (widened exactly): still the oracle."""
+    ao, depth, normals = _random_blur_case(5, dtype=torch.float32)
+    _same_blur(ao, depth, normals.double(), 0.3)
+    _same_blur(ao, depth.half(), normals.half(), 0.3)
+
+
+# ------------------------------------------------------ threads and pieces
+
+@needs_numba
+def test_kernels_do_not_depend_on_the_thread_count():
+    """The pool splits rows into blocks by thread count: one thread gives the same bits."""
+    import numba
+
+    ao, depth, normals = _random_blur_case(9, B=2, H=61, W=47, dtype=torch.float32)
+    vox, k = _random_voxels(9, B=2, NW=4, H=61, W=47)
+    runs = []
+    before = numba.get_num_threads()
+    try:
+        for threads in sorted({1, before}):
+            numba.set_num_threads(threads)
+            runs.append((kernels.edge_aware_blur(ao, depth, normals, 0.3), *kernels.box_counts(vox, k, (7, 33)),
+                         kernels.pack_bins(k, 128, 3), kernels.pack_bins(k, 128, None)))
+    finally:
+        numba.set_num_threads(before)
+    for a, b in zip(runs[0], runs[-1]):
+        _same(a, b)
+
+
+@pytest.mark.parametrize("bins", [32, 128, 384])
+def test_per_image_thickness_is_the_xor_of_two_solid_columns(bins):
+    """One pass with each image's own thickness == the solid column from k less the one from k + t (how
+    the oriented presets packed before), for the kernel and the torch spec alike."""
+    g = torch.Generator().manual_seed(bins)
+    B, H, W = 4, 9, 13
+    k = torch.randint(-1, bins, (B, 1, H, W), generator=g)
+    k[0, 0, 0, :3] = torch.tensor([bins - 1, bins - 2, 0])
+    t = torch.tensor([1, 5, bins - 3, 2 ** 40])
+    solid = pack_bins(k, bins, None)
+    tt = t.view(B, 1, 1, 1)
+    want = solid ^ pack_bins(torch.where((k >= 0) & (k + tt < bins), k + tt, torch.full_like(k, -1)), bins, None)
+    for pack in (pack_bins, pack_bins_torch):
+        assert torch.equal(pack(k, bins, t), want)
+        for b in range(B):  # and each image as it would be packed alone
+            assert torch.equal(pack(k[b:b + 1], bins, int(t[b])), want[b:b + 1])
+    with pytest.raises(ValueError, match="thickness"):
+        pack_bins(k, bins, t.double())
+    with pytest.raises(ValueError, match="thickness"):
+        pack_bins(k, bins, t[:2])
+
+
+def _depth_bins_oracle(depth, near, far, bins):
+    """The bin formula as one float64 expression over the whole batch."""
+    B = depth.shape[0]
+    near = torch.as_tensor(near, dtype=torch.float64).reshape(-1).expand(B).reshape(B, 1, 1, 1)
+    far = torch.as_tensor(far, dtype=torch.float64).reshape(-1).expand(B).reshape(B, 1, 1, 1)
+    z = depth.double()
+    inside = foreground(z) & (z >= near) & (z <= far)
+    k = torch.floor((z - near) / (far - near) * bins).clamp(0, bins - 1)
+    return torch.where(inside, k, torch.full_like(k, -1)).long()
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16])
+def test_depth_bins_in_pieces_is_the_formula(dtype):
+    """Images larger than a piece, pieces crossing rows, depths on bin boundaries, at near and far."""
+    from vsao_torch.voxel.grid import DEPTH_BINS_PIECE
+
+    B, H, W = 3, 97, 411
+    assert B * H * W > 2 * DEPTH_BINS_PIECE
+    d = _random_depth(4, B=B, H=H, W=W).clamp(max=60).to(dtype)
+    near, far = torch.tensor([0.5, 1.0, 0.25], dtype=torch.float64), torch.tensor([30.0, 41.0, 8.0])
+    d[0, 0, 0, :5] = torch.tensor([0.5, 30.0, 0.5 + 29.5 / 128 * 7, 0.49, 30.5], dtype=dtype)
+    for bins in (32, 128):
+        got = depth_bins(d, near, far, bins)
+        assert got.dtype == torch.int64 and torch.equal(got, _depth_bins_oracle(d, near, far, bins))
+    assert torch.equal(depth_bins(d, 0.5, 9.0, 64), _depth_bins_oracle(d, 0.5, 9.0, 64))
+
+
+def test_depth_bins_checks_host_ranges():
+    d = torch.ones(2, 1, 3, 3)
+    for near, far in ((2.0, 1.0), (1.0, 1.0), (torch.tensor([0.5, 3.0]), torch.tensor([2.0, 3.0]))):
+        with pytest.raises(ValueError, match="`near` < `far`"):
+            depth_bins(d, near, far)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float16])
+def test_foreground_quantiles_across_topk_pieces(dtype):
+    """Rows of several topk pieces (ties and background in all of them) against torch.quantile."""
+    from vsao_torch.voxel.grid import TOPK_PIECE
+
+    d = _random_depth(6, B=3, H=71, W=3 * TOPK_PIECE // 71 + 9, dtype=torch.float64)
+    d = (d * 4).round() / 4  # ties across pieces
+    d = d.to(dtype)
+    assert d[0].numel() > 3 * TOPK_PIECE
+    q = (0.0, 0.001, 0.01, 0.5, 0.999, 1.0)
+    _same(foreground_quantiles(d, q), _quantile_oracle(d, q))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16])
+def test_fit_depth_range_is_the_float64_min_and_max(dtype):
+    d = _random_depth(8, dtype=torch.float64).to(dtype)
+    near, far = fit_depth_range(d)
+    z = d.double().flatten(1)
+    fg = foreground(z)
+    want_near = torch.where(fg, z, torch.full_like(z, math.inf)).amin(1)
+    want_far = torch.where(fg, z, torch.full_like(z, -math.inf)).amax(1)
+    empty = ~fg.any(1)
+    assert near.dtype == far.dtype == torch.float64
+    assert torch.equal(near, torch.where(empty, torch.ones_like(near), want_near))
+    assert torch.equal(far, torch.where(empty, 2 * torch.ones_like(far), want_far))

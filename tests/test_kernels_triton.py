@@ -348,13 +348,3 @@ if __name__ == "__main__":
         _ptx_main(sys.argv[2])
     else:
         sys.exit(f"unknown mode {sys.argv[1]!r}")
-
-
-def test_dispatch_serves_cuda_with_the_march_only():
-    """On CUDA only the march has a kernel (Triton); every other stage takes its torch oracle there."""
-    from vsao_torch import kernels
-
-    for stage in ("pack_bins", "box_counts", "edge_aware_blur"):
-        assert not kernels.available("cuda", stage) and not kernels.available("cuda:1", stage)
-    assert kernels.available("cuda:0", "march") == kernels.TRITON
-    assert kernels.available("cpu", "march") == (kernels.BACKEND == "numba")

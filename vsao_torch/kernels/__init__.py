@@ -11,18 +11,29 @@ oracle it replaces (tests/test_kernels.py):
   resolved by the Embree voxelizer's own rules; ``meshvox_cpu``), against
   :func:`vsao_torch.voxel.mesh.voxelize_mesh` (Embree multi-hit).
 - :func:`pack_bins`: bin indices into voxel words, no temporaries
-  (``pack_cpu``), bitwise :func:`vsao_torch.voxel.pack.pack_bins_torch`.
-- :func:`box_counts`: the poster's box count, per pixel (``poster_cpu``),
-  bitwise :func:`vsao_torch.methods.poster.box_counts_torch` (integers).
+  (``pack_cpu``; CUDA: ``pack_triton``), bitwise
+  :func:`vsao_torch.voxel.pack.pack_bins_torch`.
+- :func:`box_counts`: the poster's box count, per pixel (``poster_cpu``;
+  CUDA: ``poster_triton``), bitwise
+  :func:`vsao_torch.methods.poster.box_counts_torch` (integers).
 - :func:`edge_aware_blur`: the 5x5 edge-aware blur, per pixel, each pair's
   depth weight computed once (``blur_cpu``); bitwise
-  :func:`vsao_torch.methods.screen.edge_aware_blur_torch` in float64.
+  :func:`vsao_torch.methods.screen.edge_aware_blur_torch` in float64. CUDA:
+  ``blur_triton``, float32, within 2e-6 of the oracle.
+
+The Triton kernels are tested under ``TRITON_INTERPRET=1`` on CPU tensors
+(tests/test_kernels_triton.py, tests/test_kernels_triton_stages.py).
 
 The backend is chosen once, at import (as trimesh picks Embree for rays):
 numba for CPU tensors when numba is importable, else the torch oracles; the
 environment variable ``VSAO_KERNELS=torch`` forces the oracles. CUDA
-tensors take the Triton march where triton is installed (CUDA builds of
-torch bring it) and the torch oracles for the other stages. Compiled code is cached on disk by numba
+tensors take the Triton kernels where triton is installed (CUDA builds of
+torch bring it): the step march, packing, the box count and the blur. The
+exact traversal (``march_dda``) has none there (its torch oracle runs); the
+mesh voxelizer runs on the CPU and its voxels are copied to the device
+(``methods.vsao.mesh_voxel_ao``). Range fitting is torch ops
+on any device (:func:`vsao_torch.voxel.grid.foreground_quantiles`: topk, no
+per-image loop). Compiled code is cached on disk by numba
 (``cache=True``: beside the package, or under ``~/.cache/numba`` where the
 package folder is read-only; ``NUMBA_CACHE_DIR`` moves it).
 """
@@ -31,23 +42,27 @@ from __future__ import annotations
 import importlib.util
 import os
 
-__all__ = ["BACKEND", "TRITON", "available", "march", "voxelize_mesh", "pack_bins", "box_counts", "edge_aware_blur"]
+__all__ = ["BACKEND", "TRITON", "CUDA_KERNELS", "available", "march", "voxelize_mesh", "pack_bins", "box_counts",
+           "edge_aware_blur"]
 
 #: "numba" or "torch" (the oracles).
 BACKEND = "torch" if os.environ.get("VSAO_KERNELS", "").lower() == "torch" or \
     importlib.util.find_spec("numba") is None else "numba"
 
 
-#: Whether the Triton march serves CUDA tensors (it takes numba's direction
-#: tables too). Found, never imported here: triton loads at the first CUDA
-#: launch (importing it after a GL render crashes; see vsao_torch.render).
+#: Whether the Triton kernels serve CUDA tensors (the march takes numba's
+#: direction tables too). Found, never imported here: triton loads at the
+#: first CUDA launch (importing it after a GL render crashes; see vsao_torch.render).
 TRITON = BACKEND == "numba" and importlib.util.find_spec("triton") is not None
+
+#: The stages with a Triton kernel for CUDA tensors.
+CUDA_KERNELS = ("march", "pack_bins", "box_counts", "edge_aware_blur")
 
 
 def available(device, kernel: str) -> bool:
     """Whether a fused kernel serves ``kernel`` for tensors on ``device``:
     every kernel on CPU (numba: "march", "march_dda", "pack_bins",
-    "box_counts", "edge_aware_blur"); on CUDA the step march (Triton)."""
+    "box_counts", "edge_aware_blur"); on CUDA those of :data:`CUDA_KERNELS` (Triton)."""
     import torch
 
     if torch.compiler.is_compiling():  # dynamo cannot trace into numba or Triton: give it the torch oracle
@@ -55,7 +70,7 @@ def available(device, kernel: str) -> bool:
     device = str(device)
     if device == "cpu":
         return BACKEND == "numba"
-    return kernel == "march" and TRITON and device.startswith("cuda")
+    return kernel in CUDA_KERNELS and TRITON and device.startswith("cuda")
 
 
 def march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
@@ -82,21 +97,38 @@ def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
 
 
 def pack_bins(k, bins, thickness):
-    """Bin indices packed into voxel words (contract of :func:`vsao_torch.voxel.pack.pack_bins`)."""
+    """Bin indices packed into voxel words (contract of :func:`vsao_torch.voxel.pack.pack_bins`;
+    ``thickness`` an int, None or (B,) integers, one per image). CUDA: Triton,
+    CPU: numba; both bitwise the oracle."""
+    if k.device.type == "cuda":
+        from .pack_triton import pack_bins_triton  # triton loads (and compiles, once) on first use
+
+        return pack_bins_triton(k, bins, thickness)
     from .pack_cpu import pack_bins_numba
 
     return pack_bins_numba(k, bins, thickness)
 
 
 def box_counts(voxels, bins_idx, window):
-    """The poster's box count (contract of :func:`vsao_torch.methods.poster.box_counts_torch`)."""
+    """The poster's box count (contract of :func:`vsao_torch.methods.poster.box_counts_torch`;
+    CUDA: Triton, CPU: numba; both bitwise the oracle)."""
+    if voxels.device.type == "cuda":
+        from .poster_triton import box_counts_triton
+
+        return box_counts_triton(voxels, bins_idx, window)
     from .poster_cpu import box_counts_numba
 
     return box_counts_numba(voxels, bins_idx, window)
 
 
 def edge_aware_blur(ao, depth, normals, radius):
-    """The edge-aware blur of float64 ``ao`` (contract of :func:`vsao_torch.methods.screen.edge_aware_blur_torch`)."""
+    """The edge-aware blur of float64 ``ao`` (contract of :func:`vsao_torch.methods.screen.edge_aware_blur_torch`).
+    CPU: numba, bitwise the oracle. CUDA: Triton in float32, within 2e-6 of it
+    (tests/test_kernels_triton_stages.py)."""
+    if ao.device.type == "cuda":
+        from .blur_triton import edge_aware_blur_triton
+
+        return edge_aware_blur_triton(ao, depth, normals, radius)
     from .blur_cpu import edge_aware_blur_numba
 
     return edge_aware_blur_numba(ao, depth, normals, radius)

@@ -1,29 +1,37 @@
 """Fused numba CPU kernel packing bin indices into voxel words; its oracle is
-:func:`vsao_torch.voxel.pack.pack_bins` (bitwise: integer work only).
+:func:`vsao_torch.voxel.pack.pack_bins_torch` (bitwise: integer work only).
 
-One prange iteration per (image, row) writes every word of the row's
-columns straight into the output: no temporaries, so the packed voxels
-(4 bytes per pixel per word) are all the memory it takes.
+Each call of the serial ``nogil`` kernel takes a block of (image, row) rows
+and writes every word of their columns straight into the output, from the
+shared thread pool (:mod:`vsao_torch.kernels.threads`): no temporaries, so
+the packed voxels (4 bytes per pixel per word) are all the memory it takes.
+A thickness per image (the bins of each image's own grid) packs the layer
+``k .. k + t - 1`` in one pass, where the oracle's callers once packed two
+solid columns and XORed them.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
-from numba import njit, prange
+from numba import njit
+
+from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["pack_bins_numba"]
 
 
-@njit(parallel=True, cache=True, fastmath=False)
-def _pack(k, bins, thickness, out):
-    """k (B, H, W) int64, -1 = none; thickness <= 0 = to the far end; out (B, NW, H, W) int32."""
+@njit(cache=True, nogil=True)
+def _pack(k, bins, solid, thickness, out, r0, r1):
+    """Rows r0..r1-1 of the flattened (B * H, W) image. k (B, H, W) int64, -1 = none;
+    ``solid``: to the far end, else ``thickness[b]`` bins; out (B, NW, H, W) int32."""
     B, H, W = k.shape
     NW = out.shape[1]
-    for r in prange(B * H):
+    for r in range(r0, r1):
         b, i = r // H, r % H
+        t = thickness[b]
         for j in range(W):
             lo = k[b, i, j]
-            hi = bins - 1 if thickness <= 0 else min(lo + thickness - 1, bins - 1)
+            hi = bins - 1 if solid else min(lo + t - 1, bins - 1)
             for w in range(NW):
                 if lo < 0:
                     out[b, w, i, j] = 0
@@ -34,9 +42,18 @@ def _pack(k, bins, thickness, out):
                 out[b, w, i, j] = np.int32(m - (np.int64(1) << 32) if m >= (np.int64(1) << 31) else m)
 
 
-def pack_bins_numba(k: torch.Tensor, bins: int, thickness: int | None) -> torch.Tensor:
-    """(B, 1, H, W) int64 bin indices -> (B, bins // 32, H, W) int32 words (contract of ``pack_bins``)."""
+def pack_bins_numba(k: torch.Tensor, bins: int, thickness) -> torch.Tensor:
+    """(B, 1, H, W) int64 bin indices -> (B, bins // 32, H, W) int32 words
+    (contract of :func:`vsao_torch.voxel.pack.pack_bins`; ``thickness``: an
+    int, None (solid) or (B,) integers, one per image). Threads: numba's count."""
     kk = k[:, 0].contiguous().numpy()
-    out = np.empty((kk.shape[0], bins // 32) + kk.shape[1:], dtype=np.int32)
-    _pack(kk, np.int64(bins), np.int64(-1 if thickness is None else thickness), out)
+    B, H, W = kk.shape
+    out = np.empty((B, bins // 32, H, W), dtype=np.int32)
+    solid = thickness is None
+    t = np.zeros(B, np.int64) if solid else \
+        np.ascontiguousarray(torch.as_tensor(thickness, dtype=torch.int64).reshape(-1).expand(B).numpy())
+    threads = num_threads()
+    cuts = np.linspace(0, B * H, min(threads, B * H) + 1).round().astype(np.int64)
+    run_jobs(thread_pool(threads), _pack, [(kk, np.int64(bins), solid, t, out, cuts[c], cuts[c + 1])
+                                           for c in range(len(cuts) - 1)])
     return torch.from_numpy(out)

@@ -148,16 +148,13 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
     near_t = per_image(near, B, depth.device, "near")
     far_t = per_image(far, B, depth.device, "far")
     if voxels is None:
-        k = depth_bins(depth, near_t, far_t, bins)
         th = radius * config.thickness_per_radius if thickness is None else thickness
-        voxels = pack_bins(k, bins, None)
-        if not math.isinf(th):
-            # Each image's thickness in its own bins (as one by one): bins k to
-            # k + t - 1 are the solid column from k less the one from k + t.
-            t = thickness_bins(th, near_t, far_t, bins, by_image=True).view(B, 1, 1, 1)
-            voxels ^= pack_bins(torch.where((k >= 0) & (k + t < bins), k + t, torch.full_like(k, -1)), bins, None)
+        # Each image's thickness in its own bins (as one by one), in one pass.
+        t = None if math.isinf(th) else thickness_bins(th, near_t, far_t, bins, by_image=True)
+        voxels = pack_bins(depth_bins(depth, near_t, far_t, bins), bins, t)  # the bin indices die here
     ao = march_voxels(voxels, near_t, far_t, depth, normals, K, radius, config.directions, config.steps,
                       config.traversal)
+    del voxels  # dead: the blur's memory is then its own (a caller's voxels stay the caller's)
     if config.blur:
         ao = edge_aware_blur(ao, depth, normals, radius)
     return finish(ao, depth)

@@ -18,18 +18,24 @@ MAX_BINS = 1024
 
 
 def fit_depth_range(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-image (near, far) = min and max of the foreground depths, shape (B,).
-    Images without foreground get (1, 2), an arbitrary valid range."""
+    """Per-image (near, far) = min and max of the foreground depths, shape (B,)
+    float64. Images without foreground get (1, 2), an arbitrary valid range."""
     check_depth(depth)
-    d = depth.detach().double()
+    d = _native(depth)  # min and max in the depth's own dtype, then widened: exact, no float64 copy
     valid = foreground(d)
-    inf = torch.tensor(float("inf"), dtype=d.dtype, device=d.device)
-    near = torch.where(valid, d, inf).amin(dim=(1, 2, 3))
-    far = torch.where(valid, d, -inf).amax(dim=(1, 2, 3))
-    empty = ~valid.any(dim=3).any(dim=2).any(dim=1)
+    near = d.masked_fill(~valid, float("inf")).amin(dim=(1, 2, 3)).double()
+    far = d.masked_fill(~valid, float("-inf")).amax(dim=(1, 2, 3)).double()
+    empty = ~valid.flatten(1).any(1)
     near = torch.where(empty, torch.ones_like(near), near)
     far = torch.where(empty, 2 * torch.ones_like(far), far)
     return near, far
+
+
+def _native(depth: torch.Tensor) -> torch.Tensor:
+    """Depth in a dtype order statistics can be taken in without rounding
+    (float32 or float64 as it is; half types widened to float32, exactly)."""
+    d = depth.detach()
+    return d if d.dtype in (torch.float32, torch.float64) else d.float()
 
 
 #: Foreground depth quantiles the fitted range spans: 0.1 % and 99.9 %, so
@@ -61,10 +67,10 @@ def foreground_quantiles(depth: torch.Tensor, q) -> torch.Tensor:
     q = [float(v) for v in q]
     if not q or not all(0 <= v <= 1 for v in q):
         raise ValueError(f"`q` must be quantiles in [0, 1], got {q!r}")
-    z = depth.detach().double().flatten(1)
-    N = z.shape[1]
+    z = _native(depth).flatten(1)  # ordered in its own dtype; only the few order statistics are widened
+    B, N = z.shape
     if N == 0:  # no pixels, no foreground
-        return torch.full((z.shape[0], len(q)), float("nan"), dtype=torch.float64, device=z.device)
+        return torch.full((B, len(q)), float("nan"), dtype=torch.float64, device=z.device)
     valid = foreground(z)
     n = valid.sum(1, keepdim=True)  # (B, 1) foreground count
     qs = torch.tensor(q, dtype=torch.float64, device=z.device)
@@ -72,7 +78,6 @@ def foreground_quantiles(depth: torch.Tensor, q) -> torch.Tensor:
     below = ranks.long().clamp(min=0)  # truncation = floor, ranks >= 0
     above = ranks.ceil().long().clamp(min=0)
     weights = ranks - below
-    inf = float("inf")
     # Order statistic r of an image's foreground: the r-th smallest, or the
     # (n - 1 - r)-th largest. rank(n) = q (n - 1) grows with n, so the
     # largest image bounds what either side must hold: above <= ceil(q (N - 1))
@@ -80,11 +85,9 @@ def foreground_quantiles(depth: torch.Tensor, q) -> torch.Tensor:
     small = [v for v in q if v <= 0.5]
     large = [v for v in q if v > 0.5]
     if small:
-        k = min(N, math.ceil(max(small) * (N - 1)) + 1)
-        ascending = torch.where(valid, z, inf).topk(k, 1, largest=False).values
+        ascending = _extremes(z, valid, min(N, math.ceil(max(small) * (N - 1)) + 1), largest=False)
     if large:
-        k = min(N, math.floor((N - 1) * (1 - min(large))) + 3)
-        descending = torch.where(valid, z, -inf).topk(k, 1).values
+        descending = _extremes(z, valid, min(N, math.floor((N - 1) * (1 - min(large))) + 3), largest=True)
     cols = []
     for c, v in enumerate(q):
         r = torch.stack([below[:, c], above[:, c]], 1)
@@ -95,6 +98,32 @@ def foreground_quantiles(depth: torch.Tensor, q) -> torch.Tensor:
         cols.append(torch.lerp(pair[:, 0], pair[:, 1], weights[:, c]))
     out = torch.stack(cols, 1)
     return torch.where(n > 0, out, torch.full_like(out, float("nan")))
+
+
+#: Columns per piece in :func:`_extremes`, at least: torch.topk on the CPU
+#: keeps a (value, index) pair of 16 bytes for every element of a row, so a
+#: whole image row would cost 16 bytes per pixel; a piece costs 16 per column
+#: of it, per thread.
+TOPK_PIECE = 1 << 16
+
+
+def _extremes(z: torch.Tensor, valid: torch.Tensor, k: int, largest: bool) -> torch.Tensor:
+    """The k smallest (or largest) foreground values of each row of ``z``
+    (B, N), sorted, float64; background as +inf (-inf). The k extremes of a
+    row are among the k extremes of its pieces, so topk of each piece of
+    :data:`TOPK_PIECE` columns (at least 32 k: the candidates stay a small
+    share of the row), then topk of those: the same values as one topk of
+    the row, in one buffer of z's dtype."""
+    B, N = z.shape
+    piece = min(N, max(TOPK_PIECE, 32 * k))
+    pieces = -(-N // piece)
+    fill = float("-inf") if largest else float("inf")
+    buf = torch.full((B, pieces * piece), fill, dtype=z.dtype, device=z.device)
+    buf[:, :N].copy_(z).masked_fill_(~valid, fill)
+    top = buf.view(B * pieces, piece).topk(k, 1, largest=largest).values
+    if pieces > 1:
+        top = top.reshape(B, pieces * k).topk(k, 1, largest=largest).values
+    return top.double()
 
 
 def fit_voxel_range(depth: torch.Tensor, radius: float, bins_per_radius: float, max_bins: int = MAX_BINS, *,
@@ -157,21 +186,48 @@ def thickness_bins(thickness: float, near, far, bins: int, *, by_image: bool = F
     return per if by_image else int(per.max())
 
 
+#: Pixels per piece of :func:`depth_bins` on the CPU: its float64
+#: temporaries (the widened depth, the bin, the mask) then take a few hundred
+#: KiB at any image size instead of 25 bytes per pixel, and stay in cache;
+#: under torch's parallel grain (32768) each op runs on the calling thread,
+#: where a parallel region costs a time slice on a busy machine. Other
+#: devices take one piece (launches are their cost, not memory).
+DEPTH_BINS_PIECE = 1 << 14
+
+
 def depth_bins(depth: torch.Tensor, near, far, bins: int = 128) -> torch.Tensor:
     """Bin index of every pixel: ``k = floor((z - near) / (far - near) * bins)``,
     with ``z = far`` in the last bin. -1 for background and for depths outside
-    ``[near, far]`` (they are not voxelized). Returns (B, 1, H, W) int64."""
+    ``[near, far]`` (they are not voxelized).
+
+    ``near`` < ``far`` is checked where the values are on the host (numbers,
+    CPU tensors); device tensors are not read back (that would wait for the
+    device), and an image whose ``far <= near`` there gets no bins (all -1).
+
+    Returns:
+        (B, 1, H, W) int64.
+    """
     check_depth(depth)
     check_bins(bins)
     B = depth.shape[0]
-    near = per_image(near, B, depth.device, "near").view(B, 1, 1, 1)
-    far = per_image(far, B, depth.device, "far").view(B, 1, 1, 1)
-    if (far <= near).any():
-        raise ValueError(f"expected `near` < `far` for every image, got near={near.flatten().tolist()}, "
-                         f"far={far.flatten().tolist()}")
-    z = depth.double()
-    outside = ~(foreground(z) & (z >= near) & (z <= far))
-    # In place after the first op: one float64 buffer, not four (memory per pixel).
-    k = (z - near).div_(far - near).mul_(bins).floor_().clamp_(0, bins - 1)
-    del z
-    return k.masked_fill_(outside, -1).long()
+    near_t = per_image(near, B, depth.device, "near")
+    far_t = per_image(far, B, depth.device, "far")
+    if all(not isinstance(v, torch.Tensor) or v.device.type == "cpu" for v in (near, far)):
+        lo, hi = (t if t.device.type == "cpu" else per_image(v, B, "cpu", name)
+                  for t, v, name in ((near_t, near, "near"), (far_t, far, "far")))
+        if (hi <= lo).any():
+            raise ValueError(f"expected `near` < `far` for every image, got near={lo.tolist()}, far={hi.tolist()}")
+    near_t, far_t = near_t.view(B, 1), far_t.view(B, 1)
+    empty = far_t <= near_t  # only where unchecked: the range holds no depth
+    d = depth.detach().flatten(1)
+    N = d.shape[1]
+    out = torch.empty((B, N), dtype=torch.int64, device=depth.device)
+    step = max(1, DEPTH_BINS_PIECE // B) if depth.device.type == "cpu" else max(N, 1)
+    for s in range(0, N, step):
+        z = d[:, s:s + step].double()
+        outside = ~(foreground(z) & (z >= near_t) & (z <= far_t)) | empty
+        # In place after the first op: one float64 buffer, not four. Clamped
+        # first, the copy into int64 (truncation) is the floor: same bins.
+        k = (z - near_t).div_(far_t - near_t).mul_(bins).clamp_(0, bins - 1)
+        out[:, s:s + step] = k.masked_fill_(outside, -1)
+    return out.view(depth.shape)

@@ -65,20 +65,42 @@ def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int, words: torch.
     return as_int32_bits(torch.where(b > a, m, torch.zeros_like(m)))
 
 
-def pack_bins(k: torch.Tensor, bins: int, thickness: int | None = 1) -> torch.Tensor:
-    """(B, 1, H, W) bin indices (-1 = none) -> (B, bins // 32, H, W) packed words,
-    ``thickness`` bins from each pixel's own away from the camera (None: to the far end)."""
-    if thickness is not None:
+def pack_bins(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
+    """Bin indices packed into voxel words.
+
+    Args:
+        k: (B, 1, H, W) int64 bin indices, -1 = none (see :func:`depth_bins`).
+        bins: bins per pixel, a multiple of 32.
+        thickness: bins set from each pixel's own away from the camera: a
+            positive int, a (B,) int64 tensor of one per image (each image's
+            thickness in its own grid, as :func:`thickness_bins` gives with
+            ``by_image``; its values, >= 1, are not read back from the
+            device), or None: to the far end (solid).
+
+    Returns:
+        (B, bins // 32, H, W) int32: bit ``b % 32`` of word ``b // 32`` set for
+        the bins ``k .. k + thickness - 1`` (clipped to the column).
+    """
+    if isinstance(thickness, torch.Tensor):
+        B = k.shape[0]
+        if thickness.dtype != torch.int64 or thickness.numel() not in (1, B):
+            raise ValueError(f"`thickness` as a tensor must be int64 with one value per image (B = {B}), got "
+                             f"{thickness.dtype} of {thickness.numel()} values")
+        thickness = thickness.to(k.device).reshape(-1).expand(B)
+    elif thickness is not None:
         check_count(thickness, "thickness", " of bins (or None, solid)")
     if kernels.available(k.device, "pack_bins"):
         return kernels.pack_bins(k, bins, thickness)
     return pack_bins_torch(k, bins, thickness)
 
 
-def pack_bins_torch(k: torch.Tensor, bins: int, thickness: int | None = 1) -> torch.Tensor:
+def pack_bins_torch(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
     """The readable spec of :func:`pack_bins` and its kernel's oracle."""
     k = k[:, 0]
-    hi = torch.full_like(k, bins - 1) if thickness is None else k + thickness - 1
+    if thickness is None:
+        hi = torch.full_like(k, bins - 1)
+    else:
+        hi = k + torch.as_tensor(thickness, dtype=torch.int64, device=k.device).reshape(-1, 1, 1) - 1
     hi = torch.where(k >= 0, hi, torch.full_like(k, -1))  # empty range for background
     # One word at a time: the int64 temporaries of bin_range_masks then take
     # 8 bytes per pixel each, not 8 per pixel per word (a 128-bin column of
