@@ -147,7 +147,10 @@ def poster_ao(depth: torch.Tensor, *, near=None, far=None, bins: int = 128, wind
         t_bins = None if math.isinf(thickness) else thickness_bins(
             thickness, per_image(near, B, depth.device, "near"), per_image(far, B, depth.device, "far"), bins)
         voxels = pack_bins(k, bins, t_bins)
-    set_n, sampled = box_counts(voxels | pack_bins(k, bins, 1), k, window)
-    occluded = set_n.double() / sampled.clamp(min=1).double()
-    ao = torch.where(k >= 0, 1 - occluded, torch.ones_like(occluded))
+    else:  # a caller's voxels need not hold each pixel's own bin, which the count assumes set
+        voxels = voxels | pack_bins(k, bins, 1)
+    set_n, sampled = box_counts(voxels, k, window)
+    del voxels
+    # 1 - set / sampled in float64, in place (the counts are 16 bytes per pixel already)
+    ao = set_n.double().div_(sampled.clamp_(min=1)).neg_().add_(1).masked_fill_(k < 0, 1)
     return ao.to(depth.dtype)
