@@ -40,3 +40,14 @@ def test_every_view_sees_foreground(suite):
         for cam in cams:
             depth = vs.render_gbuffer(mesh, cam).depth
             assert (depth > 0).float().mean() > 0.3, name
+
+
+def test_import_does_not_load_trimesh_until_a_mesh_is_needed():
+    """`import vsao_torch` skips trimesh's 0.45 s import (scipy.spatial) until a scene needs it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, vsao_torch; print('scipy.spatial' in sys.modules); "
+            "m, cam = vsao_torch.demo_scene(8, 6); print(type(m).__name__, 'scipy.spatial' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "Trimesh", "True"]

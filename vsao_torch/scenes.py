@@ -2,12 +2,30 @@
 and the built-in procedural scenes used by the demo and the tests."""
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 
 import numpy as np
-import trimesh
 
 from .camera import Camera, look_at
+
+
+def _lazy_module(name):
+    """``name`` imported on its first attribute access (the stdlib's LazyLoader)."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.find_spec(name)
+    spec.loader = importlib.util.LazyLoader(spec.loader)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+# trimesh costs 0.45 s to import (scipy.spatial): loaded at first use, so an
+# `import vsao_torch` that needs no mesh (a DataLoader worker) does not pay it.
+trimesh = _lazy_module("trimesh")
 
 __all__ = ["as_mesh", "demo_scene", "scene_suite", "pybullet_data_path"]
 
