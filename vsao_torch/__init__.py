@@ -10,18 +10,11 @@ Data flow, one stage a module or folder, each usable alone:
 stages; ``testing`` holds the slow oracles the fast paths are tested against.
 The names below are the public API.
 
-Threads: torch's OpenMP threads and numba's kernel threads take turns on
-the same cores, and OpenMP's default is to spin-wait after each parallel
-region, which starves the other pool (2 cores: the range fit 17 -> 168 ms
-after a numba kernel). Imported before torch, this package sets
-``OMP_WAIT_POLICY=PASSIVE`` unless the environment already sets it; imported
-after torch it cannot (OpenMP reads it once, at load): set it yourself.
+Threads: the CPU kernels run on their own pool (``vsao_torch.kernels.threads``)
+whose threads sleep between calls, so torch's OpenMP settings are left as
+they are (``OMP_WAIT_POLICY=PASSIVE``, which an earlier version set, halved
+torch's own speed on 2 cores: HBAO 414 -> 724 ms).
 """
-import os as _os
-import sys as _sys
-
-if "torch" not in _sys.modules:
-    _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from .camera import Camera, load_camera, look_at, pixel_rays, save_camera
 from .geometry import normals_from_depth
 from .methods import (GTAO, HBAO, METHODS, PEERS, PRESETS, SSAO, VBAO, VoxelAO, box_counts, gtao, hbao,
