@@ -48,7 +48,7 @@ class PosterPreset(_Mapping):
 
 
 #: The ray traversals of :class:`OrientedPreset`.
-TRAVERSALS = ("steps", "dda")
+TRAVERSALS = ("steps", "dda", "pyramid")
 
 
 @dataclass(frozen=True)
@@ -74,8 +74,10 @@ class OrientedPreset(_Mapping):
     blur: bool = True
     #: How a ray is followed through the columns: "steps" (``steps`` points,
     #: each testing the depths from halfway back to the previous one in its
-    #: column) or "dda" (every column the ray crosses, with the exact depth
-    #: interval it spans there; ``steps`` is then unused).
+    #: column), "dda" (every column the ray crosses, with the exact depth
+    #: interval it spans there; ``steps`` is then unused) or "pyramid" (the
+    #: same through OR-reduced cells that widen with distance, cost ~ log R,
+    #: conservative: :mod:`vsao_torch.methods.pyramid`; ``steps`` unused).
     traversal: str = "steps"
 
     def __post_init__(self):

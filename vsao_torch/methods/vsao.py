@@ -166,7 +166,7 @@ def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps
     voxels (near, far: (B,) float64; K (B, 3, 3)). Returns (B, 1, H, W)
     float64, NaN on background. The fused kernel where one serves the device
     (bitwise the same on CPU), else :func:`march_voxels_torch`."""
-    if kernels.available(depth.device, "march" if traversal == "steps" else "march_dda"):
+    if traversal != "pyramid" and kernels.available(depth.device, "march" if traversal == "steps" else "march_dda"):
         return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
     return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
 
@@ -228,8 +228,12 @@ def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions,
     :func:`march_voxels_dda_torch` (``steps`` unused)."""
     if traversal == "dda":
         return march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directions)
+    if traversal == "pyramid":
+        from .pyramid import march_voxels_pyramid_torch  # it builds on this module's ray_lift
+
+        return march_voxels_pyramid_torch(voxels, near, far, depth, normals, K, radius, directions)
     if traversal != "steps":
-        raise ValueError(f"`traversal` must be 'steps' or 'dda', got {traversal!r}")
+        raise ValueError(f"`traversal` must be 'steps', 'dda' or 'pyramid', got {traversal!r}")
     B, NW, H, W = voxels.shape
     bins = NW * 32
     dev = depth.device

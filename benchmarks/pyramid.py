@@ -1,0 +1,185 @@
+"""The pyramid traversal study (issue 10, Build 2): steps / dda / pyramid on
+a few suite scenes at small size, for R from 0.25 to 4 scene units, against
+the Embree reference (1024 spp, cached) -> SSIM, MAE, contact MAE, cells
+(or samples) per ray, time.
+
+    python benchmarks/pyramid.py [--out benchmarks/results] [--width 160 --height 120] [--scenes ...]
+                                 [--radii 0.25 0.5 1 2 4] [--view 0]
+
+Every method marches the same rays of the `balanced` preset (8 directions,
+bins of R / 48, thickness 0.5 R for depth only; mesh layers from the
+rasterizing voxelizer as ``mesh_voxel_ao`` makes them), then the preset's
+edge-aware blur. ``steps``: the preset's 16 steps (numba kernel, bitwise
+its torch oracle; its oracle timed too). ``dda``: the exact column
+traversal, its torch oracle (run as the pyramid traversal capped at level
+0, bitwise the same, which counts its cells) and its numba kernel.
+``pyramid``: :func:`~vsao_torch.methods.pyramid.pyramid_rays`, the same
+hits (asserted ray by ray) in fewer tests (torch oracle only: its kernel
+is not written yet). Oracle times are one
+run each, kernel times the median of 3 after a warm-up, all in one process
+on a shared 2-core machine: noisy, compare within a row. The cost a kernel
+would pay is best read from the cells per ray (a kernel's time per cell
+is roughly fixed: the dda kernel's is given).
+
+Writes pyramid.json and pyramid.md under OUT; references are cached under
+OUT/cache (shared with the other benchmarks).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+
+import torch
+
+from vsao_torch import kernels, render_gbuffer, score, voxel_ao
+from vsao_torch.bench import cached_reference, machine_info
+from vsao_torch.bench.timing import measure
+from vsao_torch.embree import EmbreeScene
+from vsao_torch.io import atomic_write_text
+from vsao_torch.methods.presets import PRESETS
+from vsao_torch.methods.pyramid import pyramid_rays
+from vsao_torch.methods.screen import edge_aware_blur, finish
+from vsao_torch.methods.vsao import march_voxels_torch
+from vsao_torch.scenes import scene_suite
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+
+SCENES = ("room_corner", "box_on_plane", "thin_chair", "kiva_shelf")
+RADII = (0.25, 0.5, 1.0, 2.0, 4.0)
+PRESET = PRESETS["balanced"]
+
+
+def make_voxels(mode, mesh, cam, gb, radius):
+    """(voxels, near, far) as the balanced preset makes them, depth only or from every mesh layer."""
+    near, far, bins = fit_voxel_range(gb.depth, radius, PRESET.bins_per_radius)
+    t = thickness_bins(PRESET.thickness_per_radius * radius, near, far, bins)
+    if mode == "depth":
+        return pack_bins(depth_bins(gb.depth, near, far, bins), bins, t), near, far
+    if kernels.BACKEND == "numba":
+        return kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness=t), near, far
+    return voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness=t), near, far
+
+
+def run_case(mode, mesh, cam, gb, radius, ref):
+    """Rows (one per method) of one scene, mode and radius."""
+    vox, near, far = make_voxels(mode, mesh, cam, gb, radius)
+    args = (vox, near, far, gb.depth, gb.normals, gb.K, radius, PRESET.directions)
+    fg = gb.depth > 0
+    fg_rays = fg.expand(-1, PRESET.directions, -1, -1)
+    rows = []
+
+    def row(method, raw, cells, oracle_ms, kernel_ms=None, **extra):
+        ao = finish(edge_aware_blur(raw, gb.depth, gb.normals, radius), gb.depth)
+        rows.append(dict(method=method, cells_per_ray=cells, oracle_ms=oracle_ms, kernel_ms=kernel_ms,
+                         raw_mean=float(raw[fg].mean()), **score(ao, ref, fg), **extra))
+        return ao
+
+    steps_k, k_ms, _ = measure(lambda: kernels.march(*args, PRESET.steps), "cpu", 3, None)
+    t = time.perf_counter()
+    steps_o = march_voxels_torch(*args, PRESET.steps)
+    o_ms = (time.perf_counter() - t) * 1e3
+    assert torch.equal(steps_k[fg], steps_o[fg]), "steps kernel != oracle"
+    ao = row("steps", steps_k, float(PRESET.steps), o_ms, k_ms)
+    if mode == "depth":  # the study's voxels and rays are the preset's own
+        assert torch.equal(ao, voxel_ao(gb.depth, gb.normals, gb.K, radius=radius, preset="balanced"))
+    t = time.perf_counter()
+    dda = pyramid_rays(*args, max_level=0)
+    o_ms = (time.perf_counter() - t) * 1e3
+    dda_k, k_ms, _ = measure(lambda: kernels.march(*args, 1, traversal="dda"), "cpu", 3, None)
+    assert torch.equal(dda_k[fg], dda.ao[fg]), "dda kernel != the pyramid capped at level 0"
+    dda_cells = float(dda.cells[fg_rays].double().mean())
+    row("dda", dda.ao, dda_cells, o_ms, k_ms)
+    t = time.perf_counter()
+    p = pyramid_rays(*args)
+    o_ms = (time.perf_counter() - t) * 1e3
+    assert torch.equal(p.hit, dda.hit), "the pyramid's hits are not the dda's"
+    row("pyramid", p.ao, float(p.cells[fg_rays].double().mean()), o_ms, None)
+    return rows
+
+
+def mean(rows, key):
+    vals = [r[key] for r in rows if r[key] is not None and not (isinstance(r[key], float) and math.isnan(r[key]))]
+    return statistics.fmean(vals) if vals else float("nan")
+
+
+def write_md(path, rows, meta):
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    lines = ["# Pyramid traversal study (issue 10, Build 2)", "",
+             f"`python benchmarks/pyramid.py` - {meta['machine']}; {meta['size']}, view {meta['view']} of "
+             f"{', '.join(meta['scenes'])}; reference Embree {meta['ref_spp']} spp; the `balanced` rays "
+             f"({PRESET.directions} directions, bins R / {PRESET.bins_per_radius}) and blur for every method. "
+             f"Run time {meta['run_s']:.0f} s.", "",
+             "Means over the scenes. `cells/ray`: cells (or steps) a ray tests before it stops; the pyramid's "
+             "hits are the DDA's, ray by ray (asserted), so its scores are the DDA's. Oracle ms: torch, one run, "
+             "on a shared machine (noisy; the torch loops' cost is mostly per iteration, not per cell); kernel "
+             "ms: numba, median of 3 (the pyramid has no kernel yet).", "",
+             "An earlier design, measured with this script and dropped: a conservative pyramid that never "
+             "descends (a cell at distance t at most t / cone across, capped by the clearance above the ray's "
+             "tangent plane). It over-occludes: mesh layers, R = 4, cone 4: SSIM 0.917, MAE 0.052, 21 cells/ray; "
+             "cone 8: 0.924, 0.040, 32 (dda 0.927, 0.034, 79; steps 0.921, 0.045, 16), below the step march "
+             "at every R for depth only.", ""]
+    for mode in ("depth", "mesh"):
+        sub = [r for r in rows if r["mode"] == mode]
+        if not sub:
+            continue
+        lines += [f"## {'Depth only' if mode == 'depth' else 'Mesh layers'}", "",
+                  "| R | method | SSIM | MAE | contact MAE | cells/ray | oracle ms | kernel ms |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for R in meta["radii"]:
+            for m in methods:
+                rs = [r for r in sub if r["radius"] == R and r["method"] == m]
+                if not rs:
+                    continue
+                k = mean(rs, "kernel_ms")
+                lines.append(f"| {R:g} | {m} | {mean(rs, 'ssim'):.4f} | {mean(rs, 'mae'):.4f} | "
+                             f"{mean(rs, 'contact_mae'):.4f} | {mean(rs, 'cells_per_ray'):.1f} | "
+                             f"{mean(rs, 'oracle_ms'):.0f} | {'' if math.isnan(k) else f'{k:.0f}'} |")
+        lines.append("")
+    lines += ["## Per scene", "", "| mode | scene | R | method | SSIM | MAE | cells/ray |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['mode']} | {r['scene']} | {r['radius']:g} | {r['method']} | {r['ssim']:.4f} | {r['mae']:.4f} | "
+              f"{r['cells_per_ray']:.1f} |" for r in rows]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
+    ap.add_argument("--width", type=int, default=160)
+    ap.add_argument("--height", type=int, default=120)
+    ap.add_argument("--scenes", nargs="*", default=list(SCENES))
+    ap.add_argument("--radii", nargs="*", type=float, default=list(RADII))
+    ap.add_argument("--modes", nargs="*", default=["depth", "mesh"], choices=["depth", "mesh"])
+    ap.add_argument("--view", type=int, default=0, help="a tuning view: the study decides a preset")
+    ap.add_argument("--spp", type=int, default=1024)
+    a = ap.parse_args(argv)
+    start = time.perf_counter()
+    suite = {s[0]: s for s in scene_suite(a.width, a.height)}
+    cache = os.path.join(a.out, "cache")
+    os.makedirs(cache, exist_ok=True)
+    meta = dict(machine=machine_info("cpu"), size=f"{a.width}x{a.height}", view=a.view, scenes=a.scenes,
+                radii=a.radii, ref_spp=a.spp, preset="balanced", backend=kernels.BACKEND)
+    rows = []
+    for name in a.scenes:
+        _, mesh, cams, _ = suite[name]
+        cam = cams[a.view]
+        escene = EmbreeScene(mesh)
+        gb = render_gbuffer(mesh, cam)
+        for R in a.radii:
+            ref, _ = cached_reference(cache, name, a.view, escene, cam, R, a.spp)
+            for mode in a.modes:
+                for r in run_case(mode, mesh, cam, gb, R, ref):
+                    rows.append(dict(scene=name, mode=mode, radius=R, **r))
+                    print(f"{name} {mode} R={R:g} {r['method']}: ssim {r['ssim']:.4f} mae {r['mae']:.4f} "
+                          f"cells {r['cells_per_ray']:.1f} oracle {r['oracle_ms']:.0f} ms", file=sys.stderr, flush=True)
+                meta["run_s"] = time.perf_counter() - start
+                atomic_write_text(os.path.join(a.out, "pyramid.json"), json.dumps(dict(meta, rows=rows), indent=1))
+                write_md(os.path.join(a.out, "pyramid.md"), rows, meta)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

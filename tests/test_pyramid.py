@@ -1,0 +1,177 @@
+"""The OR-reduced column pyramid and the pyramid traversal: the pyramid is
+the brute-force OR of each cell's pixels; the traversal finds the DDA's
+hits ray by ray (so its AO is the DDA's, bitwise), capped at level 0 or
+not; an open plane stays unoccluded; and the cells a ray tests grow with
+log R where the DDA's grow with R."""
+import functools
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from vsao_torch import Camera, look_at, render_gbuffer
+from vsao_torch.methods.pyramid import march_voxels_pyramid_torch, pyramid_rays
+from vsao_torch.methods.vsao import march_voxels_dda_torch
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (5, 7), (8, 8), (13, 17), (1, 9)])
+def test_pyramid_is_the_bruteforce_or_of_each_cell(shape):
+    H, W = shape
+    g = torch.Generator().manual_seed(H * 100 + W)
+    vox = torch.randint(-2**31, 2**31, (2, 3, H, W), generator=g, dtype=torch.int64).to(torch.int32)
+    vox[vox.abs() % 3 == 0] = 0  # sparse columns, so that the OR is not all ones
+    levels = build_pyramid(vox)
+    assert len(levels) == pyramid_levels(H, W) + 1
+    assert levels[-1].shape[-2:] == (1, 1)  # the coarsest cell covers the image
+    for lvl, got in enumerate(levels):
+        s = 2 ** lvl
+        assert got.shape == (2, 3, -(-H // s), -(-W // s)) and got.dtype == torch.int32
+        for I in range(got.shape[2]):
+            for J in range(got.shape[3]):
+                want = functools.reduce(lambda a, b: a | b, [vox[:, :, i, j] for i in range(I * s, min(H, I * s + s))
+                                                             for j in range(J * s, min(W, J * s + s))])
+                assert torch.equal(got[:, :, I, J], want), (lvl, I, J)
+    table, offsets = flatten_pyramid(levels)
+    lvl, b = len(levels) // 2, 1
+    I, J = levels[lvl].shape[2] - 1, levels[lvl].shape[3] // 2
+    row = int(offsets[lvl]) + (b * levels[lvl].shape[2] + I) * levels[lvl].shape[3] + J
+    assert torch.equal(table[row * 3:row * 3 + 3], levels[lvl][b, :, I, J])
+    assert int(offsets[-1]) * 3 + 3 == table.numel() and not table[-3:].any()
+
+
+def test_pyramid_rejects_bad_input():
+    with pytest.raises(ValueError, match="voxels"):
+        build_pyramid(torch.zeros(1, 1, 4, 4))
+    with pytest.raises(ValueError, match="max_level"):
+        build_pyramid(torch.zeros(1, 1, 4, 4, dtype=torch.int32), max_level=-1)
+
+
+def _random_case(seed, B=2, H=13, W=17, bins=128, directions=5, radius=0.6):
+    """Random depth (with background, NaN, inf), random normals (some missing), thick random voxels."""
+    g = torch.Generator().manual_seed(seed)
+    depth = torch.rand(B, 1, H, W, generator=g, dtype=torch.float64) * 3 + 1
+    normals = torch.nn.functional.normalize(torch.randn(B, 3, H, W, generator=g, dtype=torch.float64), dim=1)
+    if H > 5 and W > 7:
+        depth[0, 0, 0, :5] = 0
+        depth[-1, 0, 4, 4] = float("nan")
+        depth[-1, 0, 5, 5:8] = float("inf")
+        normals[0, :, 2, 2] = 0
+        normals[0, :, 3, 3] = float("nan")
+    f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
+    K = torch.zeros(B, 3, 3, dtype=torch.float64)
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
+    near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
+    far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
+    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))
+    return vox, near, far, depth, normals, K, radius, directions
+
+
+def _same(a, b):
+    fg = ~torch.isnan(b)
+    assert torch.equal(torch.isnan(a), ~fg)
+    assert torch.equal(a[fg], b[fg]), f"{int((a[fg] != b[fg]).sum())} of {int(fg.sum())} pixels differ"
+
+
+CASES = [(0, 128, (13, 17), 0.6), (1, 32, (13, 17), 3.0), (2, 1024, (13, 17), 0.6), (3, 64, (1, 7), 0.6),
+         (4, 128, (9, 9), 40.0)]  # radius 40: rays behind the camera, off the image, before bin 0 and past the last
+
+
+@pytest.mark.parametrize("seed,bins,shape,radius", CASES)
+def test_it_finds_the_dda_hits_capped_at_level_0_or_not(seed, bins, shape, radius):
+    case = _random_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0], W=shape[1], bins=bins, radius=radius)
+    dda = march_voxels_dda_torch(*case)
+    level0 = pyramid_rays(*case, max_level=0)
+    _same(level0.ao, dda)
+    pyr = pyramid_rays(*case)
+    assert torch.equal(pyr.hit, level0.hit), f"{int((pyr.hit != level0.hit).sum())} rays differ"
+    _same(march_voxels_pyramid_torch(*case), dda)
+    for lvl in range(1, pyramid_levels(*shape)):  # any cap between
+        assert torch.equal(pyramid_rays(*case, max_level=lvl).hit, level0.hit)
+
+
+def _slab(top, size=200.0):
+    return trimesh.creation.box((size, 0.1, size), trimesh.transformations.translation_matrix((0, top - 0.05, 0)))
+
+
+def _world_up(gb, cam):
+    rot = torch.as_tensor(cam.cam_to_world[:3, :3], dtype=torch.float32)
+    return torch.einsum("ij,bjhw->bihw", rot, gb.normals.float())[:, 1:2]
+
+
+def test_finds_the_dda_hits_on_a_scene_in_fewer_tests():
+    """A box, a sphere and a wall on a floor, depth and mesh voxels, ray by ray."""
+    parts = [_slab(0.0, 8.0), trimesh.creation.box((1, 1, 1)).apply_translation((-0.6, 0.5, -0.4)),
+             trimesh.creation.icosphere(3, radius=0.5).apply_translation((0.7, 0.5, 0.3)),
+             trimesh.creation.box((4, 2, 0.1)).apply_translation((0, 1, -1.5))]
+    scene = trimesh.util.concatenate(parts)
+    cam = Camera.from_fov(48, 36, 55, look_at((2.5, 2.0, 3.0), (0, 0.4, -0.3)), znear=0.05, zfar=50)
+    gb = render_gbuffer(scene, cam)
+    R = 1.5
+    near, far, bins = fit_voxel_range(gb.depth, R, 24)
+    for vox in (pack_bins(depth_bins(gb.depth, near, far, bins), bins, thickness_bins(0.5 * R, near, far, bins)),
+                voxelize_mesh(scene, cam, near, far, bins, solid=True)):
+        args = (vox, near, far, gb.depth, gb.normals, gb.K, R, 8)
+        dda, pyr = pyramid_rays(*args, max_level=0), pyramid_rays(*args)
+        assert torch.equal(pyr.hit, dda.hit)
+        assert pyr.cells.sum() < 0.8 * dda.cells.sum(), (int(pyr.cells.sum()), int(dda.cells.sum()))
+
+
+@pytest.mark.parametrize("eye_height,elevation,radius", [(1.0, 2.0, 3.0), (0.05, 1.0, 0.3), (0.05, 35.0, 0.3),
+                                                         (1.0, 80.0, 3.0)])
+def test_open_plane_is_one(eye_height, elevation, radius):
+    """Exactly 1 with 24 rays (the rim of the disk 8 degrees above the
+    plane), R of 3-6 camera heights, in fewer tests than the DDA: coarse
+    cells over the plane hold it, and the ray must descend to pass them."""
+    plane = _slab(0.0)
+    d = eye_height / np.tan(np.radians(elevation))
+    cam = Camera.from_fov(64, 48, 60, look_at((0.3 * d, eye_height, d), (0, 0, 0)), znear=0.01, zfar=1000)
+    gb = render_gbuffer(plane, cam)
+    top = (gb.depth > 0) & (_world_up(gb, cam) > 0.99)
+    near, far, bins = fit_voxel_range(gb.depth, radius, 24)
+    for vox in (pack_bins(depth_bins(gb.depth, near, far, bins), bins, thickness_bins(0.5 * radius, near, far, bins)),
+                voxelize_mesh(plane, cam, near, far, bins, solid=True)):
+        args = (vox, near, far, gb.depth, gb.normals, gb.K, radius, 24)
+        p, dda = pyramid_rays(*args), pyramid_rays(*args, max_level=0)
+        assert (p.ao[top] == 1).all(), f"{int((p.ao[top] < 1).sum())} of {int(top.sum())} pixels below 1"
+        assert p.cells.sum() < 0.5 * dda.cells.sum()
+
+
+def test_cells_per_ray_grow_with_log_r():
+    """A plane tilted 37 degrees from the view axis, voxelized solid behind,
+    seen near-orthographically (10 px per unit); rays from a 4 x 4 block at
+    its centre. As R doubles from 10 to 160 pixels the DDA's tests per ray
+    double; the pyramid's grow by a step (measured 4.7, 5.8, 7.3, 8.8, 10.3
+    against 10.2 ... 161.4), with the same hits (none: an open plane)."""
+    H = W = 360
+    n, f, c = torch.tensor([0.0, 0.6, 0.8], dtype=torch.float64), 1000.0, 80.0
+    jj, ii = torch.meshgrid(torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64), indexing="xy")
+    plane = (c / (n[2] - n[0] * (jj + 0.5 - W / 2) / f + n[1] * (ii + 0.5 - H / 2) / f))[None, None]  # 88 .. 116
+    near, far = torch.tensor([85.0], dtype=torch.float64), torch.tensor([120.0], dtype=torch.float64)
+    vox = pack_bins(depth_bins(plane, near, far, 128), 128, None)
+    depth = torch.zeros_like(plane)
+    depth[..., 178:182, 178:182] = plane[..., 178:182, 178:182]
+    normals = n.view(1, 3, 1, 1).expand(1, 3, H, W).contiguous()
+    K = torch.tensor([[[f, 0, W / 2], [0, f, H / 2], [0, 0, 1]]], dtype=torch.float64)
+    fg = depth[:, 0] > 0
+    pyr, dda = [], []
+    for radius in (1.0, 2.0, 4.0, 8.0, 16.0):
+        args = (vox, near, far, depth, normals, K, radius, 8)
+        p, d = pyramid_rays(*args), pyramid_rays(*args, max_level=0)
+        assert torch.equal(p.hit, d.hit) and not d.hit.any()
+        pyr.append(float(p.cells.permute(1, 0, 2, 3)[:, fg].double().mean()))
+        dda.append(float(d.cells.permute(1, 0, 2, 3)[:, fg].double().mean()))
+    assert all(b / a > 1.7 for a, b in zip(dda, dda[1:])), dda
+    steps = np.diff(pyr)
+    assert (steps > 0.5).all() and (steps < 3).all() and np.ptp(steps) < 1, pyr
+    assert pyr[-1] < dda[-1] / 8, (pyr, dda)
+
+
+def test_pyramid_is_a_preset_traversal():
+    import dataclasses
+
+    from vsao_torch import PRESETS
+
+    assert dataclasses.replace(PRESETS["balanced"], traversal="pyramid").traversal == "pyramid"
