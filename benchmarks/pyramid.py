@@ -14,12 +14,11 @@ its torch oracle; its oracle timed too). ``dda``: the exact column
 traversal, its torch oracle (run as the pyramid traversal capped at level
 0, bitwise the same, which counts its cells) and its numba kernel.
 ``pyramid``: :func:`~vsao_torch.methods.pyramid.pyramid_rays`, the same
-hits (asserted ray by ray) in fewer tests (torch oracle only: its kernel
-is not written yet). Oracle times are one
-run each, kernel times the median of 3 after a warm-up, all in one process
-on a shared 2-core machine: noisy, compare within a row. The cost a kernel
-would pay is best read from the cells per ray (a kernel's time per cell
-is roughly fixed: the dda kernel's is given).
+hits (asserted ray by ray) in fewer tests, and its numba kernel (asserted
+bitwise). Oracle times are one run each, kernel times the median of
+:data:`KERNEL_REPEATS` after a warm-up, the three kernels timed one after
+the other in one process on a shared 2-core machine: noisy, compare within
+a row.
 
 Writes pyramid.json and pyramid.md under OUT; references are cached under
 OUT/cache (shared with the other benchmarks).
@@ -51,6 +50,7 @@ from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_b
 SCENES = ("room_corner", "box_on_plane", "thin_chair", "kiva_shelf")
 RADII = (0.25, 0.5, 1.0, 2.0, 4.0)
 PRESET = PRESETS["balanced"]
+KERNEL_REPEATS = 5  # timed kernel runs per method (each 10-100 ms here): a median that a busy core moves less
 
 
 def make_voxels(mode, mesh, cam, gb, radius):
@@ -78,7 +78,7 @@ def run_case(mode, mesh, cam, gb, radius, ref):
                          raw_mean=float(raw[fg].mean()), **score(ao, ref, fg), **extra))
         return ao
 
-    steps_k, k_ms, _ = measure(lambda: kernels.march(*args, PRESET.steps), "cpu", 3, None)
+    steps_k, k_ms, _ = measure(lambda: kernels.march(*args, PRESET.steps), "cpu", KERNEL_REPEATS, None)
     t = time.perf_counter()
     steps_o = march_voxels_torch(*args, PRESET.steps)
     o_ms = (time.perf_counter() - t) * 1e3
@@ -89,7 +89,7 @@ def run_case(mode, mesh, cam, gb, radius, ref):
     t = time.perf_counter()
     dda = pyramid_rays(*args, max_level=0)
     o_ms = (time.perf_counter() - t) * 1e3
-    dda_k, k_ms, _ = measure(lambda: kernels.march(*args, 1, traversal="dda"), "cpu", 3, None)
+    dda_k, k_ms, _ = measure(lambda: kernels.march(*args, 1, traversal="dda"), "cpu", KERNEL_REPEATS, None)
     assert torch.equal(dda_k[fg], dda.ao[fg]), "dda kernel != the pyramid capped at level 0"
     dda_cells = float(dda.cells[fg_rays].double().mean())
     row("dda", dda.ao, dda_cells, o_ms, k_ms)
@@ -97,7 +97,9 @@ def run_case(mode, mesh, cam, gb, radius, ref):
     p = pyramid_rays(*args)
     o_ms = (time.perf_counter() - t) * 1e3
     assert torch.equal(p.hit, dda.hit), "the pyramid's hits are not the dda's"
-    row("pyramid", p.ao, float(p.cells[fg_rays].double().mean()), o_ms, None)
+    pyr_k, k_ms, _ = measure(lambda: kernels.march(*args, 1, traversal="pyramid"), "cpu", KERNEL_REPEATS, None)
+    assert torch.equal(pyr_k[fg], p.ao[fg]), "pyramid kernel != its oracle"
+    row("pyramid", p.ao, float(p.cells[fg_rays].double().mean()), o_ms, k_ms)
     return rows
 
 
@@ -116,12 +118,18 @@ def write_md(path, rows, meta):
              "Means over the scenes. `cells/ray`: cells (or steps) a ray tests before it stops; the pyramid's "
              "hits are the DDA's, ray by ray (asserted), so its scores are the DDA's. Oracle ms: torch, one run, "
              "on a shared machine (noisy; the torch loops' cost is mostly per iteration, not per cell); kernel "
-             "ms: numba, median of 3 (the pyramid has no kernel yet).", "",
+             f"ms: numba ({meta.get('threads', '?')} threads), median of {KERNEL_REPEATS} after a warm-up, "
+             "the three kernels one after the other (bitwise their oracles, asserted).", "",
              "An earlier design, measured with this script and dropped: a conservative pyramid that never "
              "descends (a cell at distance t at most t / cone across, capped by the clearance above the ray's "
              "tangent plane). It over-occludes: mesh layers, R = 4, cone 4: SSIM 0.917, MAE 0.052, 21 cells/ray; "
              "cone 8: 0.924, 0.040, 32 (dda 0.927, 0.034, 79; steps 0.921, 0.045, 16), below the step march "
-             "at every R for depth only.", ""]
+             "at every R for depth only.", "",
+             "At equal SSIM the step march stays cheaper (mesh layers, R = 4, kernel ms, a separate run of the "
+             "same scenes, 2 threads): the pyramid at 8 / 12 directions scores 0.927 / 0.934 SSIM (MAE 0.034 / "
+             "0.033) in 28 / 36 ms; steps at 12 directions x 16 steps 0.929 (MAE 0.045) in 12 ms, at 8 x 32 "
+             "0.933 (MAE 0.033) in 14 ms. R = 2: pyramid 8 / 12 directions 0.953 / 0.957 in 24 / 37 ms; "
+             "steps 8 x 16 0.956 in 10 ms.", ""]
     for mode in ("depth", "mesh"):
         sub = [r for r in rows if r["mode"] == mode]
         if not sub:
@@ -145,6 +153,14 @@ def write_md(path, rows, meta):
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
+def _threads():
+    if kernels.BACKEND != "numba":
+        return None
+    import numba
+
+    return numba.get_num_threads()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
@@ -161,7 +177,7 @@ def main(argv=None):
     cache = os.path.join(a.out, "cache")
     os.makedirs(cache, exist_ok=True)
     meta = dict(machine=machine_info("cpu"), size=f"{a.width}x{a.height}", view=a.view, scenes=a.scenes,
-                radii=a.radii, ref_spp=a.spp, preset="balanced", backend=kernels.BACKEND)
+                radii=a.radii, ref_spp=a.spp, preset="balanced", backend=kernels.BACKEND, threads=_threads())
     rows = []
     for name in a.scenes:
         _, mesh, cams, _ = suite[name]

@@ -3,6 +3,7 @@ the brute-force OR of each cell's pixels; the traversal finds the DDA's
 hits ray by ray (so its AO is the DDA's, bitwise), capped at level 0 or
 not; an open plane stays unoccluded; and the cells a ray tests grow with
 log R where the DDA's grow with R."""
+import contextlib
 import functools
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 import torch
 import trimesh
 
-from vsao_torch import Camera, look_at, render_gbuffer
+from vsao_torch import Camera, kernels, look_at, render_gbuffer
 from vsao_torch.methods.pyramid import march_voxels_pyramid_torch, pyramid_rays
 from vsao_torch.methods.vsao import march_voxels_dda_torch
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
@@ -102,7 +103,9 @@ def _world_up(gb, cam):
 
 
 def test_finds_the_dda_hits_on_a_scene_in_fewer_tests():
-    """A box, a sphere and a wall on a floor, depth and mesh voxels, ray by ray."""
+    """A box, a sphere and a wall on a floor, depth and mesh voxels, ray by
+    ray; the kernel (where numba is installed) gives the oracle's bits on
+    1 and 2 threads."""
     parts = [_slab(0.0, 8.0), trimesh.creation.box((1, 1, 1)).apply_translation((-0.6, 0.5, -0.4)),
              trimesh.creation.icosphere(3, radius=0.5).apply_translation((0.7, 0.5, 0.3)),
              trimesh.creation.box((4, 2, 0.1)).apply_translation((0, 1, -1.5))]
@@ -117,6 +120,10 @@ def test_finds_the_dda_hits_on_a_scene_in_fewer_tests():
         dda, pyr = pyramid_rays(*args, max_level=0), pyramid_rays(*args)
         assert torch.equal(pyr.hit, dda.hit)
         assert pyr.cells.sum() < 0.8 * dda.cells.sum(), (int(pyr.cells.sum()), int(dda.cells.sum()))
+        if kernels.BACKEND == "numba":
+            for threads in (1, 2):
+                with _threads(threads):
+                    _same(kernels.march(*args, 1, traversal="pyramid"), pyr.ao)
 
 
 @pytest.mark.parametrize("eye_height,elevation,radius", [(1.0, 2.0, 3.0), (0.05, 1.0, 0.3), (0.05, 35.0, 0.3),
@@ -175,3 +182,67 @@ def test_pyramid_is_a_preset_traversal():
     from vsao_torch import PRESETS
 
     assert dataclasses.replace(PRESETS["balanced"], traversal="pyramid").traversal == "pyramid"
+
+
+# ---------------------------------------------------------------------------
+# the numba kernel (kernels.march(..., traversal="pyramid")): bitwise the oracle
+# ---------------------------------------------------------------------------
+
+needs_numba = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kernels not installed")
+
+
+@contextlib.contextmanager
+def _threads(n):
+    import numba
+
+    was = numba.get_num_threads()
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(was)
+
+
+@needs_numba
+@pytest.mark.parametrize("seed,bins,shape,radius", CASES + [(5, 256, (24, 31), 12.0), (6, 96, (40, 7), 1.5)])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_kernel_is_bitwise_the_oracle(seed, bins, shape, radius, dtype):
+    """float64 and float32 depth and normals (the kernel reads them as they
+    come and widens each value, as the oracle's ``.double()``), 1 and 2 threads."""
+    from vsao_torch.kernels.march_cpu import oriented_ao_numba
+
+    vox, near, far, depth, normals, K, R, M = _random_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0], W=shape[1],
+                                                           bins=bins, radius=radius)
+    case = (vox, near, far, depth.to(dtype), normals.to(dtype), K, R, M)
+    want = march_voxels_pyramid_torch(*case)
+    for threads in (1, 2):
+        with _threads(threads):
+            _same(oriented_ao_numba(*case, 1, traversal="pyramid"), want)
+
+
+@needs_numba
+def test_kernel_on_empty_images():
+    from vsao_torch.kernels.march_cpu import oriented_ao_numba
+
+    vox, near, far, depth, normals, K, R, M = _random_case(7)
+    out = oriented_ao_numba(vox, near, far, torch.zeros_like(depth), normals, K, R, M, 1, traversal="pyramid")
+    assert out.shape == depth.shape and out.dtype == torch.float64 and out.isnan().all()
+    none = oriented_ao_numba(vox[:, :, :0], near, far, depth[:, :, :0], normals[:, :, :0], K, R, M, 1,
+                             traversal="pyramid")
+    assert none.shape == (2, 1, 0, 17)
+
+
+@needs_numba
+def test_kernel_compiles_once_per_dtype_combination():
+    """Shapes, radii and ray counts reuse one compiled version per
+    combination of input and compute dtypes (a cold cache compiles each)."""
+    from vsao_torch.kernels import march_cpu
+
+    for seed, (B, H, W) in enumerate([(1, 4, 5), (2, 13, 17)]):
+        vox, near, far, depth, normals, K, radius, directions = _random_case(seed, B=B, H=H, W=W)
+        for dt in (torch.float32, torch.float64):
+            args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius + seed, directions + seed, 1)
+            for compute in (torch.float32, torch.float64):
+                march_cpu.oriented_ao_numba(*args, dtype=compute, traversal="pyramid")
+    keys = [(sig[8], sig[9], sig[-1]) for sig in march_cpu._march_pyramid_rows.signatures]  # depth, normals, output
+    assert len(keys) == len(set(keys)), march_cpu._march_pyramid_rows.signatures

@@ -2,8 +2,10 @@
 oracle it replaces (tests/test_kernels.py):
 
 - :func:`march`: the oriented march, per pixel, all rays and steps fused,
-  stopping at a ray's first hit (``march_cpu``, numba ``prange``); bitwise
-  equal to :func:`vsao_torch.methods.vsao.march_voxels_torch` in float64.
+  stopping at a ray's first hit (``march_cpu``, serial rows on the shared pool); bitwise
+  equal to :func:`vsao_torch.methods.vsao.march_voxels_torch` in float64;
+  ``traversal="dda"`` and ``"pyramid"`` (stages "march_dda", "march_pyramid")
+  bitwise their torch oracles (tests/test_march.py, tests/test_pyramid.py).
   On CUDA tensors a Triton kernel (``march_triton``, float32, tiles of 8 x 16
   pixels), tested under ``TRITON_INTERPRET=1`` on CPU (tests/test_kernels_triton.py).
 - :func:`voxelize_mesh`: every surface layer of a mesh by rasterizing its
@@ -29,8 +31,8 @@ numba for CPU tensors when numba is importable, else the torch oracles; the
 environment variable ``VSAO_KERNELS=torch`` forces the oracles. CUDA
 tensors take the Triton kernels where triton is installed (CUDA builds of
 torch bring it): the step march, packing, the box count and the blur. The
-exact traversal (``march_dda``) has none there (its torch oracle runs); the
-mesh voxelizer runs on the CPU and its voxels are copied to the device
+exact traversals (``march_dda``, ``march_pyramid``) have none there (their
+torch oracles run); the mesh voxelizer runs on the CPU and its voxels are copied to the device
 (``methods.vsao.mesh_voxel_ao``). Range fitting is torch ops
 on any device (:func:`vsao_torch.voxel.grid.foreground_quantiles`: topk, no
 per-image loop). Compiled code is cached on disk by numba
@@ -61,8 +63,8 @@ CUDA_KERNELS = ("march", "pack_bins", "box_counts", "edge_aware_blur")
 
 def available(device, kernel: str) -> bool:
     """Whether a fused kernel serves ``kernel`` for tensors on ``device``:
-    every kernel on CPU (numba: "march", "march_dda", "pack_bins",
-    "box_counts", "edge_aware_blur"); on CUDA those of :data:`CUDA_KERNELS` (Triton)."""
+    every kernel on CPU (numba: "march", "march_dda", "march_pyramid",
+    "pack_bins", "box_counts", "edge_aware_blur"); on CUDA those of :data:`CUDA_KERNELS` (Triton)."""
     import torch
 
     if torch.compiler.is_compiling():  # dynamo cannot trace into numba or Triton: give it the torch oracle
@@ -75,8 +77,9 @@ def available(device, kernel: str) -> bool:
 
 def march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
     """The oriented march (contract of ``march_voxels_torch``): (B, 1, H, W) float64, NaN on background.
-    CPU tensors: numba, bitwise the oracle in float64. CUDA: Triton in float32
-    (at most 0.1 % of pixels one ray apart from the oracle; tests/test_kernels_triton.py)."""
+    ``traversal``: "steps", "dda" or "pyramid". CPU tensors: numba, bitwise the oracle in float64.
+    CUDA: Triton in float32, "steps" only (at most 0.1 % of pixels one ray apart from the oracle;
+    tests/test_kernels_triton.py)."""
     if depth.device.type == "cuda":
         if traversal != "steps":
             raise ValueError(f"the CUDA march has traversal 'steps' only, got {traversal!r}")

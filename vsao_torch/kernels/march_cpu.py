@@ -25,6 +25,17 @@ cost grows with R in pixels (about 44 columns per ray against 16 steps at
 thread, 359 against 54 ms); the loop is bound by the division on its
 critical path, not by the voxel reads (259 ms without them).
 
+``traversal="pyramid"`` (_march_pyramid_rows) walks the same rays through
+the OR-reduced column pyramid, as
+:func:`vsao_torch.methods.pyramid.pyramid_rays` (bitwise in float64), the
+levels built before the kernel by :mod:`vsao_torch.voxel.pyramid` (one
+table of pixel-major rows). A test costs about 2.2x a DDA column (both
+exits recomputed at every level change, two mid-line crossings per
+descent), so it beats the DDA from R of about 0.5 and grows slowly with R
+(balanced rays, 2 threads, 320x240: R = 0.25, 1, 4 in 55, 79, 105 ms
+against the DDA's 70, 217, 520), but the step march stays faster (28 ms
+at every R; benchmarks/results/pyramid.md).
+
 Threads and compile cost. The kernels are serial ``nogil`` functions, each
 called on a set of interleaved image rows (job c of C takes the rows
 c, c + C, ...) from the shared pool of :mod:`vsao_torch.kernels.threads`
@@ -91,6 +102,7 @@ from numba import njit, types
 from numba.core.extending import intrinsic
 
 from ..geometry import IN_FRONT
+from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["oriented_ao_numba", "direction_table", "step_table"]
@@ -420,13 +432,28 @@ def _sign(v):  # torch.sign as an int (0 for +-0)
 
 
 @njit(**_HELPER)
+def _cross_u(U, su, fx, cx, z0, o0, wx, wz):
+    """The t where a ray crosses the vertical line u = U moving as su says
+    (inf: never): fx x(t) = (U - cx) z(t), as the oracles' t_u."""
+    T = type(fx)
+    slope = fx * wx + (U - cx) * wz
+    return ((U - cx) * z0 - fx * o0) / slope if su * slope > T(0) else T(np.inf)
+
+
+@njit(**_HELPER)
+def _cross_v(V, sv, fy, cy, z0, o1, wy, wz):
+    """The t where a ray crosses the horizontal line v = V, as the oracles' t_v."""
+    T = type(fy)
+    slope = fy * wy + (cy - V) * wz
+    return ((cy - V) * z0 - fy * o1) / slope if sv * slope < T(0) else T(np.inf)
+
+
+@njit(**_HELPER)
 def _dda_exit(j, su, fx, cx, z0, o0, wx, wz):
     """The t where a ray in column j leaves it through its next boundary in u
     (inf: never), as march_voxels_dda_torch's t_u."""
     T = type(fx)
-    U = T(j + 1) if su > 0 else T(j)
-    slope = fx * wx + (U - cx) * wz
-    return ((U - cx) * z0 - fx * o0) / slope if su * slope > T(0) else T(np.inf)
+    return _cross_u(T(j + 1) if su > 0 else T(j), su, fx, cx, z0, o0, wx, wz)
 
 
 @njit(**_HELPER)
@@ -434,9 +461,7 @@ def _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz):
     """The t where a ray in row i leaves it through its next boundary in v
     (inf: never), as march_voxels_dda_torch's t_v."""
     T = type(fy)
-    V = T(i + 1) if sv > 0 else T(i)
-    slope = fy * wy + (cy - V) * wz
-    return ((cy - V) * z0 - fy * o1) / slope if sv * slope < T(0) else T(np.inf)
+    return _cross_v(T(i + 1) if sv > 0 else T(i), sv, fy, cy, z0, o1, wy, wz)
 
 
 @njit(**_CALLEE)
@@ -515,6 +540,134 @@ def _march_dda_rows(r0, rstep, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_
 
 
 # --------------------------------------------------------------------------
+# pass 2, pyramid traversal: the DDA's walk, a whole empty coarse cell at a time
+# --------------------------------------------------------------------------
+
+@njit(**_HELPER)
+def _past(origin_past, crossed, sign):
+    """methods.pyramid._past: whether the ray is past a mid line at t on one axis."""
+    if sign > 0:
+        return origin_past or crossed
+    if sign < 0:
+        return origin_past and not crossed
+    return origin_past
+
+
+@njit(**_CALLEE)
+def _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1, o2,
+                     wx, wy, wz):
+    """One ray of methods.pyramid.pyramid_rays: whether it meets a set bin
+    (the DDA's hit), walking the flat pyramid ``table`` (rows of NW words,
+    level l's first row at offsets[l]; dims[l] = (ceil(H / 2^l), ceil(W / 2^l))).
+    The oracle's values in its order; what it recomputes is carried where
+    the inputs are the same: the entry bin (after an empty cell it is the
+    last exit bin, after a descent t has not moved) and, after a descent,
+    the child's exits: each is through the parent's line or the mid line
+    (the same U in float: integers times powers of two), already computed."""
+    T = type(fx)
+    z0 = -o2
+    if not z0 > zmin:  # starts behind the camera
+        return False
+    te = radius
+    if wz > T(0):
+        te = _clamp_max((z0 - zmin) / wz, radius)
+    j0 = np.int64(np.floor(fx * o0 / z0 + cx))
+    i0 = np.int64(np.floor(cy - fy * o1 / z0))
+    su = _sign(wx * z0 + o0 * wz)
+    sv = -_sign(wy * z0 + o1 * wz)
+    lo_max = T(bins - 1)
+    t = T(0)
+    j = j0
+    i = i0
+    lv = 0
+    was_empty = False
+    exits_known = False
+    t_u = t_v = T(np.inf)
+    b_in = np.floor((z0 - t * wz - nb) / bs)
+    for _ in range((H + W + 8) * (2 * L + 1)):  # the oracle's bound on tests
+        if was_empty and lv < L:  # one level up: the parent of the cell entered
+            j >>= 1  # floor(j / 2), negative j included
+            i >>= 1
+            lv += 1
+        S = T(np.int64(1) << lv)  # exact power of two
+        Hl = dims[lv, 0]
+        Wl = dims[lv, 1]
+        if not exits_known:
+            t_u = _cross_u(T(j + 1) * S if su > 0 else T(j) * S, su, fx, cx, z0, o0, wx, wz)
+            t_v = _cross_v(T(i + 1) * S if sv > 0 else T(i) * S, sv, fy, cy, z0, o1, wy, wz)
+        exits_known = False
+        t_out = _maximum(_minimum(_minimum(t_u, t_v), te), t)
+        b_out = np.floor((z0 - t_out * wz - nb) / bs)
+        lo = _minimum(b_in, b_out)
+        hi = _maximum(b_in, b_out)
+        occupied = False
+        if i >= 0 and i < Hl and j >= 0 and j < Wl and hi >= T(0) and lo <= lo_max:
+            row = offsets[lv] + (b * Hl + i) * Wl + j
+            occupied = _hit_words_strided(table, row * NW, 1, np.int64(_clamp_min(lo, T(0))),
+                                          np.int64(_clamp_max(hi, lo_max)))
+        if occupied:
+            if lv == 0:
+                return True
+            # into the half-by-half child the ray is in at t, without moving
+            mid = S / T(2)
+            Um = T(j) * S + mid
+            Vm = T(i) * S + mid
+            t_um = _cross_u(Um, su, fx, cx, z0, o0, wx, wz)
+            t_vm = _cross_v(Vm, sv, fy, cy, z0, o1, wy, wz)
+            right = _past(T(j0) >= Um, t_um <= t, su)
+            below = _past(T(i0) >= Vm, t_vm <= t, sv)
+            # the child's next line: the mid line if it is on the near half, else the parent's (su = 0: inf)
+            if right != (su > 0):
+                t_u = t_um
+            if below != (sv > 0):
+                t_v = t_vm
+            j = 2 * j + (1 if right else 0)
+            i = 2 * i + (1 if below else 0)
+            lv -= 1
+            was_empty = False
+            exits_known = True
+            continue
+        # empty: the DDA's step into the next cell of this level, and its stop rules there
+        if t_u <= t_v:
+            j += su
+        if t_v <= t_u:
+            i += sv
+        if not t_out < te or (j < 0 and su <= 0) or (j >= Wl and su >= 0) or (i < 0 and sv <= 0) or \
+                (i >= Hl and sv >= 0):
+            return False
+        t = t_out
+        b_in = b_out
+        was_empty = True
+    return False
+
+
+@njit(**_KERNEL)
+def _march_pyramid_rows(r0, rstep, H, W, NW, table, offsets, dims, z, nrm, cam, near_b, bin_size, radius, dtab,
+                        libm, bayer, out):
+    """The pyramid traversal over rows r0, r0 + rstep, ... (out as
+    _march_steps_rows'; the pyramid as _pyramid_blocked reads it)."""
+    T = out.dtype.type
+    bins = NW * 32
+    L = dims.shape[0] - 1
+    M = dtab.shape[1]
+    for r in range(r0, out.shape[0] // W, rstep):
+        for p in range(r * W, r * W + W):
+            zz = _depth(z, p, out)
+            if not zz > T(0):
+                continue
+            (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
+             jrank) = _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, out[p], libm, bayer, M, 0)
+            zmin = T(IN_FRONT) * zz
+            visible = 0
+            for m in range(M):
+                wx, wy, wz = _direction(out, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+                if not _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy, nb, bs, radius,
+                                        zmin, o0, o1, o2, wx, wy, wz):
+                    visible += 1
+            out[p] = T(visible) / T(M)
+
+
+# --------------------------------------------------------------------------
 # tables built with torch's own ops (bitwise what _cosine_directions uses)
 # --------------------------------------------------------------------------
 
@@ -577,13 +730,15 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
         dtype: compute dtype, torch.float64 (bitwise the oracle) or float32.
         libm: take sqrt/cos/sin from numba's libm inside the kernel (one fused
             pass, no torch op) instead of torch's MKL ones (bitwise the oracle).
-        traversal: "steps" (the step march) or "dda" (the exact column
-            traversal, ``steps`` unused; bitwise march_voxels_dda_torch).
+        traversal: "steps" (the step march), "dda" (the exact column
+            traversal, ``steps`` unused; bitwise march_voxels_dda_torch) or
+            "pyramid" (the same hits through the column pyramid; bitwise
+            march_voxels_pyramid_torch).
     """
     if dtype not in (torch.float64, torch.float32):
         raise TypeError(f"`dtype` must be torch.float64 or torch.float32, got {dtype}")
-    if traversal not in ("steps", "dda"):
-        raise ValueError(f"`traversal` must be 'steps' or 'dda', got {traversal!r}")
+    if traversal not in ("steps", "dda", "pyramid"):
+        raise ValueError(f"`traversal` must be 'steps', 'dda' or 'pyramid', got {traversal!r}")
     B, NW, H, W = voxels.shape
     bins = NW * 32
     npdt = np.float64 if dtype == torch.float64 else np.float32
@@ -613,6 +768,12 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
     common = (H, W, NW, tabf, 1, H * W, z, nrm, cam, near_b, bin_size, npdt(radius), dtab, bool(libm), _BAYER4)
     if traversal == "dda":
         run_jobs(pool, _march_dda_rows, [(r0, rs) + common + (out,) for r0, rs in jobs])
+    elif traversal == "pyramid":
+        L = pyramid_levels(H, W)
+        table, offsets = flatten_pyramid(build_pyramid(voxels.detach().contiguous(), L))  # pixel-major rows
+        dims = np.array([[-(-H // 2 ** lv), -(-W // 2 ** lv)] for lv in range(L + 1)], dtype=np.int64)
+        pcommon = (H, W, NW, table.numpy(), offsets.numpy(), dims) + common[6:]
+        run_jobs(pool, _march_pyramid_rows, [(r0, rs) + pcommon + (out,) for r0, rs in jobs])
     else:
         tstab = step_table(steps, float(radius), dtype).numpy()
         M, S = directions, steps

@@ -166,7 +166,7 @@ def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps
     voxels (near, far: (B,) float64; K (B, 3, 3)). Returns (B, 1, H, W)
     float64, NaN on background. The fused kernel where one serves the device
     (bitwise the same on CPU), else :func:`march_voxels_torch`."""
-    if traversal != "pyramid" and kernels.available(depth.device, "march" if traversal == "steps" else "march_dda"):
+    if kernels.available(depth.device, {"steps": "march", "dda": "march_dda"}.get(traversal, "march_pyramid")):
         return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
     return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
 
