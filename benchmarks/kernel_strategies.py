@@ -51,7 +51,8 @@ from vsao_torch.bench import machine_info, measure  # noqa: E402
 from vsao_torch.geometry import IN_FRONT  # noqa: E402
 from vsao_torch.io import atomic_write_text  # noqa: E402
 from vsao_torch.methods.screen import cosine_directions, foreground_indices, pixel_frame, pixel_noise  # noqa: E402
-from vsao_torch.methods.vsao import STEP_SPAN, march_voxels_torch, ray_lift  # noqa: E402
+from vsao_torch.methods.screen import ray_lift  # noqa: E402
+from vsao_torch.methods.vsao import STEP_SPAN, march_voxels_torch  # noqa: E402
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins  # noqa: E402
 
 #: Pixels per call of the vectorised chunk: every chunk is padded to it, so

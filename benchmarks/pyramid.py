@@ -43,7 +43,7 @@ from vsao_torch.io import atomic_write_text
 from vsao_torch.methods.presets import PRESETS
 from vsao_torch.methods.pyramid import pyramid_rays
 from vsao_torch.methods.screen import edge_aware_blur, finish
-from vsao_torch.methods.vsao import march_voxels_torch
+from vsao_torch.methods.vsao import march_voxels, march_voxels_torch
 from vsao_torch.scenes import scene_suite
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
 
@@ -97,7 +97,8 @@ def run_case(mode, mesh, cam, gb, radius, ref):
     p = pyramid_rays(*args)
     o_ms = (time.perf_counter() - t) * 1e3
     assert torch.equal(p.hit, dda.hit), "the pyramid's hits are not the dda's"
-    pyr_k, k_ms, _ = measure(lambda: kernels.march(*args, 1, traversal="pyramid"), "cpu", KERNEL_REPEATS, None)
+    # through the public dispatch: the time includes building the levels
+    pyr_k, k_ms, _ = measure(lambda: march_voxels(*args, 1, traversal="pyramid"), "cpu", KERNEL_REPEATS, None)
     assert torch.equal(pyr_k[fg], p.ao[fg]), "pyramid kernel != its oracle"
     row("pyramid", p.ao, float(p.cells[fg_rays].double().mean()), o_ms, k_ms)
     return rows

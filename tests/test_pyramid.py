@@ -18,6 +18,12 @@ from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_b
 from vsao_torch.voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 
 
+def _flat(vox):
+    """The flattened levels the pyramid kernel takes (its caller builds them)."""
+    H, W = vox.shape[-2:]
+    return flatten_pyramid(build_pyramid(vox.contiguous(), pyramid_levels(H, W)))
+
+
 @pytest.mark.parametrize("shape", [(1, 1), (5, 7), (8, 8), (13, 17), (1, 9)])
 def test_pyramid_is_the_bruteforce_or_of_each_cell(shape):
     H, W = shape
@@ -123,7 +129,7 @@ def test_finds_the_dda_hits_on_a_scene_in_fewer_tests():
         if kernels.BACKEND == "numba":
             for threads in (1, 2):
                 with _threads(threads):
-                    _same(kernels.march(*args, 1, traversal="pyramid"), pyr.ao)
+                    _same(kernels.march(*args, 1, traversal="pyramid", pyramid=_flat(vox)), pyr.ao)
 
 
 @pytest.mark.parametrize("eye_height,elevation,radius", [(1.0, 2.0, 3.0), (0.05, 1.0, 0.3), (0.05, 35.0, 0.3),
@@ -217,7 +223,7 @@ def test_kernel_is_bitwise_the_oracle(seed, bins, shape, radius, dtype):
     want = march_voxels_pyramid_torch(*case)
     for threads in (1, 2):
         with _threads(threads):
-            _same(oriented_ao_numba(*case, 1, traversal="pyramid"), want)
+            _same(oriented_ao_numba(*case, 1, traversal="pyramid", pyramid=_flat(vox)), want)
 
 
 @needs_numba
@@ -225,10 +231,11 @@ def test_kernel_on_empty_images():
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
 
     vox, near, far, depth, normals, K, R, M = _random_case(7)
-    out = oriented_ao_numba(vox, near, far, torch.zeros_like(depth), normals, K, R, M, 1, traversal="pyramid")
+    out = oriented_ao_numba(vox, near, far, torch.zeros_like(depth), normals, K, R, M, 1, traversal="pyramid",
+                            pyramid=_flat(vox))
     assert out.shape == depth.shape and out.dtype == torch.float64 and out.isnan().all()
     none = oriented_ao_numba(vox[:, :, :0], near, far, depth[:, :, :0], normals[:, :, :0], K, R, M, 1,
-                             traversal="pyramid")
+                             traversal="pyramid", pyramid=_flat(vox[:, :, :0]))
     assert none.shape == (2, 1, 0, 17)
 
 
@@ -243,6 +250,15 @@ def test_kernel_compiles_once_per_dtype_combination():
         for dt in (torch.float32, torch.float64):
             args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius + seed, directions + seed, 1)
             for compute in (torch.float32, torch.float64):
-                march_cpu.oriented_ao_numba(*args, dtype=compute, traversal="pyramid")
+                march_cpu.oriented_ao_numba(*args, dtype=compute, traversal="pyramid", pyramid=_flat(vox))
     keys = [(sig[8], sig[9], sig[-1]) for sig in march_cpu._march_pyramid_rows.signatures]  # depth, normals, output
     assert len(keys) == len(set(keys)), march_cpu._march_pyramid_rows.signatures
+
+
+@needs_numba
+def test_kernel_asks_for_its_levels():
+    """The kernel takes the levels from its caller (the voxel stage builds them) and says so when missing."""
+    from vsao_torch.kernels.march_cpu import oriented_ao_numba
+
+    with pytest.raises(ValueError, match="needs `pyramid`"):
+        oriented_ao_numba(*_random_case(8), 1, traversal="pyramid")

@@ -75,11 +75,12 @@ def available(device, kernel: str) -> bool:
     return kernel in CUDA_KERNELS and TRITON and device.startswith("cuda")
 
 
-def march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
+def march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps", pyramid=None):
     """The oriented march (contract of ``march_voxels_torch``): (B, 1, H, W) float64, NaN on background.
     ``traversal``: "steps", "dda" or "pyramid". CPU tensors: numba, bitwise the oracle in float64.
     CUDA: Triton in float32, "steps" only (at most 0.1 % of pixels one ray apart from the oracle;
-    tests/test_kernels_triton.py)."""
+    tests/test_kernels_triton.py). ``pyramid``: for "pyramid", the flattened
+    levels (``voxel.pyramid.flatten_pyramid``), built by the caller."""
     if depth.device.type == "cuda":
         if traversal != "steps":
             raise ValueError(f"the CUDA march has traversal 'steps' only, got {traversal!r}")
@@ -88,7 +89,8 @@ def march(voxels, near, far, depth, normals, K, radius, directions, steps, trave
         return march_triton(voxels, near, far, depth, normals, K, radius, directions, steps)
     from .march_cpu import oriented_ao_numba  # numba loads (and compiles, once) on first use
 
-    return oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, traversal=traversal)
+    return oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, traversal=traversal,
+                             pyramid=pyramid)
 
 
 def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):

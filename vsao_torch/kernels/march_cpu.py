@@ -102,7 +102,6 @@ from numba import njit, types
 from numba.core.extending import intrinsic
 
 from ..geometry import IN_FRONT
-from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["oriented_ao_numba", "direction_table", "step_table"]
@@ -237,7 +236,7 @@ def _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, n_xy, libm, ba
     b, i, j, fx, fy, cx, cy, x0, x1, x2, xn, n0, n1, n2 = _frame(p, zz, H, W, nrm, cam)
     nb = near_b[b]
     bs = bin_size[b]
-    # ---- the lift eps (vsao.ray_lift): one bin plus the tangent plane's slope
+    # ---- the lift eps (methods.screen.ray_lift): one bin plus the tangent plane's slope
     # across 0.71 pixel, in depth on the pixel's own ray, as a lift along n;
     # plus, for the step march, the half step of its lowest ray
     if libm:
@@ -715,7 +714,7 @@ def _row_jobs(rows: int, threads: int) -> list[tuple[int, int]]:
 
 
 def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
-                      libm: bool = False, traversal: str = "steps") -> torch.Tensor:
+                      libm: bool = False, traversal: str = "steps", pyramid=None) -> torch.Tensor:
     """Same contract as :func:`vsao_torch.methods.vsao.march_voxels_torch`:
     accessibility of every foreground pixel, (B, 1, H, W) of ``dtype``
     (float64 or float32), NaN on background. CPU tensors in, CPU tensor out.
@@ -734,6 +733,9 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
             traversal, ``steps`` unused; bitwise march_voxels_dda_torch) or
             "pyramid" (the same hits through the column pyramid; bitwise
             march_voxels_pyramid_torch).
+        pyramid: "pyramid" only: ``(table, offsets)`` of
+            :func:`vsao_torch.voxel.pyramid.flatten_pyramid` over these voxels'
+            levels 0 .. L (the caller builds them: the voxel stage owns them).
     """
     if dtype not in (torch.float64, torch.float32):
         raise TypeError(f"`dtype` must be torch.float64 or torch.float32, got {dtype}")
@@ -769,8 +771,10 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
     if traversal == "dda":
         run_jobs(pool, _march_dda_rows, [(r0, rs) + common + (out,) for r0, rs in jobs])
     elif traversal == "pyramid":
-        L = pyramid_levels(H, W)
-        table, offsets = flatten_pyramid(build_pyramid(voxels.detach().contiguous(), L))  # pixel-major rows
+        if pyramid is None:
+            raise ValueError("traversal 'pyramid' needs `pyramid`: (table, offsets) of voxel.pyramid.flatten_pyramid")
+        table, offsets = pyramid  # pixel-major rows, levels 0 .. L
+        L = offsets.numel() - 2
         dims = np.array([[-(-H // 2 ** lv), -(-W // 2 ** lv)] for lv in range(L + 1)], dtype=np.int64)
         pcommon = (H, W, NW, table.numpy(), offsets.numpy(), dims) + common[6:]
         run_jobs(pool, _march_pyramid_rows, [(r0, rs) + pcommon + (out,) for r0, rs in jobs])

@@ -145,7 +145,7 @@ def _march_kernel(vox_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, tstab_ptr, bay
     n1 = tl.where(fg, n1, 0)
     n2 = tl.where(fg, n2, 1)
 
-    # ---- the lift eps (methods.vsao.ray_lift): 1.05 bin (n . r) / rz + 0.71 (depth / fx) |n_xy|, plus the
+    # ---- the lift eps (methods.screen.ray_lift): 1.05 bin (n . r) / rz + 0.71 (depth / fx) |n_xy|, plus the
     # half step of the lowest ray, max(0, 0.5 w_z (n . r) / rz - mu) R / S
     rz = _div(zz, xn)
     n_xy = _sqrt(tl.maximum(1 - n2 * n2, 0.0))

@@ -37,8 +37,7 @@ import torch
 from ..geometry import IN_FRONT
 from ..voxel import bin_range_masks
 from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
-from .screen import CHUNK, cosine_directions, foreground_indices, pixel_frame, pixel_noise
-from .vsao import ray_lift
+from .screen import CHUNK, cosine_directions, foreground_indices, pixel_frame, pixel_noise, ray_lift
 
 __all__ = ["PyramidMarch", "march_voxels_pyramid_torch", "pyramid_rays"]
 

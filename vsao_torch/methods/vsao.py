@@ -28,9 +28,11 @@ from ..checks import (check_bins, check_count, check_depth, check_K, check_norma
                       check_voxels, per_image)
 from ..geometry import project
 from ..voxel import bin_range_masks, bins_for_span, depth_bins, fit_voxel_range, pack_bins, popcount, thickness_bins
+from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, get_preset
-from .screen import cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, run_per_pixel
+from .pyramid import march_voxels_pyramid_torch
+from .screen import cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, ray_lift, run_per_pixel
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
 
@@ -167,58 +169,12 @@ def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps
     float64, NaN on background. The fused kernel where one serves the device
     (bitwise the same on CPU), else :func:`march_voxels_torch`."""
     if kernels.available(depth.device, {"steps": "march", "dda": "march_dda"}.get(traversal, "march_pyramid")):
-        return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
+        pyramid = None
+        if traversal == "pyramid":
+            H, W = voxels.shape[-2:]
+            pyramid = flatten_pyramid(build_pyramid(voxels.detach().contiguous(), pyramid_levels(H, W)))
+        return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal, pyramid)
     return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
-
-
-def ray_lift(f, bin_size, radius, directions, steps=None):
-    """How far above its surface, along the normal, each pixel's rays start:
-    far enough that no point on them lands in the bin of the surface under
-    it, as a pixel column stores it (the bin at the pixel centre, up to half
-    a pixel diagonal from where a ray crosses the column).
-
-    A lift h along n puts the origin D = h * rz / (n . r) in depth in front of
-    the tangent plane on its own line of sight (r: unit ray to the pixel, rz
-    = depth / distance). Across 0.71 pixel the plane's depth moves by
-    0.71 * depth^2 * |n_xy| / (fx * c), c = depth * (n . r) / rz being the
-    plane's distance from the camera. D = 1.05 bins + that slope takes
-
-        h = 1.05 * bin * (n . r) / rz + 0.71 * (depth / fx) * |n_xy|,
-
-    so the slope part is 0.71 of a pixel's footprint at most, whatever the
-    incidence. (Taking D itself as h, as if the lift were along r, overshoots
-    by 1 / (n . r): at grazing incidence, n . r -> 0, the rays of a floor
-    started up to R / 4 above it, inside whatever stands on it, and its
-    contact shadows came out far too dark.) Nothing is capped: a lift of a
-    footprint past R / 4 only arises where a pixel spans more than about R / 3,
-    and a smaller one there lets a surface see itself.
-
-    ``steps`` (the step march) adds the half step: a step tests the depths from
-    halfway back to the previous point in its own column, so a ray heading
-    toward the camera tests up to ``0.5 * (R / steps) * w_z`` behind its
-    point, while its clearance above the plane grows by ``(w . n) / c`` per
-    unit depth. For the lowest ray of the set (w . n = mu = sqrt(0.5 / M),
-    the rim of the Fibonacci disk) turned most toward the camera
-    (w_z = mu n_z + sqrt(1 - mu^2) |n_xy|), the shortfall in height is
-    ``max(0, 0.5 * w_z * (n . r) / rz - mu) * R / steps``; it is 0 facing the
-    camera and at grazing incidence. The exact traversal needs no such term.
-
-    Args:
-        f: the :class:`~vsao_torch.methods.screen.PixelFrame` of N pixels;
-            bin_size: (N,) their bin depth; radius: R; directions: M;
-            steps: S, or None for the exact traversal.
-    Returns:
-        (N,) float64 lift along each pixel's normal.
-    """
-    rz = f.z / f.x.norm(dim=1)
-    cos_view = (f.n * f.view).sum(1)  # n . r >= 0: n faces the camera
-    n_xy = (1 - f.n[:, 2] ** 2).clamp(min=0).sqrt()
-    lift = 1.05 * bin_size * cos_view / rz + 0.71 * (f.z / f.fx) * n_xy
-    if steps is not None:
-        mu = math.sqrt(0.5 / directions)
-        w_z = mu * f.n[:, 2] + math.sqrt(1 - mu * mu) * n_xy
-        lift = lift + (0.5 * w_z * cos_view / rz - mu).clamp(min=0) * (radius / steps)
-    return lift
 
 
 def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
@@ -229,8 +185,6 @@ def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions,
     if traversal == "dda":
         return march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directions)
     if traversal == "pyramid":
-        from .pyramid import march_voxels_pyramid_torch  # it builds on this module's ray_lift
-
         return march_voxels_pyramid_torch(voxels, near, far, depth, normals, K, radius, directions)
     if traversal != "steps":
         raise ValueError(f"`traversal` must be 'steps', 'dda' or 'pyramid', got {traversal!r}")
