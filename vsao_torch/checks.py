@@ -110,10 +110,13 @@ def check_voxels(voxels, depth) -> int:
 
 
 def per_image(value, B: int, device, name: str) -> torch.Tensor:
-    """A number or one value per image -> finite float64 (B,)."""
+    """A number or one value per image -> finite float64 (B,). Values on the
+    host (numbers, CPU tensors) are checked to be finite; values already on
+    an accelerator are not read back (that would wait for the device)."""
+    on_host = not isinstance(value, torch.Tensor) or value.device.type == "cpu"
     t = torch.as_tensor(value, dtype=torch.float64, device=device).reshape(-1)
     if t.numel() not in (1, B):
         raise ValueError(f"`{name}` must be a number or have one value per image (B = {B}), got {t.numel()} values")
-    if not torch.isfinite(t).all():
+    if on_host and not torch.isfinite(t).all():
         raise ValueError(f"`{name}` must be finite, got {t.tolist()}")
     return t.expand(B).contiguous()

@@ -73,7 +73,8 @@ def foreground_quantiles(depth: torch.Tensor, q) -> torch.Tensor:
         return torch.full((B, len(q)), float("nan"), dtype=torch.float64, device=z.device)
     valid = foreground(z)
     n = valid.sum(1, keepdim=True)  # (B, 1) foreground count
-    qs = torch.tensor(q, dtype=torch.float64, device=z.device)
+    # filled on the device, not copied from the host (a copy would wait for the stream)
+    qs = torch.stack([torch.full((), float(v), dtype=torch.float64, device=z.device) for v in q])
     ranks = qs * (n - 1)  # (B, Q), as torch.quantile: q * (count - 1); n = 0 is dropped at the end
     below = ranks.long().clamp(min=0)  # truncation = floor, ranks >= 0
     above = ranks.ceil().long().clamp(min=0)
@@ -181,7 +182,7 @@ def thickness_bins(thickness: float, near, far, bins: int, *, by_image: bool = F
     size = torch.as_tensor(far, dtype=torch.float64) - torch.as_tensor(near, dtype=torch.float64)
     # A tensor numerator: torch computes ``number / tensor`` as a reciprocal
     # times the number (two roundings), not as the division the int form was.
-    t = torch.tensor(float(thickness), dtype=torch.float64, device=size.device)
+    t = torch.full((), float(thickness), dtype=torch.float64, device=size.device)  # no host-to-device copy
     per = torch.ceil(t / (size.reshape(-1) / bins)).clamp(min=1, max=2.0 ** 40).long()
     return per if by_image else int(per.max())
 
