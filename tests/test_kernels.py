@@ -10,34 +10,19 @@ import vsao_torch as vs
 from vsao_torch import kernels
 from vsao_torch.methods.vsao import march_voxels_torch
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, unpack_voxels, voxelize_mesh
+from vsao_torch.testing import assert_same_ao, random_march_case
 
 pytestmark = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kernels not installed")
 
 
-def _random_case(seed, B=2, H=13, W=17, bins=128, directions=5, steps=7, radius=0.6):
-    g = torch.Generator().manual_seed(seed)
-    depth = torch.rand(B, 1, H, W, generator=g, dtype=torch.float64) * 3 + 1
-    normals = torch.nn.functional.normalize(torch.randn(B, 3, H, W, generator=g, dtype=torch.float64), dim=1)
-    if H > 5 and W > 7:
-        depth[0, 0, 0, :5] = 0
-        depth[-1, 0, 4, 4] = float("nan")
-        depth[-1, 0, 5, 5:8] = float("inf")
-        normals[0, :, 2, 2] = 0  # no normal: faces the camera
-        normals[0, :, 3, 3] = float("nan")
-    f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
-    K = torch.zeros(B, 3, 3, dtype=torch.float64)
-    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
-    near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
-    far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
-    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))
-    return vox, near, far, depth, normals, K, radius, directions, steps
+def _random_case(seed, steps=7, **kw):
+    """:func:`vsao_torch.testing.random_march_case` with a step count."""
+    return (*random_march_case(seed, **kw), steps)
 
 
 def _bitwise(a, b):
     assert a.shape == b.shape and a.dtype == b.dtype == torch.float64
-    assert torch.equal(torch.isnan(a), torch.isnan(b))
-    fg = ~torch.isnan(a)
-    assert torch.equal(a[fg], b[fg]), f"{int((a[fg] != b[fg]).sum())} of {int(fg.sum())} pixels differ"
+    assert_same_ao(a, b)
 
 
 @pytest.mark.parametrize("bins", [32, 64, 128, 1024])

@@ -52,27 +52,11 @@ SCENES = ("demo", "floor_grazing", "thin_chair")
 # inputs (built here, in the pytest process; the subprocess only runs the kernel)
 # --------------------------------------------------------------------------
 
-def _random_case(seed, B=2, H=13, W=17, bins=128, directions=5, steps=7, radius=0.6):
-    """Random depths and normals with every kind of background (0, NaN, inf)
-    and of missing normal (zero, NaN); per-image K and range."""
-    from vsao_torch.voxel import depth_bins, pack_bins, thickness_bins
+def _random_case(seed, steps=7, **kw):
+    """:func:`vsao_torch.testing.random_march_case` with a step count."""
+    from vsao_torch.testing import random_march_case  # imported here, as the package (see TILE)
 
-    g = torch.Generator().manual_seed(seed)
-    depth = torch.rand(B, 1, H, W, generator=g, dtype=torch.float64) * 3 + 1
-    normals = torch.nn.functional.normalize(torch.randn(B, 3, H, W, generator=g, dtype=torch.float64), dim=1)
-    if H > 5 and W > 7:
-        depth[0, 0, 0, :5] = 0
-        depth[-1, 0, 4, 4] = float("nan")
-        depth[-1, 0, 5, 5:8] = float("inf")
-        normals[0, :, 2, 2] = 0
-        normals[0, :, 3, 3] = float("nan")
-    f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
-    K = torch.zeros(B, 3, 3, dtype=torch.float64)
-    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
-    near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
-    far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
-    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))
-    return (vox, near, far, depth, normals, K, radius, directions, steps)
+    return (*random_march_case(seed, **kw), steps)
 
 
 def _scene_case(name, W=48, H=36, preset="balanced"):
@@ -172,9 +156,9 @@ def _assert_float32_close(got, want, directions):
 
 
 def _assert_bitwise(got, want):
-    assert torch.equal(torch.isnan(got), torch.isnan(want))
-    fg = ~torch.isnan(want)
-    assert torch.equal(got[fg], want[fg]), f"{int((got[fg] != want[fg]).sum())} of {int(fg.sum())} pixels differ"
+    from vsao_torch.testing import assert_same_ao
+
+    assert_same_ao(got, want)
 
 
 # --------------------------------------------------------------------------

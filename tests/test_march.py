@@ -11,6 +11,7 @@ import trimesh
 from vsao_torch import Camera, kernels, look_at, render_gbuffer, voxel_ao
 from vsao_torch.methods.vsao import march_voxels_torch
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.testing import assert_same_ao, random_march_case
 
 R = 0.3
 
@@ -98,32 +99,6 @@ def test_kernel_is_the_oracle_at_grazing_incidence():
 needs_numba = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kernels not installed")
 
 
-def _random_case(seed, B=2, H=13, W=17, bins=128, directions=5, radius=0.6):
-    """Random depth (with background, NaN, inf), random normals (some missing), thick random voxels."""
-    g = torch.Generator().manual_seed(seed)
-    depth = torch.rand(B, 1, H, W, generator=g, dtype=torch.float64) * 3 + 1
-    normals = torch.nn.functional.normalize(torch.randn(B, 3, H, W, generator=g, dtype=torch.float64), dim=1)
-    if H > 5 and W > 7:
-        depth[0, 0, 0, :5] = 0
-        depth[-1, 0, 4, 4] = float("nan")
-        depth[-1, 0, 5, 5:8] = float("inf")
-        normals[0, :, 2, 2] = 0
-        normals[0, :, 3, 3] = float("nan")
-    f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
-    K = torch.zeros(B, 3, 3, dtype=torch.float64)
-    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
-    near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
-    far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
-    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))
-    return vox, near, far, depth, normals, K, radius, directions
-
-
-def _same(a, b):
-    fg = ~torch.isnan(b)
-    assert torch.equal(torch.isnan(a), ~fg)
-    assert torch.equal(a[fg], b[fg]), f"{int((a[fg] != b[fg]).sum())} of {int(fg.sum())} pixels differ"
-
-
 @needs_numba
 @pytest.mark.parametrize("seed,bins,shape,radius", [(0, 128, (13, 17), 0.6), (1, 32, (13, 17), 0.6),
                                                      (2, 1024, (13, 17), 0.6), (3, 64, (1, 7), 0.6),
@@ -132,8 +107,8 @@ def test_dda_kernel_is_bitwise_the_oracle(seed, bins, shape, radius):
     # radius 40: rays behind the camera, off the image, before bin 0 and past the last bin
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
 
-    case = _random_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0], W=shape[1], bins=bins, radius=radius)
-    _same(oriented_ao_numba(*case, 1, traversal="dda"), march_voxels_torch(*case, 1, traversal="dda"))
+    case = random_march_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0], W=shape[1], bins=bins, radius=radius)
+    assert_same_ao(oriented_ao_numba(*case, 1, traversal="dda"), march_voxels_torch(*case, 1, traversal="dda"))
 
 
 @needs_numba
@@ -145,7 +120,7 @@ def test_dda_kernel_is_bitwise_the_oracle_at_grazing_incidence():
     near, far, bins = fit_voxel_range(gb.depth, R, 24)
     vox = voxelize_mesh(scene, cam, near, far, bins, solid=True)
     args = (vox, near, far, gb.depth, gb.normals, gb.K, R, 6, 1)
-    _same(oriented_ao_numba(*args, traversal="dda"), march_voxels_torch(*args, traversal="dda"))
+    assert_same_ao(oriented_ao_numba(*args, traversal="dda"), march_voxels_torch(*args, traversal="dda"))
 
 
 @needs_numba
@@ -157,7 +132,7 @@ def test_dda_is_the_limit_of_ever_finer_steps(seed, bins):
     never finding less on average."""
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
 
-    case = _random_case(seed, bins=bins, directions=8)
+    case = random_march_case(seed, bins=bins, directions=8)
     dda = oriented_ao_numba(*case, 1, traversal="dda")
     fine = oriented_ao_numba(*case, 5000)
     fg = ~torch.isnan(dda)
@@ -221,4 +196,4 @@ def test_traversal_is_a_checked_preset_field():
     with pytest.raises(ValueError, match="traversal"):
         dataclasses.replace(PRESETS["fast"], traversal="walk")
     with pytest.raises(ValueError, match="traversal"):
-        march_voxels_torch(*_random_case(0, B=1, H=4, W=4), 3, traversal="walk")
+        march_voxels_torch(*random_march_case(0, B=1, H=4, W=4), 3, traversal="walk")

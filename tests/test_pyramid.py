@@ -16,6 +16,7 @@ from vsao_torch.methods.pyramid import march_voxels_pyramid_torch, pyramid_rays
 from vsao_torch.methods.vsao import march_voxels_dda_torch
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
 from vsao_torch.voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
+from vsao_torch.testing import assert_same_ao, random_march_case
 
 
 def _flat(vox):
@@ -56,45 +57,19 @@ def test_pyramid_rejects_bad_input():
         build_pyramid(torch.zeros(1, 1, 4, 4, dtype=torch.int32), max_level=-1)
 
 
-def _random_case(seed, B=2, H=13, W=17, bins=128, directions=5, radius=0.6):
-    """Random depth (with background, NaN, inf), random normals (some missing), thick random voxels."""
-    g = torch.Generator().manual_seed(seed)
-    depth = torch.rand(B, 1, H, W, generator=g, dtype=torch.float64) * 3 + 1
-    normals = torch.nn.functional.normalize(torch.randn(B, 3, H, W, generator=g, dtype=torch.float64), dim=1)
-    if H > 5 and W > 7:
-        depth[0, 0, 0, :5] = 0
-        depth[-1, 0, 4, 4] = float("nan")
-        depth[-1, 0, 5, 5:8] = float("inf")
-        normals[0, :, 2, 2] = 0
-        normals[0, :, 3, 3] = float("nan")
-    f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
-    K = torch.zeros(B, 3, 3, dtype=torch.float64)
-    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
-    near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
-    far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
-    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))
-    return vox, near, far, depth, normals, K, radius, directions
-
-
-def _same(a, b):
-    fg = ~torch.isnan(b)
-    assert torch.equal(torch.isnan(a), ~fg)
-    assert torch.equal(a[fg], b[fg]), f"{int((a[fg] != b[fg]).sum())} of {int(fg.sum())} pixels differ"
-
-
 CASES = [(0, 128, (13, 17), 0.6), (1, 32, (13, 17), 3.0), (2, 1024, (13, 17), 0.6), (3, 64, (1, 7), 0.6),
          (4, 128, (9, 9), 40.0)]  # radius 40: rays behind the camera, off the image, before bin 0 and past the last
 
 
 @pytest.mark.parametrize("seed,bins,shape,radius", CASES)
 def test_it_finds_the_dda_hits_capped_at_level_0_or_not(seed, bins, shape, radius):
-    case = _random_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0], W=shape[1], bins=bins, radius=radius)
+    case = random_march_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0], W=shape[1], bins=bins, radius=radius)
     dda = march_voxels_dda_torch(*case)
     level0 = pyramid_rays(*case, max_level=0)
-    _same(level0.ao, dda)
+    assert_same_ao(level0.ao, dda)
     pyr = pyramid_rays(*case)
     assert torch.equal(pyr.hit, level0.hit), f"{int((pyr.hit != level0.hit).sum())} rays differ"
-    _same(march_voxels_pyramid_torch(*case), dda)
+    assert_same_ao(march_voxels_pyramid_torch(*case), dda)
     for lvl in range(1, pyramid_levels(*shape)):  # any cap between
         assert torch.equal(pyramid_rays(*case, max_level=lvl).hit, level0.hit)
 
@@ -129,7 +104,7 @@ def test_finds_the_dda_hits_on_a_scene_in_fewer_tests():
         if kernels.BACKEND == "numba":
             for threads in (1, 2):
                 with _threads(threads):
-                    _same(kernels.march(*args, 1, traversal="pyramid", pyramid=_flat(vox)), pyr.ao)
+                    assert_same_ao(kernels.march(*args, 1, traversal="pyramid", pyramid=_flat(vox)), pyr.ao)
 
 
 @pytest.mark.parametrize("eye_height,elevation,radius", [(1.0, 2.0, 3.0), (0.05, 1.0, 0.3), (0.05, 35.0, 0.3),
@@ -217,20 +192,20 @@ def test_kernel_is_bitwise_the_oracle(seed, bins, shape, radius, dtype):
     come and widens each value, as the oracle's ``.double()``), 1 and 2 threads."""
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
 
-    vox, near, far, depth, normals, K, R, M = _random_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0], W=shape[1],
-                                                           bins=bins, radius=radius)
+    vox, near, far, depth, normals, K, R, M = random_march_case(seed, B=1 if shape[0] < 5 else 2, H=shape[0],
+                                                                W=shape[1], bins=bins, radius=radius)
     case = (vox, near, far, depth.to(dtype), normals.to(dtype), K, R, M)
     want = march_voxels_pyramid_torch(*case)
     for threads in (1, 2):
         with _threads(threads):
-            _same(oriented_ao_numba(*case, 1, traversal="pyramid", pyramid=_flat(vox)), want)
+            assert_same_ao(oriented_ao_numba(*case, 1, traversal="pyramid", pyramid=_flat(vox)), want)
 
 
 @needs_numba
 def test_kernel_on_empty_images():
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
 
-    vox, near, far, depth, normals, K, R, M = _random_case(7)
+    vox, near, far, depth, normals, K, R, M = random_march_case(7)
     out = oriented_ao_numba(vox, near, far, torch.zeros_like(depth), normals, K, R, M, 1, traversal="pyramid",
                             pyramid=_flat(vox))
     assert out.shape == depth.shape and out.dtype == torch.float64 and out.isnan().all()
@@ -246,7 +221,7 @@ def test_kernel_compiles_once_per_dtype_combination():
     from vsao_torch.kernels import march_cpu
 
     for seed, (B, H, W) in enumerate([(1, 4, 5), (2, 13, 17)]):
-        vox, near, far, depth, normals, K, radius, directions = _random_case(seed, B=B, H=H, W=W)
+        vox, near, far, depth, normals, K, radius, directions = random_march_case(seed, B=B, H=H, W=W)
         for dt in (torch.float32, torch.float64):
             args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius + seed, directions + seed, 1)
             for compute in (torch.float32, torch.float64):
@@ -261,4 +236,4 @@ def test_kernel_asks_for_its_levels():
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
 
     with pytest.raises(ValueError, match="needs `pyramid`"):
-        oriented_ao_numba(*_random_case(8), 1, traversal="pyramid")
+        oriented_ao_numba(*random_march_case(8), 1, traversal="pyramid")

@@ -17,7 +17,7 @@ import torch
 
 from .voxel import unpack_voxels
 
-__all__ = ["dense_voxels", "dense_box_counts", "bruteforce_ao"]
+__all__ = ["dense_voxels", "dense_box_counts", "bruteforce_ao", "random_march_case", "assert_same_ao"]
 
 
 def dense_voxels(k: torch.Tensor, bins: int, thickness: int | None) -> torch.Tensor:
@@ -118,3 +118,38 @@ def bruteforce_ao(mesh, camera, radius, strata=32, seed=123, chunk=2048):
         ao[px] = 1 - occ.reshape(len(px), -1).double().mean(1)
     depth = torch.where(hit, t, torch.zeros_like(t))
     return ao.reshape(H, W).numpy(), depth.reshape(H, W).numpy()
+
+
+def random_march_case(seed, B=2, H=13, W=17, bins=128, directions=5, radius=0.6):
+    """A march input the kernel tests share: random depths in [1, 4) with every
+    kind of background (0, NaN, inf) and of missing normal (zero, NaN),
+    per-image K and range, voxels 0.3 units thick.
+
+    Returns:
+        ``(voxels, near, far, depth, normals, K, radius, directions)``, float64.
+    """
+    from .voxel import depth_bins, pack_bins, thickness_bins
+
+    g = torch.Generator().manual_seed(seed)
+    depth = torch.rand(B, 1, H, W, generator=g, dtype=torch.float64) * 3 + 1
+    normals = torch.nn.functional.normalize(torch.randn(B, 3, H, W, generator=g, dtype=torch.float64), dim=1)
+    if H > 5 and W > 7:
+        depth[0, 0, 0, :5] = 0
+        depth[-1, 0, 4, 4] = float("nan")
+        depth[-1, 0, 5, 5:8] = float("inf")
+        normals[0, :, 2, 2] = 0  # no normal: faces the camera
+        normals[0, :, 3, 3] = float("nan")
+    f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
+    K = torch.zeros(B, 3, 3, dtype=torch.float64)
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
+    near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
+    far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
+    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))
+    return vox, near, far, depth, normals, K, radius, directions
+
+
+def assert_same_ao(got: torch.Tensor, want: torch.Tensor) -> None:
+    """``got`` is ``want`` bit for bit: NaN (background) in the same pixels, equal elsewhere."""
+    fg = ~torch.isnan(want)
+    assert torch.equal(torch.isnan(got), ~fg)
+    assert torch.equal(got[fg], want[fg]), f"{int((got[fg] != want[fg]).sum())} of {int(fg.sum())} pixels differ"
