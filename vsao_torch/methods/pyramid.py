@@ -34,10 +34,9 @@ from typing import NamedTuple
 
 import torch
 
-from ..geometry import IN_FRONT
 from ..voxel import bin_range_masks
 from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
-from .screen import CHUNK, cosine_directions, foreground_indices, pixel_frame, pixel_noise, ray_lift
+from .screen import CHUNK, column_rays, foreground_indices, pixel_frame
 
 __all__ = ["PyramidMarch", "march_voxels_pyramid_torch", "pyramid_rays"]
 
@@ -117,32 +116,11 @@ def pyramid_rays(voxels, near, far, depth, normals, K, radius, directions, *, ma
     for idx in foreground_indices(z_img).split(CHUNK):
         f = pixel_frame(idx, H, W, z_img, normals, K)
         N = idx.numel()
-        near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
-        lift = ray_lift(f, bin_size, radius, directions)
-        o = f.x + lift[:, None] * f.n
-        rot, _ = pixel_noise(f.i, f.j)
-        w3 = cosine_directions(directions, 2 * math.pi * rot, f.n)  # (N, M, 3)
-        w = w3.reshape(N * M, 3)
-        wx, wy, wz = w.unbind(1)
-
-        def per_ray(a):  # (N,) -> (N * M,): ray m of pixel n at n * M + m
-            return a[:, None].expand(N, M).reshape(-1)
-
-        ox, oy, z0 = per_ray(o[:, 0]), per_ray(o[:, 1]), per_ray(-o[:, 2])
-        fx, fy, cx, cy = per_ray(f.fx), per_ray(f.fy), per_ray(f.cx), per_ray(f.cy)
-        z_min = IN_FRONT * per_ray(f.z)
-        t_end = torch.where(wz > 0, ((z0 - z_min) / wz).clamp(max=radius), torch.full_like(wz, radius))
-        z_safe = torch.where(z0 > z_min, z0, torch.ones_like(z0))
-        j = torch.floor(fx * ox / z_safe + cx)  # the origin's column, as geometry.project
-        i = torch.floor(cy - fy * oy / z_safe)
-        su = torch.sign(wx * z0 + ox * wz)  # +1: u grows along the ray
-        sv = -torch.sign(wy * z0 + oy * wz)  # +1: v grows (down the image)
-        fixed = torch.stack([ox, oy, z0, wx, wy, wz, fx, fy, cx, cy, per_ray(near_b), per_ray(bin_size),
-                             per_ray(f.b).double(), t_end, su, sv, j, i], 1)  # j, i: the origin's, kept
-        zero = torch.zeros_like(z0)
+        fixed, j, i, live = column_rays(f, near, far, bins, radius, directions)
+        fixed = torch.cat([fixed, torch.stack([j, i], 1)], 1)  # j, i: the origin's, kept
+        zero = torch.zeros_like(j)
         pos = torch.stack([zero, j, i, zero, zero], 1)  # t, J, I, level, last cell empty
         ray = torch.arange(N * M, device=dev)
-        live = z0 > z_min  # a ray starting behind the camera sees nothing
         fixed, pos, ray = fixed[live], pos[live], ray[live]
         hit = torch.zeros(N * M, dtype=torch.bool, device=dev)
         cells = torch.zeros(N * M, dtype=torch.int64, device=dev)

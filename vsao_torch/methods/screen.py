@@ -14,12 +14,12 @@ from torch import nn
 
 from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
-from ..geometry import normals_from_depth, tangent_frames
+from ..geometry import IN_FRONT, normals_from_depth, tangent_frames
 
 __all__ = ["CHUNK", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
            "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
-           "ScreenAOModule", "ray_lift"]
+           "ScreenAOModule", "ray_lift", "column_rays"]
 
 #: Foreground pixels per chunk: keeps each step's temporaries in cache
 #: (measured 3.4x faster at 640x480, VSAO balanced, than one pass); results
@@ -321,3 +321,42 @@ def ray_lift(f, bin_size, radius, directions, steps=None):
         w_z = mu * f.n[:, 2] + math.sqrt(1 - mu * mu) * n_xy
         lift = lift + (0.5 * w_z * cos_view / rz - mu).clamp(min=0) * (radius / steps)
     return lift
+
+
+def column_rays(f, near, far, bins, radius, directions):
+    """The rays of the exact traversals (DDA and pyramid), one row per ray
+    (ray m of pixel n at n * M + m): what stays fixed along each, where it
+    starts, and which start in front of the camera.
+
+    Args:
+        f: the :class:`PixelFrame` of N pixels; near, far: (B,) the voxel
+            range; bins: bins per column; radius: R; directions: M.
+    Returns:
+        ``(fixed, j, i, live)``: fixed (N M, 16) float64 columns ox, oy, z0,
+        wx, wy, wz, fx, fy, cx, cy, near, bin size, image, t_end (where the
+        ray stops: R, or in front of the camera), su, sv (+1: u grows, v
+        grows along the ray); j, i (N M,) the origin's column and row, as
+        geometry.project; live (N M,) bool.
+    """
+    N, M = f.z.shape[0], directions
+    near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
+    o = f.x + ray_lift(f, bin_size, radius, directions)[:, None] * f.n
+    rot, _ = pixel_noise(f.i, f.j)
+    w = cosine_directions(directions, 2 * math.pi * rot, f.n).reshape(N * M, 3)
+    wx, wy, wz = w.unbind(1)
+
+    def per_ray(a):  # (N,) -> (N * M,)
+        return a[:, None].expand(N, M).reshape(-1)
+
+    ox, oy, z0 = per_ray(o[:, 0]), per_ray(o[:, 1]), per_ray(-o[:, 2])
+    fx, fy, cx, cy = per_ray(f.fx), per_ray(f.fy), per_ray(f.cx), per_ray(f.cy)
+    z_min = IN_FRONT * per_ray(f.z)
+    t_end = torch.where(wz > 0, ((z0 - z_min) / wz).clamp(max=radius), torch.full_like(wz, radius))
+    z_safe = torch.where(z0 > z_min, z0, torch.ones_like(z0))
+    j = torch.floor(fx * ox / z_safe + cx)
+    i = torch.floor(cy - fy * oy / z_safe)
+    su = torch.sign(wx * z0 + ox * wz)
+    sv = -torch.sign(wy * z0 + oy * wz)
+    fixed = torch.stack([ox, oy, z0, wx, wy, wz, fx, fy, cx, cy, per_ray(near_b), per_ray(bin_size),
+                         per_ray(f.b).double(), t_end, su, sv], 1)
+    return fixed, j, i, z0 > z_min  # a ray starting behind the camera sees nothing

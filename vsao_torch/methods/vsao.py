@@ -32,7 +32,7 @@ from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, get_preset
 from .pyramid import march_voxels_pyramid_torch
-from .screen import cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, ray_lift, run_per_pixel
+from .screen import column_rays, cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, ray_lift, run_per_pixel
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
 
@@ -248,8 +248,6 @@ def march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directi
     (depth <= IN_FRONT x the pixel's), at a first hit, or leaving the image
     (a projected line never comes back), and after H + W + 8 columns at most.
     """
-    from ..geometry import IN_FRONT
-
     B, NW, H, W = voxels.shape
     bins = NW * 32
     dev = depth.device
@@ -261,30 +259,9 @@ def march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directi
 
     def per_chunk(idx, f):
         N, M = idx.numel(), directions
-        near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
-        o = f.x + ray_lift(f, bin_size, radius, directions)[:, None] * f.n
-        rot, _ = pixel_noise(f.i, f.j)
-        w = cosine_directions(directions, 2 * math.pi * rot, f.n).reshape(N * M, 3)
-        wx, wy, wz = w.unbind(1)
-
-        def per_ray(a):  # (N,) -> (N * M,): ray m of pixel n at n * M + m
-            return a[:, None].expand(N, M).reshape(-1)
-
-        ox, oy, z0 = per_ray(o[:, 0]), per_ray(o[:, 1]), per_ray(-o[:, 2])
-        fx, fy, cx, cy = per_ray(f.fx), per_ray(f.fy), per_ray(f.cx), per_ray(f.cy)
-        z_min = IN_FRONT * per_ray(f.z)
-        t_end = torch.where(wz > 0, ((z0 - z_min) / wz).clamp(max=radius), torch.full_like(wz, radius))
-        z_safe = torch.where(z0 > z_min, z0, torch.ones_like(z0))
-        j = torch.floor(fx * ox / z_safe + cx)  # the origin's column, as geometry.project
-        i = torch.floor(cy - fy * oy / z_safe)
-        su = torch.sign(wx * z0 + ox * wz)  # +1: u grows along the ray
-        sv = -torch.sign(wy * z0 + oy * wz)  # +1: v grows (down the image)
-        # Per live ray: what stays fixed, and where it is (t, column j, row i).
-        fixed = torch.stack([ox, oy, z0, wx, wy, wz, fx, fy, cx, cy, per_ray(near_b), per_ray(bin_size),
-                             per_ray(f.b).double(), t_end, su, sv], 1)
-        pos = torch.stack([torch.zeros_like(z0), j, i], 1)
+        fixed, j, i, live = column_rays(f, near, far, bins, radius, directions)
+        pos = torch.stack([torch.zeros_like(j), j, i], 1)  # where each ray is: t, column j, row i
         ray = torch.arange(N * M, device=dev)
-        live = z0 > z_min  # a ray starting behind the camera sees nothing
         fixed, pos, ray = fixed[live], pos[live], ray[live]
         hit = torch.zeros(N * M, dtype=torch.bool, device=dev)
         for _ in range(max_cells):
