@@ -23,7 +23,8 @@ setup(
         "scikit-image>=0.22",
         "scipy",
         "Pillow",
-        "imageio",
+        # 16-bit RGB PNG (normals), which Pillow can neither write nor read
+        "pypng",
         "openexr>=3.3",
         "matplotlib",
         "tqdm",
@@ -34,8 +35,10 @@ setup(
         # triton: every default Linux build of torch brings it, and it crashed
         # a process that imported it after rendering (see render.py); the
         # suite runs with it so that stays fixed.
-        "test": ["pytest>=7", "hypothesis", "pybullet",
+        "test": ["pytest>=7", "hypothesis", "pybullet", "ray[data]>=2.51", "webdataset>=0.2",
                  "triton>=3.0; platform_system == 'Linux' and platform_machine == 'x86_64'"],
+        # `vsao bake --engine ray` and reading the --webdataset shards in a training pipeline
+        "dataset": ["ray[data]>=2.51", "webdataset>=0.2"],
         "bench": ["pybullet"],
     },
     entry_points={"console_scripts": ["vsao=vsao_torch.cli:main"]},

@@ -136,6 +136,20 @@ def test_oriented_batch_is_its_images_one_by_one(preset, kw, rendered):
     assert torch.equal(batch, one)
 
 
+def test_mesh_layers_batch_is_its_views_one_by_one():
+    """mesh_voxel_ao groups views by fitted bin count too: a dataset's view
+    does not change with the views it is batched with."""
+    name, mesh, cams, radius = next(s for s in vs.scene_suite(96, 72) if s[0] == "thin_chair")
+    cams = cams + [vs.Camera.from_fov(96, 72, 20, c.cam_to_world, c.znear, c.zfar) for c in cams[:1]]  # a zoom
+    gb = vs.render_gbuffer(mesh, cams)
+    bins = fit_voxel_range(gb.depth, radius, vs.PRESETS["fast"].bins_per_radius, by_image=True)[2]
+    assert len(set(bins)) > 1
+    batch = vs.mesh_voxel_ao(mesh, cams, gb.depth, gb.normals, gb.K, radius, "fast")
+    one = torch.cat([vs.mesh_voxel_ao(mesh, [c], gb.depth[b:b + 1], gb.normals[b:b + 1], gb.K[b:b + 1], radius,
+                                      "fast") for b, c in enumerate(cams)])
+    assert torch.equal(batch, one)
+
+
 # ---------------------------------------------------------------- box counts
 
 def _random_voxels(seed, B, NW, H, W, fg=0.7):

@@ -159,3 +159,67 @@ def test_render_then_triton_does_not_crash(platform):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                        env=dict(os.environ, PYOPENGL_PLATFORM=platform))
     assert r.returncode == 0 and "ok" in r.stdout, (r.returncode, r.stderr[-2000:])
+
+
+def _limit_from(message):
+    import re
+
+    m = re.search(r"at most (\d+)x(\d+)$", message)
+    assert m, message
+    return int(m.group(1)), int(m.group(2))
+
+
+def test_camera_beyond_gl_limits_is_a_clear_error_and_the_next_render_works():
+    mesh, cam = demo_scene(48, 36)
+    before = render_gbuffer(mesh, cam)
+    with pytest.raises(ValueError, match=r"camera size 40000x40000 exceeds what the GL driver \(.+\) can render") as e:
+        render_gbuffer(mesh, Camera.from_fov(40000, 40000, 40, cam.cam_to_world))
+    max_w, max_h = _limit_from(str(e.value))
+    # the limit is inclusive on each axis: one more pixel is refused, the limit itself renders
+    with pytest.raises(ValueError, match=f"camera size {max_w + 1}x1 exceeds"):
+        render_gbuffer(mesh, Camera.from_fov(max_w + 1, 1, 40, cam.cam_to_world))
+    with pytest.raises(ValueError, match=f"camera size 1x{max_h + 1} exceeds"):
+        render_gbuffer(mesh, Camera.from_fov(1, max_h + 1, 40, cam.cam_to_world))
+    assert render_gbuffer(mesh, Camera.from_fov(max_w, 2, 40, cam.cam_to_world)).depth.shape == (1, 1, 2, max_w)
+    # the failed calls left no context behind that changes the next render
+    after = render_gbuffer(mesh, cam)
+    assert torch.equal(after.depth, before.depth) and torch.equal(after.normals, before.normals)
+
+
+def test_camera_beyond_gl_limits_under_osmesa():
+    code = ("import torch; from vsao_torch import Camera, render_gbuffer, demo_scene; m, c = demo_scene(48, 36); "
+            "g = render_gbuffer(m, c)\n"
+            "try:\n    render_gbuffer(m, Camera.from_fov(40000, 40000, 40, c.cam_to_world))\n"
+            "except ValueError as e:\n    print(e)\n"
+            "g2 = render_gbuffer(m, c); assert torch.equal(g.depth, g2.depth) and torch.equal(g.normals, g2.normals)\n"
+            "print('ok')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYOPENGL_PLATFORM="osmesa"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    msg, ok = r.stdout.strip().splitlines()[-2:]
+    assert ok == "ok" and msg.startswith("camera size 40000x40000 exceeds what the GL driver (")
+    _limit_from(msg)
+
+
+def test_renderer_deleted_after_a_failure_inside_its_framebuffer_setup():
+    """A GL failure while pyrender makes its framebuffer (here: a size past the
+    driver's limit, set behind render_gbuffer's check) leaves some framebuffer
+    ids None; pyrender's own delete raised on them and leaked the context."""
+    from vsao_torch.render import _delete_renderer, _one_line
+
+    pyrender = import_pyrender()
+    if os.environ.get("PYOPENGL_PLATFORM") != "egl":
+        pytest.skip("OSMesa renders without framebuffer objects")
+    scene = pyrender.Scene()
+    scene.add(pyrender.Mesh.from_trimesh(trimesh.creation.box()))
+    scene.add(pyrender.IntrinsicsCamera(8, 8, 4, 4), pose=look_at((0, 0, 3), (0, 0, 0)))
+    renderer = pyrender.OffscreenRenderer(8, 8)
+    renderer.viewport_width = 1 << 20
+    with pytest.raises(Exception) as e:
+        renderer.render(scene)
+    assert "\n" not in _one_line(e.value) and "glRenderbufferStorage" in _one_line(e.value)
+    assert renderer._renderer._main_cb is not None and renderer._renderer._main_cb_ms is None
+    _delete_renderer(renderer)
+    assert renderer._platform is None and renderer._renderer is None  # pyrender clears these last, after the context
+    mesh, cam = demo_scene(48, 36)
+    assert (render_gbuffer(mesh, cam).depth > 0).float().mean() > 0.5

@@ -16,7 +16,7 @@ import torch
 
 from .io import atomic_write_text
 
-__all__ = ["Camera", "load_camera", "save_camera", "look_at", "pixel_rays", "world_rays"]
+__all__ = ["Camera", "camera_from_dict", "load_camera", "save_camera", "look_at", "pixel_rays", "world_rays"]
 
 _KEYS = ("width", "height", "fx", "fy", "cx", "cy", "znear", "zfar", "cam_to_world")
 
@@ -80,6 +80,21 @@ def _check_camera(cam: Camera, where: str) -> None:
         raise ValueError(f"{where}: 'cam_to_world' must be an invertible rigid pose with last row [0, 0, 0, 1]")
 
 
+def camera_from_dict(d, where: str = "camera") -> Camera:
+    """A :class:`Camera` from a camera.json object; errors start with ``where`` and name the key."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{where}: expected a JSON object with keys {', '.join(_KEYS)}")
+    missing = [k for k in _KEYS if k not in d]
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
+    try:
+        return Camera(**{k: d[k] for k in _KEYS[:-1]}, cam_to_world=np.asarray(d["cam_to_world"], float))
+    except ValueError as e:
+        raise ValueError(f"{where}: {str(e).removeprefix('Camera: ')}") from None
+    except TypeError as e:
+        raise ValueError(f"{where}: bad value type ({e})") from None
+
+
 def load_camera(path: str | os.PathLike) -> Camera:
     """Read a camera.json (see the conventions). Errors name the file and the key."""
     path = os.fspath(path)
@@ -90,17 +105,7 @@ def load_camera(path: str | os.PathLike) -> Camera:
         raise FileNotFoundError(f"camera file not found: {path}") from None
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"camera file {path} is not readable JSON: {e}") from None
-    if not isinstance(d, dict):
-        raise ValueError(f"camera file {path}: expected a JSON object with keys {', '.join(_KEYS)}")
-    missing = [k for k in _KEYS if k not in d]
-    if missing:
-        raise ValueError(f"camera file {path}: missing key(s) {', '.join(missing)}")
-    try:
-        return Camera(**{k: d[k] for k in _KEYS[:-1]}, cam_to_world=np.asarray(d["cam_to_world"], float))
-    except ValueError as e:
-        raise ValueError(f"camera file {path}: {str(e).removeprefix('Camera: ')}") from None
-    except TypeError as e:
-        raise ValueError(f"camera file {path}: bad value type ({e})") from None
+    return camera_from_dict(d, f"camera file {path}")
 
 
 def save_camera(camera: Camera, path: str | os.PathLike) -> None:

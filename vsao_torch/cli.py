@@ -1,4 +1,4 @@
-"""The ``vsao`` command: ``vsao demo``, ``vsao render`` and ``vsao bench``."""
+"""The ``vsao`` command: ``vsao demo``, ``render``, ``bench``, ``bake`` and ``ao``."""
 from __future__ import annotations
 
 import argparse
@@ -137,6 +137,44 @@ def cmd_bench(args) -> int:
     return run(args)
 
 
+def cmd_bake(args) -> int:
+    from .dataset.bake import bake, spec_from_args
+    from .dataset.inputs import parse_shard
+
+    spec = spec_from_args(args)
+    shard = parse_shard(args.shard)
+    if args.engine == "ray":
+        from .dataset.ray_engine import bake_ray
+
+        summary = bake_ray(args.inputs, args.out, spec, workers=args.workers, shard=shard,
+                           webdataset=args.webdataset, progress=not args.quiet)
+    else:
+        summary = bake(args.inputs, args.out, spec, workers=args.workers, shard=shard, webdataset=args.webdataset,
+                       progress=not args.quiet)
+    if args.summary:
+        import json
+
+        from .io import atomic_write_text
+
+        atomic_write_text(args.summary, json.dumps(summary, indent=1) + "\n")
+    return 1 if summary["failed"] else 0
+
+
+def cmd_ao(args) -> int:
+    from .dataset.depthmaps import ao_depth_maps, spec_from_args
+    from .dataset.inputs import parse_shard
+
+    spec = spec_from_args(args)
+    summary = ao_depth_maps(args.depth, args.out, spec, shard=parse_shard(args.shard), progress=not args.quiet)
+    if args.summary:
+        import json
+
+        from .io import atomic_write_text
+
+        atomic_write_text(args.summary, json.dumps(summary, indent=1) + "\n")
+    return 1 if summary["failed"] else 0
+
+
 def _positive_float(s):
     v = float(s)
     if not v > 0:
@@ -191,7 +229,97 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_arguments(b)
     b.set_defaults(func=cmd_bench)
+    _add_bake_parser(sub, PRESETS)
+    _add_ao_parser(sub)
     return p
+
+
+def _add_bake_parser(sub, presets):
+    from .dataset.bake import BAKE_METHODS
+    from .dataset.views import VIEW_MODES
+
+    k = sub.add_parser("bake", help="AO, depth, normals and cameras for N views of every mesh of a dataset "
+                                    "(resumable; see README)",
+                       description="Bake the AO channel of a mesh dataset into --out, with a manifest.jsonl line "
+                                   "per view. Run the same command again to resume.")
+    k.add_argument("inputs", nargs="+", metavar="INPUT", help="mesh files, folders (searched recursively) or globs")
+    k.add_argument("--out", required=True, help="output folder (manifest.jsonl, run.json, <mesh>/<view>_*.ext)")
+    k.add_argument("--radius", required=True,
+                   help="AO radius: scene units (0.3) or a fraction of each mesh's bounding-box diagonal (0.05x)")
+    k.add_argument("--views", type=_positive_int, default=16, help="views per mesh (default 16)")
+    k.add_argument("--view-mode", choices=VIEW_MODES, default="sphere",
+                   help="sphere: a seeded Fibonacci sphere (default); orbit: around --up at --elevation")
+    k.add_argument("--cameras", default=None, help="camera.json, a JSON list or JSONL of cameras for every mesh "
+                                                   "(instead of --views)")
+    k.add_argument("--width", type=_positive_int, default=512)
+    k.add_argument("--height", type=_positive_int, default=512)
+    k.add_argument("--fov", type=_positive_float, default=50.0, help="vertical field of view, degrees (default 50)")
+    k.add_argument("--up", choices=["x", "y", "z"], default="y", help="the meshes' up axis (pybullet_data: z)")
+    k.add_argument("--elevation", type=float, default=30.0, help="orbit elevation, degrees (default 30)")
+    k.add_argument("--method", choices=BAKE_METHODS, default="vsao")
+    k.add_argument("--preset", choices=list(presets), default="balanced")
+    k.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
+                   help="vsao over every surface layer of the mesh (default) or the depth map only")
+    k.add_argument("--spp", type=_positive_int, default=64, help="reference rays per pixel (default 64)")
+    k.add_argument("--seed", type=int, default=0, help="view placement and reference seed (default 0)")
+    k.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr (default npy)")
+    k.add_argument("--workers", type=int, default=1, help="render processes (default 1; 0 renders in this one)")
+    k.add_argument("--batch", type=_positive_int, default=16, help="views of one mesh per AO batch (default 16)")
+    k.add_argument("--shard", default="0/1", help="I/N: do meshes I, I+N, ... of the sorted inputs (default 0/1)")
+    k.add_argument("--device", default=None, help="where the AO runs: cpu (default) or cuda")
+    k.add_argument("--webdataset", action="store_true", help="also write WebDataset tar shards (DIR/webdataset)")
+    k.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="local processes (default) or Ray Data (a local cluster, or RAY_ADDRESS)")
+    k.add_argument("--quiet", action="store_true", help="no progress bar")
+    k.add_argument("--summary", default=None, help="also write the run's summary (counts, views/s, time per stage) "
+                                                   "to this JSON file")
+    k.set_defaults(func=cmd_bake)
+
+
+def _add_ao_parser(sub):
+    from .dataset.depthmaps import AO_METHODS, CONVENTIONS
+    from .methods.presets import PRESETS
+
+    a = sub.add_parser("ao", help="AO for depth maps that already exist (RGB-D datasets; resumable; see README)",
+                       description="AO of every depth map into --out, mirroring the input tree "
+                                   "(<path>_ao.<fmt>), with a manifest.jsonl line per map. Run the same command "
+                                   "again to resume.")
+    a.add_argument("depth", nargs="+", metavar="DEPTH",
+                   help="depth maps (.png 16-bit, .exr, .npy), folders (searched recursively) or globs; "
+                        "0 (a hole) is background")
+    a.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder (manifest.jsonl, run.json, <path>_ao.<fmt>)")
+    a.add_argument("--intrinsics", default=None, metavar="FILE",
+                   help="camera.json, a JSON with fx, fy, cx, cy (optionally width, height), or a text 3x3 K "
+                        "(or 4x4, as ScanNet's intrinsic_depth.txt); or give --fx --fy --cx --cy")
+    for k in ("fx", "fy"):
+        a.add_argument(f"--{k}", type=_positive_float, default=None, help="focal length, pixels")
+    for k in ("cx", "cy"):
+        a.add_argument(f"--{k}", type=float, default=None, help="principal point, pixels (see --convention)")
+    a.add_argument("--convention", choices=CONVENTIONS, default=None,
+                   help="of the intrinsics and --normals: opencv (pixel centres at integers, +Y down, +Z "
+                        "forward; what TUM, ScanNet and Replica give; the default) or opengl (the "
+                        "conventions'; the default for a camera.json)")
+    a.add_argument("--radius", required=True,
+                   help="AO radius in the depth's units (metres for millimetre PNGs); no fraction form here")
+    a.add_argument("--depth-scale", type=_positive_float, default=None, metavar="S",
+                   help="stored value / S = depth (default 1000 for PNG: millimetres; 1 for EXR and npy; "
+                        "TUM RGB-D PNGs: 5000)")
+    a.add_argument("--normals", default=None, metavar="DIR",
+                   help="folder of normals mirroring the depth tree (<path>.npy (H, W, 3) or 16-bit RGB "
+                        "<path>.png); default: estimated from the depth")
+    a.add_argument("--write-normals", action="store_true", help="also write the normals used (<path>_normals.*)")
+    a.add_argument("--method", choices=AO_METHODS, default="vsao",
+                   help="vsao over the depth map (default) or a screen-space peer")
+    a.add_argument("--preset", choices=list(PRESETS), default="balanced")
+    a.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr (default npy)")
+    a.add_argument("--batch", type=_positive_int, default=16, help="maps of one size per AO batch (default 16)")
+    a.add_argument("--shard", default="0/1", help="I/N: do maps I, I+N, ... of the sorted inputs (default 0/1)")
+    a.add_argument("--device", default=None, help="where the AO runs: cpu (default) or cuda")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.add_argument("--summary", default=None, help="also write the run's summary (counts, maps/s, time per stage) "
+                                                   "to this JSON file")
+    a.set_defaults(func=cmd_ao)
 
 
 def main(argv=None) -> int:

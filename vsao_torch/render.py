@@ -232,6 +232,58 @@ def _pyrender_mesh(pyrender, mesh, crease_angle_deg):
     return pyrender.Mesh([prim])
 
 
+def _gl_size_limits() -> tuple[str, int, int]:
+    """(renderer name, largest width, largest height) the current GL context can render.
+
+    A view needs a colour and a depth renderbuffer of its size (pyrender's
+    offscreen framebuffer) and a viewport of its size, so both limits apply.
+    """
+    from OpenGL import GL  # after import_pyrender: PyOpenGL's platform is fixed by then
+
+    rb = int(GL.glGetIntegerv(GL.GL_MAX_RENDERBUFFER_SIZE))
+    vp = np.asarray(GL.glGetIntegerv(GL.GL_MAX_VIEWPORT_DIMS)).reshape(-1)
+    name = GL.glGetString(GL.GL_RENDERER)
+    name = name.decode(errors="replace") if name else "unknown renderer"
+    return name, min(rb, int(vp[0])), min(rb, int(vp[1]))
+
+
+# glGetError codes by name; PyOpenGL's GLError often carries no description
+_GL_ERRORS = {0x0500: "GL_INVALID_ENUM", 0x0501: "GL_INVALID_VALUE", 0x0502: "GL_INVALID_OPERATION",
+              0x0505: "GL_OUT_OF_MEMORY", 0x0506: "GL_INVALID_FRAMEBUFFER_OPERATION"}
+
+
+def _one_line(e: BaseException) -> str:
+    """An exception as one short line (PyOpenGL's GLError prints every argument of the call over many)."""
+    if hasattr(e, "baseOperation") and hasattr(e, "err"):  # OpenGL.error.GLError
+        op = getattr(e.baseOperation, "__name__", e.baseOperation)
+        return f"{op} failed with {_GL_ERRORS.get(e.err, f'GL error {e.err}')}"
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text[:300]}"
+
+
+# pyrender's offscreen framebuffer objects, made in pairs (single- and multisampled)
+_MAIN_FB_IDS = ("_main_fb", "_main_fb_ms", "_main_cb", "_main_cb_ms", "_main_db", "_main_db_ms")
+
+
+def _delete_renderer(renderer) -> None:
+    """``renderer.delete()``, also after a render that failed while making its framebuffer.
+
+    Such a render leaves some of pyrender's framebuffer ids None, and
+    pyrender's delete raises on them before it destroys the context (the
+    context leaks, and the Renderer's ``__del__`` would later free ids in
+    whatever context is current then). GL ignores id 0, so the missing ids
+    become 0 and the delete runs to the end.
+    """
+    inner = renderer._renderer
+    if inner is not None:
+        ids = [getattr(inner, n, None) for n in _MAIN_FB_IDS]
+        if any(i is not None for i in ids):
+            for n, i in zip(_MAIN_FB_IDS, ids):
+                if i is None:
+                    setattr(inner, n, 0)
+    renderer.delete()
+
+
 @dataclass
 class GBuffer:
     """Rendered views, batched per the conventions.
@@ -292,7 +344,14 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
     Returns:
         :class:`GBuffer` with depth (B, 1, H, W), normals (B, 3, H, W), K, poses.
 
-    One offscreen renderer serves every view of the call.
+    Raises:
+        ValueError: the camera size exceeds the GL driver's renderbuffer or
+            viewport limit (the message names the driver and the limit).
+        RuntimeError: no offscreen context could be made, or a render failed
+            (an allocation, say); one line naming the size and the platform.
+
+    One offscreen renderer serves every view of the call; it is deleted on
+    every path out, so a later call in the same process renders normally.
     """
     cams = _as_cameras(cameras, K, poses, width, height, znear, zfar)
     pyrender = import_pyrender()
@@ -308,17 +367,27 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
             f"{os.environ.get('PYOPENGL_PLATFORM')}: {e}. Install EGL with Mesa "
             f"(apt-get install {_GL_PACKAGES['egl']}) or OSMesa (apt-get install {_GL_PACKAGES['osmesa']})."
         ) from e
-    renderer._renderer._program_cache = _NormalProgramCache(pyrender)
     flags = pyrender.RenderFlags.SEG | pyrender.RenderFlags.RGBA
     depths, normals = [], []
     try:
+        # The context is current after construction. Checked here, a too large
+        # camera is one clear error instead of a GL failure deep in pyrender.
+        gl_name, max_w, max_h = _gl_size_limits()
+        if w > max_w or h > max_h:
+            raise ValueError(f"camera size {w}x{h} exceeds what the GL driver ({gl_name}) can render: "
+                             f"at most {max_w}x{max_h}")
+        renderer._renderer._program_cache = _NormalProgramCache(pyrender)
         cam_node = None
         for c in cams:
             pcam = pyrender.IntrinsicsCamera(c.fx, c.fy, c.cx, c.cy, znear=c.znear, zfar=c.zfar)
             if cam_node is not None:
                 pscene.remove_node(cam_node)
             cam_node = pscene.add(pcam, pose=c.cam_to_world)
-            rgba, depth = renderer.render(pscene, flags=flags, seg_node_map={node: (0, 0, 0)})
+            try:
+                rgba, depth = renderer.render(pscene, flags=flags, seg_node_map={node: (0, 0, 0)})
+            except Exception as e:  # e.g. the driver could not allocate the framebuffer
+                raise RuntimeError(f"rendering a {w}x{h} view failed on PYOPENGL_PLATFORM="
+                                   f"{os.environ.get('PYOPENGL_PLATFORM')} ({gl_name}): {_one_line(e)}") from e
             if rgba.shape[-1] == 3:
                 # OSMesa has no framebuffer objects and pyrender reads back RGB
                 # only; the RGBA bytes are in the context's own buffer (bottom row first).
@@ -328,8 +397,13 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
             n[depth <= 0] = 0
             depths.append(depth)
             normals.append(n)
-    finally:
-        renderer.delete()
+    except BaseException:
+        try:
+            _delete_renderer(renderer)
+        except Exception:  # the first error is the one to report
+            pass
+        raise
+    _delete_renderer(renderer)
     dev = torch.device(device) if device is not None else torch.device("cpu")
     return GBuffer(
         depth=torch.from_numpy(np.stack(depths))[:, None].to(dev),

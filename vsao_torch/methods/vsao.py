@@ -108,6 +108,21 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
                        far=far, bins=bins, thickness=thickness, voxels=voxels, who=f"preset {preset!r}")
 
 
+def by_bin_count(depth, bins_by_image, run):
+    """``run(sel, n_bins)`` for the images ``sel`` of each bin count, put back in the batch's order.
+
+    A batch gives exactly what its images give one by one, and an image's
+    bin count changes its march (bin size, lift, thickness): so one march per
+    bin count present (one in most batches), as the march takes one bin count
+    per call. ``sel`` is a (k,) index tensor.
+    """
+    out = torch.empty_like(depth)
+    for n_bins in sorted(set(bins_by_image)):
+        sel = torch.tensor([b for b, n in enumerate(bins_by_image) if n == n_bins], device=depth.device)
+        out[sel] = run(sel, n_bins)
+    return out
+
+
 def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None, far=None, bins=None,
                 thickness=None, voxels=None, who: str = "oriented_ao") -> torch.Tensor:
     """Oriented VSAO with an explicit :class:`~vsao_torch.methods.presets.OrientedPreset`
@@ -129,17 +144,9 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
         # All images at once, each with its own range and bin count (the one host read).
         fit_near, fit_far, fit_bins = fit_voxel_range(depth, radius, config.bins_per_radius, by_image=True)
         if near is None and far is None and bins is None and len(set(fit_bins)) > 1:
-            # A batch gives exactly what its images give one by one, and an
-            # image's bin count changes its march (bin size, lift, thickness):
-            # so one march per bin count present (one in most batches), as
-            # the march takes one bin count per call.
-            out = torch.empty_like(depth)
-            for n_bins in sorted(set(fit_bins)):
-                sel = torch.tensor([b for b, n in enumerate(fit_bins) if n == n_bins], device=depth.device)
-                out[sel] = oriented_ao(depth[sel], normals[sel], K[sel], radius=radius, config=config,
-                                       near=fit_near[sel], far=fit_far[sel], bins=n_bins, thickness=thickness,
-                                       who=who)
-            return out
+            return by_bin_count(depth, fit_bins, lambda sel, n_bins: oriented_ao(
+                depth[sel], normals[sel], K[sel], radius=radius, config=config, near=fit_near[sel],
+                far=fit_far[sel], bins=n_bins, thickness=thickness, who=who))
         near = fit_near if near is None else near
         far = fit_far if far is None else far
         bins = max(fit_bins) if bins is None else bins
@@ -314,7 +321,12 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
     radius = check_radius(radius, "mesh_voxel_ao")
     if radius == 0:
         return voxel_ao(depth, normals, K, radius=0.0, preset=preset)
-    near, far, bins = fit_voxel_range(depth, radius, cfg.bins_per_radius)
+    near, far, fit_bins = fit_voxel_range(depth, radius, cfg.bins_per_radius, by_image=True)
+    if len(set(fit_bins)) > 1:  # each view as it is alone: see by_bin_count
+        K = check_K(K, depth)
+        return by_bin_count(depth, fit_bins, lambda sel, n: mesh_voxel_ao(
+            mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius, preset))
+    bins = fit_bins[0]
     t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
     if kernels.BACKEND == "numba":  # rasterized once per view; the Embree voxelizer is its oracle
         vox = kernels.voxelize_mesh(mesh, cameras, near.cpu(), far.cpu(), bins, solid=True, thickness=t_bins)

@@ -1,0 +1,394 @@
+"""``vsao bake``: the AO channel (with depth, normals and cameras) for every
+view of every mesh of a dataset, into one folder with a manifest.
+
+The work of one run, per mesh, in two stages any engine can place:
+
+1. :func:`render_mesh` (worker processes): load the mesh, check it, place
+   its cameras, render the G-buffers of the views still to do;
+2. :func:`shade_and_write` (the process that owns the AO operator, and the
+   GPU with ``device="cuda"``): AO for those views as one batch, files
+   written atomically, one manifest record per view.
+
+The local engine (:func:`bake`) runs stage 1 in a pool of processes started
+once per run and stage 2 in the calling process as results arrive, so
+rendering the next mesh overlaps the AO of this one. ``--engine ray``
+(:mod:`vsao_torch.dataset.ray_engine`) places the same two functions in Ray
+tasks and actors. Both write the same bytes.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import multiprocessing as mp
+import os
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import camera_from_dict
+from .inputs import expand_inputs, select_shard
+from .manifest import Manifest, RunLog, check_run_settings, sweep_temporaries
+from .views import VIEW_MODES, load_cameras, parse_radius, resolve_radius, view_cameras
+
+__all__ = ["BakeSpec", "MeshTask", "bake", "plan_bake", "shard_meshes", "spec_from_args", "chunk_tasks", "view_files", "render_mesh", "shade_and_write", "mesh_extensions",
+           "FORMATS", "BAKE_METHODS"]
+
+FORMATS = ("npy", "png", "exr")
+#: Methods a bake can run: VSAO (any preset), the Embree reference and the screen-space peers.
+BAKE_METHODS = ("vsao", "reference", "ssao", "hbao", "gtao", "vbao")
+# trimesh's archive formats hold several files; a folder search skips them (name one to use it)
+_ARCHIVES = {"bz2", "tar.bz2", "tar.gz", "zip", "stl_ascii"}
+
+
+def mesh_extensions() -> set[str]:
+    """Suffixes a folder search or a glob picks up: the mesh formats trimesh reads."""
+    from ..scenes import trimesh
+
+    return {"." + f for f in trimesh.available_formats() if f not in _ARCHIVES}
+
+
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("vsao_torch")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+@dataclass(frozen=True)
+class BakeSpec:
+    """What a bake computes per view; every field but ``device`` and ``batch`` goes into ``run.json``.
+
+    radius: a distance in scene units ("0.3") or a fraction of each mesh's
+    bounding-box diagonal ("0.05x"). method: one of :data:`BAKE_METHODS`;
+    with ``vsao``, ``preset`` and ``layers`` ("mesh": every surface layer;
+    "depth": the depth map only; ``poster`` always uses the depth map).
+    formats: of "npy", "png", "exr", written for each channel that has the
+    format (normals: npy and png). cameras: camera dicts for every mesh
+    instead of placed views.
+    """
+
+    radius: str
+    views: int = 16
+    width: int = 512
+    height: int = 512
+    method: str = "vsao"
+    preset: str = "balanced"
+    layers: str = "mesh"
+    spp: int = 64
+    seed: int = 0
+    formats: tuple = ("npy",)
+    view_mode: str = "sphere"
+    fov: float = 50.0
+    up: tuple = (0.0, 1.0, 0.0)
+    elevation: float = 30.0
+    cameras: tuple | None = None
+    device: str | None = None
+    batch: int = 16
+
+    def __post_init__(self):
+        parse_radius(self.radius)
+        if self.method not in BAKE_METHODS:
+            raise ValueError(f"--method {self.method!r}: expected one of {', '.join(BAKE_METHODS)}")
+        from ..methods import PRESETS
+
+        if self.preset not in PRESETS:
+            raise ValueError(f"--preset {self.preset!r}: expected one of {', '.join(PRESETS)}")
+        if self.layers not in ("mesh", "depth"):
+            raise ValueError(f"--layers {self.layers!r}: expected mesh or depth")
+        bad = [f for f in self.formats if f not in FORMATS]
+        if bad or not self.formats:
+            raise ValueError(f"--formats {','.join(self.formats)}: expected a comma-separated list of {', '.join(FORMATS)}")
+        if self.view_mode not in VIEW_MODES:
+            raise ValueError(f"--view-mode {self.view_mode!r}: expected one of {', '.join(VIEW_MODES)}")
+        for k in ("views", "width", "height", "spp", "batch"):
+            if int(getattr(self, k)) < 1:
+                raise ValueError(f"--{k}: must be >= 1, got {getattr(self, k)}")
+
+    @property
+    def method_name(self) -> str:
+        """The registry's name of what runs (``vsao mesh`` for VSAO over mesh layers)."""
+        if self.method == "vsao" and self.layers == "mesh" and self.preset != "poster":
+            return "vsao mesh"
+        return self.method
+
+    def settings(self) -> dict:
+        """What must match for a folder to be resumed: everything that changes the bytes written."""
+        s = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("device", "batch")}
+        if self.method != "reference":
+            s.pop("spp")
+        if self.method != "vsao":
+            s.pop("preset"), s.pop("layers")
+        if self.cameras is not None:
+            for k in ("views", "view_mode", "fov", "up", "elevation", "width", "height"):
+                s.pop(k)
+        s["device"] = "cuda" if self.device and str(self.device).startswith("cuda") else "cpu"
+        return s
+
+    @property
+    def view_ids(self) -> range:
+        return range(len(self.cameras)) if self.cameras is not None else range(self.views)
+
+
+@dataclass
+class MeshTask:
+    """One mesh and the views of it a run still has to do."""
+
+    path: str
+    name: str
+    views: list = field(default_factory=list)
+
+
+def view_files(name: str, view: int, spec: BakeSpec) -> dict:
+    """The paths (relative to the output folder) a view's record lists, by channel."""
+    stem = f"{name}/{view:04d}"
+    return {"ao": [f"{stem}_ao.{f}" for f in spec.formats],
+            "depth": [f"{stem}_depth.{f}" for f in spec.formats],
+            "normals": [f"{stem}_normals.{f}" for f in spec.formats if f in ("npy", "png")] or [f"{stem}_normals.npy"],
+            "camera": f"{stem}_camera.json"}
+
+
+def plan_bake(meshes, out, spec: BakeSpec) -> tuple[list[MeshTask], int]:
+    """Of ``meshes`` ((path, name) pairs), the views not yet done in ``out``, and how many are done."""
+    manifest = Manifest(out)
+    records = manifest.records()
+    tasks, skipped = [], 0
+    for path, name in meshes:
+        todo = [v for v in spec.view_ids if not manifest.is_done(records.get((path, v)))]
+        skipped += len(spec.view_ids) - len(todo)
+        if todo:
+            tasks.append(MeshTask(path, name, todo))
+    return tasks, skipped
+
+
+def shard_meshes(inputs, shard=(0, 1)) -> list[tuple[str, str]]:
+    """(path, name) of the meshes of ``inputs`` that shard (I, N) does."""
+    return select_shard(expand_inputs(inputs, mesh_extensions(), "mesh"), shard)
+
+
+def _check_mesh(mesh, path) -> None:
+    v = np.asarray(mesh.vertices)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise ValueError(f"mesh file {path}: {int(bad.sum())} of {len(v)} vertices are NaN or infinite")
+    if not mesh.area > 0:
+        raise ValueError(f"mesh file {path}: every triangle has zero area")
+
+
+_LAST_MESH = {}  # a worker's last mesh, by path: the chunks of one mesh usually come to one worker in turn
+
+
+def render_mesh(task: MeshTask, spec: BakeSpec) -> dict:
+    """Stage 1 of a bake: the mesh and the G-buffers of ``task.views``.
+
+    Returns a picklable dict: ``error`` (None, or one line naming the file and
+    the reason; then nothing else), ``vertices``, ``faces``, ``bounds``,
+    ``cameras`` (dicts), ``depth`` (V, 1, H, W) and ``normals`` (V, 3, H, W)
+    float32 arrays, ``load_s`` and ``render_s``.
+    """
+    from ..render import render_gbuffer
+    from ..scenes import as_mesh
+
+    t0 = time.perf_counter()
+    try:
+        if task.path in _LAST_MESH:
+            mesh = _LAST_MESH[task.path]
+        else:
+            mesh = as_mesh(task.path)
+            _check_mesh(mesh, task.path)
+            _LAST_MESH.clear()
+            _LAST_MESH[task.path] = mesh
+        if spec.cameras is not None:
+            cams = [camera_from_dict(spec.cameras[v], f"camera {v}") for v in task.views]
+        else:
+            placed = view_cameras(mesh.bounds, spec.views, spec.width, spec.height, mode=spec.view_mode,
+                                  fov_deg=spec.fov, up=spec.up, elevation_deg=spec.elevation, seed=spec.seed)
+            cams = [placed[v] for v in task.views]
+        t1 = time.perf_counter()
+        gb = render_gbuffer(mesh, cams)
+        t2 = time.perf_counter()
+    except (ValueError, RuntimeError, FileNotFoundError, OSError, MemoryError) as e:
+        msg = " ".join(str(e).split()) or type(e).__name__
+        return {"error": msg if task.path in msg else f"mesh file {task.path}: {msg}"}
+    return {"error": None, "vertices": np.asarray(mesh.vertices, np.float64), "faces": np.asarray(mesh.faces, np.int64),
+            "bounds": np.asarray(mesh.bounds), "cameras": [c.to_dict() for c in cams],
+            "depth": gb.depth.numpy(), "normals": gb.normals.numpy(), "load_s": t1 - t0, "render_s": t2 - t1}
+
+
+def _record(task, view, spec, status, error=None, files=None, radius=None, timings=None) -> dict:
+    return {"mesh": task.path, "view": view, "status": status, "error": error, "files": files or {},
+            "method": spec.method_name, "settings": spec.settings(), "radius": radius,
+            "version": package_version(), "timings_ms": timings or {}}
+
+
+def _ao(spec: BakeSpec, depth, normals, K, mesh, cams, views, radius):
+    """AO of one batch of views (B, 1, H, W), by the method the spec names, through the registry."""
+    import torch
+
+    from ..methods.registry import METHODS, Inputs
+
+    method = METHODS[spec.method_name]
+    x = Inputs(depth, normals, K, mesh, cams)
+    if spec.device:
+        x = x.to(spec.device)
+    with torch.no_grad():
+        if spec.method == "reference":
+            # one seed per view, so a view's AO does not depend on which views share its batch
+            return torch.cat([METHODS["reference"](Inputs(mesh=mesh, cameras=[c]), radius, spp=spec.spp,
+                                                   seed=spec.seed + v) for v, c in zip(views, cams)])
+        kw = {"preset": spec.preset} if spec.method == "vsao" else {}
+        return method(x, radius, **kw).cpu()
+
+
+def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) -> list[dict]:
+    """Stage 2 of a bake: AO of the rendered views as one batch, their files, one record per view.
+
+    Files are written atomically; the records are returned for the caller to
+    append to the manifest (after the files, so a listed view has its files).
+    """
+    import torch
+
+    from ..io import write_ao, write_depth, write_normals
+    from ..camera import save_camera
+    from ..scenes import trimesh
+
+    if rendered["error"]:
+        return [_record(task, v, spec, "failed", rendered["error"]) for v in task.views]
+    radius = resolve_radius(spec.radius, rendered["bounds"])
+    cams = [camera_from_dict(c) for c in rendered["cameras"]]
+    depth = torch.from_numpy(rendered["depth"])
+    normals = torch.from_numpy(rendered["normals"])
+    seen = [bool((d > 0).any()) for d in depth]
+    records = {v: _record(task, v, spec, "failed", f"mesh file {task.path}, view {v}: the camera sees no geometry",
+                          radius=radius) for v, s in zip(task.views, seen) if not s}
+    keep = [i for i, s in enumerate(seen) if s]
+    if keep:
+        mesh = trimesh.Trimesh(rendered["vertices"], rendered["faces"], process=False)
+        K = torch.stack([cams[i].K for i in keep])
+        t0 = time.perf_counter()
+        try:
+            ao = _ao(spec, depth[keep], normals[keep], K, mesh, [cams[i] for i in keep], [task.views[i] for i in keep],
+                     radius)
+            error = None
+        except (ValueError, RuntimeError, MemoryError) as e:
+            error = f"mesh file {task.path}: AO failed: {' '.join(str(e).split())}"
+        ao_ms = (time.perf_counter() - t0) * 1e3 / len(keep)
+        render_ms = rendered["render_s"] * 1e3 / len(task.views)
+        for j, i in enumerate(keep):
+            v = task.views[i]
+            if error:
+                records[v] = _record(task, v, spec, "failed", error, radius=radius)
+                continue
+            t1 = time.perf_counter()
+            files = view_files(task.name, v, spec)
+            try:
+                for p in files["ao"]:
+                    write_ao(os.path.join(out, p), ao[j, 0])
+                for p in files["depth"]:
+                    write_depth(os.path.join(out, p), depth[i, 0], png_mm=p.endswith(".png"))
+                for p in files["normals"]:
+                    write_normals(os.path.join(out, p), normals[i])
+                save_camera(cams[i], os.path.join(out, files["camera"]))
+            except OSError as e:  # a full disk, a read-only folder: this view fails, the run goes on
+                records[v] = _record(task, v, spec, "failed", f"mesh file {task.path}, view {v}: writing under "
+                                     f"{out} failed: {e}", radius=radius)
+                continue
+            timings = {"render": round(render_ms, 2), "ao": round(ao_ms, 2),
+                       "write": round((time.perf_counter() - t1) * 1e3, 2)}
+            records[v] = _record(task, v, spec, "ok", files=files, radius=radius, timings=timings)
+    return [records[v] for v in task.views]
+
+
+def chunk_tasks(tasks: list[MeshTask], batch: int) -> list[MeshTask]:
+    return [MeshTask(t.path, t.name, t.views[i:i + batch]) for t in tasks for i in range(0, len(t.views), batch)]
+
+
+def _worker_init():
+    import torch
+
+    torch.set_num_threads(1)  # a render worker needs no torch threads; the AO process has them
+
+
+def _rendered_local(chunks, spec, workers):
+    """(task, rendered) in order; rendering runs ``workers`` processes ahead (0: in this process)."""
+    if workers == 0:
+        for t in chunks:
+            yield t, render_mesh(t, spec)
+        return
+    ctx = mp.get_context("spawn")  # no fork of a process holding threads and GL state
+    pool = cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
+    pending = deque()
+    todo = deque(chunks)
+    try:
+        while todo or pending:
+            while todo and len(pending) < 2 * workers:
+                t = todo.popleft()
+                pending.append((t, pool.submit(render_mesh, t, spec)))
+            t, fut = pending.popleft()
+            try:
+                yield t, fut.result()
+            except cf.process.BrokenProcessPool:
+                # a worker died (a crash in the GL driver or the mesh loader): this mesh fails, the rest goes on
+                yield t, {"error": f"mesh file {t.path}: the render worker died (exit by signal) rendering it"}
+                pool.shutdown(wait=False, cancel_futures=True)
+                todo.extendleft(reversed([p for p, _ in pending]))
+                pending.clear()
+                pool = cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def bake(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), webdataset: bool = False,
+         progress: bool = True) -> dict:
+    """Bake every view of every mesh in ``inputs`` into ``out`` (see the module doc and the README).
+
+    Args:
+        inputs: mesh files, folders (recursive) and globs.
+        out: the output folder; the manifest and ``run.json`` live there.
+        spec: what to compute (:class:`BakeSpec`).
+        workers: render processes (0: render in this process).
+        shard: (I, N): this run does inputs I, I + N, ... of the sorted list.
+        webdataset: also write WebDataset tar shards of the done views.
+        progress: a progress bar on stderr.
+
+    Returns:
+        The summary: ``ok``, ``failed``, ``skipped`` (already done), ``seconds``,
+        ``views_per_s`` and ``stages_s`` (time in each stage).
+    """
+    out = os.fspath(out)
+    if workers < 0:
+        raise ValueError(f"--workers {workers}: expected >= 0")
+    meshes = shard_meshes(inputs, shard)  # bad inputs fail here, before anything is written
+    check_run_settings(out, spec.settings())
+    sweep_temporaries(out)
+    tasks, skipped = plan_bake(meshes, out, spec)
+    log = RunLog("bake", sum(len(t.views) for t in tasks), skipped, progress)
+    manifest = Manifest(out)
+    for task, rendered in _rendered_local(chunk_tasks(tasks, spec.batch), spec, workers):
+        log.add_time("load", rendered.get("load_s", 0.0))  # in the render workers (parallel to the rest)
+        log.add_time("render", rendered.get("render_s", 0.0))
+        for r in shade_and_write(task, rendered, spec, out):
+            for stage in ("ao", "write"):
+                log.add_time(stage, r["timings_ms"].get(stage, 0.0) / 1e3)
+            manifest.append(r)
+            log.done(r)
+    if webdataset:
+        from .shards import write_shards
+
+        write_shards(out, {p for p, _ in meshes}, "shard" if shard[1] == 1 else f"shard-{shard[0]}-of-{shard[1]}")
+    return log.finish()
+
+
+def spec_from_args(args) -> BakeSpec:
+    """A :class:`BakeSpec` from ``vsao bake``'s parsed arguments."""
+    cams = None
+    if args.cameras:
+        cams = tuple(c.to_dict() for c in load_cameras(args.cameras))
+    up = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}[args.up]
+    return BakeSpec(radius=args.radius, views=args.views, width=args.width, height=args.height, method=args.method,
+                    preset=args.preset, layers=args.layers, spp=args.spp, seed=args.seed,
+                    formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()), view_mode=args.view_mode,
+                    fov=args.fov, up=up, elevation=args.elevation, cameras=cams, device=args.device, batch=args.batch)

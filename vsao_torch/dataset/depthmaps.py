@@ -1,0 +1,481 @@
+"""``vsao ao``: the AO channel for depth maps that already exist (RGB-D
+datasets), into one folder with a manifest, resumable like ``vsao bake``.
+
+Per map: read it (:func:`vsao_torch.io.read_depth`: 16-bit PNG with a scale,
+EXR, npy; holes, 0, are background), check it against the intrinsics, take
+its normals from ``--normals`` or estimate them from the depth
+(:func:`vsao_torch.normals_from_depth`); maps of one size go through the AO
+operator as one batch; each map's AO is written beside its mirrored name,
+``DIR/<path under the input folder, no suffix>_ao.<fmt>``, and one manifest
+line (``depth``: the input path, ``view`` 0) is appended after its files.
+
+Choices, and why:
+- Intrinsics default to the OpenCV convention (pixel centres at integers,
+  +Y down, +Z forward), which TUM RGB-D (cx = 319.5 for 640 columns),
+  ScanNet's ``intrinsic_depth.txt`` and Replica's renders (cx = 599.5 for
+  1200) give; they are converted once, here, to the conventions' (cx + 0.5,
+  cy + 0.5). A camera.json is the conventions' own file, so it defaults to
+  ``opengl``. (NYU's MATLAB toolbox counts pixels from 1: its cx - 1 is OpenCV's.)
+- ``--radius`` is in scene units only (the depth's units after
+  ``--depth-scale``: metres for millimetre PNGs). Depth maps of one sequence
+  share a metric scale; a radius relative to each map (its depth range, say)
+  would change the AO's scale from frame to frame of one sequence.
+- A map's AO does not depend on which maps share its batch (the operators
+  treat batch members independently), so a resumed run, which batches what
+  is left, writes the bytes an uninterrupted one writes.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals
+from .bake import FORMATS, package_version
+from .inputs import expand_inputs, select_shard
+from .manifest import Manifest, RunLog, check_run_settings, sweep_temporaries
+from .views import parse_radius
+
+__all__ = ["AoSpec", "Intrinsics", "ao_depth_maps", "depth_inputs", "load_intrinsics", "intrinsics_from_args",
+           "parse_ao_radius", "spec_from_args", "map_files", "read_map", "AO_METHODS", "CONVENTIONS"]
+
+#: Methods that need only depth (and normals): VSAO over the depth map (any preset) and the screen-space peers.
+AO_METHODS = ("vsao", "ssao", "hbao", "gtao", "vbao")
+CONVENTIONS = ("opencv", "opengl")
+#: OpenCV puts pixel centres at integers, the conventions at + 0.5.
+OPENCV_PIXEL_SHIFT = 0.5
+#: Normals of more than this share of a map's foreground facing away from the
+#: camera mean the wrong --convention (OpenCV normals read as OpenGL, or the
+#: reverse), not a real surface: a depth camera sees fronts.
+MAX_BACK_FACING = 0.5
+#: A given normal shorter than this is no normal (a hole in the normal map, or
+#: a PNG's zero code); quantised unit normals are far longer.
+MIN_NORMAL_LENGTH = 0.5
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in the conventions' pixel coordinates (centres at + 0.5).
+
+    ``width`` and ``height`` are None when the source does not give them;
+    then a map's size is checked only against the principal point.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int | None = None
+    height: int | None = None
+
+    def __post_init__(self):
+        for k in ("fx", "fy"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"intrinsics: '{k}' must be a positive focal length in pixels, got {v!r}")
+        for k in ("cx", "cy"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"intrinsics: '{k}' must be a finite number of pixels, got {v!r}")
+        for k in ("width", "height"):
+            v = getattr(self, k)
+            if v is not None and (isinstance(v, bool) or int(v) != v or v < 1):
+                raise ValueError(f"intrinsics: '{k}' must be a positive integer, got {v!r}")
+
+    def K(self):
+        """(3, 3) float32 tensor."""
+        import torch
+
+        return torch.tensor([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=torch.float32)
+
+    def check_size(self, height: int, width: int, where: str) -> None:
+        """Refuse a map these intrinsics were not made for."""
+        if self.width is not None and (width, height) != (self.width, self.height):
+            raise ValueError(f"{where}: {width}x{height} pixels, but the intrinsics are for "
+                             f"{self.width}x{self.height}")
+        if not (0 < self.cx < width and 0 < self.cy < height):
+            raise ValueError(f"{where}: the principal point ({self.cx:g}, {self.cy:g}) lies outside the "
+                             f"{width}x{height} map (intrinsics for another size?)")
+
+
+def _from_opencv(fx, fy, cx, cy, width, height, convention) -> Intrinsics:
+    shift = OPENCV_PIXEL_SHIFT if convention == "opencv" else 0.0
+    return Intrinsics(float(fx), float(fy), float(cx) + shift, float(cy) + shift, width, height)
+
+
+def _matrix_intrinsics(K, where) -> tuple:
+    """(fx, fy, cx, cy) of a 3x3 K, or of a 4x4 whose top-left 3x3 is one (ScanNet's intrinsic_depth.txt)."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape == (4, 4):
+        K = K[:3, :3]
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise ValueError(f"{where}: expected a finite 3x3 (or 4x4) intrinsics matrix, got shape {K.shape}")
+    if K[0, 1] != 0 or K[1, 0] != 0 or not np.array_equal(K[2], [0, 0, 1]):
+        raise ValueError(f"{where}: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew), got {K.tolist()}")
+    return K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+
+
+def load_intrinsics(path, convention: str | None = None) -> tuple[Intrinsics, str]:
+    """Intrinsics from a file, converted to the conventions' pixel coordinates.
+
+    Args:
+        path: a camera.json (the conventions'), a JSON object with ``fx``,
+            ``fy``, ``cx``, ``cy`` (and optionally ``width``, ``height``), a
+            JSON 3x3 list, or a text file holding a 3x3 K (or a 4x4 whose
+            top-left 3x3 is K, as ScanNet's ``intrinsic_depth.txt``).
+        convention: the file's pixel convention, ``opencv`` (centres at
+            integers) or ``opengl`` (the conventions'); None: ``opengl`` for a
+            camera.json, ``opencv`` for everything else.
+
+    Returns:
+        (intrinsics, the convention used).
+    """
+    path = os.fspath(path)
+    where = f"--intrinsics {path}"
+    try:
+        text = open(path).read()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{where}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{where}: not readable ({e})") from None
+    try:
+        data = json.loads(text)
+    except ValueError:
+        data = None
+    if isinstance(data, dict) and "cam_to_world" in data:  # a camera.json; its reader names what is wrong
+        from ..camera import camera_from_dict
+
+        cam = camera_from_dict(data, where)
+        convention = convention or "opengl"
+        return _from_opencv(cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, convention), convention
+    convention = convention or "opencv"
+    if isinstance(data, dict):
+        missing = [k for k in ("fx", "fy", "cx", "cy") if k not in data]
+        if missing:
+            raise ValueError(f"{where}: missing key(s) {', '.join(missing)}; expected fx, fy, cx, cy "
+                             f"(and optionally width, height), or a camera.json")
+        if ("width" in data) != ("height" in data):
+            raise ValueError(f"{where}: give both 'width' and 'height', or neither")
+        try:
+            vals = [float(data[k]) for k in ("fx", "fy", "cx", "cy")]
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: fx, fy, cx, cy must be numbers") from None
+        try:
+            return _from_opencv(*vals, data.get("width"), data.get("height"), convention), convention
+        except ValueError as e:
+            raise ValueError(f"{where}: {str(e).removeprefix('intrinsics: ')}") from None
+    if data is None:
+        try:
+            data = np.loadtxt(path, ndmin=2)
+        except ValueError:
+            raise ValueError(f"{where}: neither JSON nor a text matrix of numbers") from None
+    return _from_opencv(*_matrix_intrinsics(data, where), None, None, convention), convention
+
+
+def intrinsics_from_args(args) -> tuple[Intrinsics, str]:
+    """``--intrinsics FILE`` or ``--fx --fy --cx --cy`` (one of the two), with ``--convention``."""
+    given = {k: getattr(args, k) for k in ("fx", "fy", "cx", "cy") if getattr(args, k) is not None}
+    if args.intrinsics and given:
+        raise ValueError(f"give --intrinsics or --fx/--fy/--cx/--cy, not both (got --intrinsics and "
+                         f"{', '.join('--' + k for k in given)})")
+    if args.intrinsics:
+        return load_intrinsics(args.intrinsics, args.convention)
+    missing = [f"--{k}" for k in ("fx", "fy", "cx", "cy") if k not in given]
+    if missing:
+        raise ValueError(f"intrinsics: give --intrinsics FILE, or all of --fx --fy --cx --cy (missing "
+                         f"{' '.join(missing)})")
+    convention = args.convention or "opencv"
+    return _from_opencv(given["fx"], given["fy"], given["cx"], given["cy"], None, None, convention), convention
+
+
+def parse_ao_radius(text) -> float:
+    """The radius in scene units; a fraction (``0.05x``) is refused, with the reason."""
+    v, relative = parse_radius(text)
+    if relative:
+        raise ValueError(f"--radius {text!r}: vsao ao takes a distance in the depth's units (metres for "
+                         f"millimetre PNGs), not a fraction: a radius relative to each map would change the AO's "
+                         f"scale from frame to frame of one sequence")
+    return v
+
+
+@dataclass(frozen=True)
+class AoSpec:
+    """What ``vsao ao`` computes per map; every field but ``device`` and ``batch`` goes into ``run.json``.
+
+    radius: scene units (the depth's units after ``depth_scale``).
+    method: one of :data:`AO_METHODS` (``vsao``: any preset, over the depth
+    map). depth_scale: stored value / depth_scale = depth (None: 1000 for
+    PNG, 1 for float files). normals: a folder mirroring the depth tree, or
+    None to estimate normals from depth. convention: of the intrinsics and
+    the given normals. formats: of "npy", "png", "exr" for the AO (normals:
+    npy and png).
+    """
+
+    radius: float
+    intrinsics: Intrinsics
+    convention: str = "opencv"
+    method: str = "vsao"
+    preset: str = "balanced"
+    formats: tuple = ("npy",)
+    depth_scale: float | None = None
+    normals: str | None = None
+    write_normals: bool = False
+    device: str | None = None
+    batch: int = 16
+
+    def __post_init__(self):
+        if not (isinstance(self.radius, (int, float)) and math.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"--radius {self.radius!r}: must be a positive distance in scene units")
+        if self.method not in AO_METHODS:
+            raise ValueError(f"--method {self.method!r}: expected one of {', '.join(AO_METHODS)}")
+        from ..methods import PRESETS
+
+        if self.preset not in PRESETS:
+            raise ValueError(f"--preset {self.preset!r}: expected one of {', '.join(PRESETS)}")
+        if self.convention not in CONVENTIONS:
+            raise ValueError(f"--convention {self.convention!r}: expected one of {', '.join(CONVENTIONS)}")
+        bad = [f for f in self.formats if f not in FORMATS]
+        if bad or not self.formats:
+            raise ValueError(f"--formats {','.join(self.formats)}: expected a comma-separated list of "
+                             f"{', '.join(FORMATS)}")
+        if self.depth_scale is not None and not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
+            raise ValueError(f"--depth-scale {self.depth_scale!r}: must be > 0 (stored value / scale = depth)")
+        if self.normals is not None and not os.path.isdir(self.normals):
+            raise FileNotFoundError(f"--normals {self.normals}: no such folder")
+        if int(self.batch) < 1:
+            raise ValueError(f"--batch: must be >= 1, got {self.batch}")
+
+    def settings(self) -> dict:
+        """What must match for a folder to be resumed: everything that changes the bytes written."""
+        s = {"command": "ao", "radius": self.radius, "method": self.method, "formats": list(self.formats),
+             "intrinsics": {k: getattr(self.intrinsics, k) for k in ("fx", "fy", "cx", "cy", "width", "height")},
+             "convention": self.convention, "depth_scale": self.depth_scale, "normals": self.normals,
+             "write_normals": self.write_normals,
+             "device": "cuda" if self.device and str(self.device).startswith("cuda") else "cpu"}
+        if self.method == "vsao":
+            s["preset"] = self.preset
+        return s
+
+    @property
+    def method_kwargs(self) -> dict:
+        return {"preset": self.preset} if self.method == "vsao" else {}
+
+
+def map_files(name: str, spec: AoSpec) -> dict:
+    """The paths (relative to the output folder) a map's record lists, by channel."""
+    files = {"ao": [f"{name}_ao.{f}" for f in spec.formats]}
+    if spec.write_normals:
+        files["normals"] = [f"{name}_normals.{f}" for f in spec.formats if f in ("npy", "png")] or [
+            f"{name}_normals.npy"]
+    return files
+
+
+def _normals_path(folder, name, depth_path) -> str:
+    """The normals file mirroring a depth map: ``folder/<name>.npy`` or ``.png`` (npy first)."""
+    for ext in NORMALS_FORMATS:
+        p = os.path.join(folder, name + ext)
+        if os.path.isfile(p):
+            return p
+    raise FileNotFoundError(f"depth map {depth_path}: no normals file {os.path.join(folder, name)}"
+                            f"{{{','.join(NORMALS_FORMATS)}}} under --normals")
+
+
+def read_map(path: str, name: str, spec: AoSpec):
+    """One depth map and its given normals, checked; errors are one line naming the file.
+
+    Returns:
+        (depth (H, W) float32 with holes 0, normals (3, H, W) float32 in the
+        conventions' axes, or None to estimate them from depth).
+    """
+    depth = read_depth(path, spec.depth_scale)
+    where = f"depth map {path}"
+    H, W = depth.shape
+    spec.intrinsics.check_size(H, W, where)
+    fg = depth > 0
+    if not fg.any():
+        raise ValueError(f"{where}: no depth at all (every pixel is 0, negative or not finite: all holes)")
+    if spec.normals is None:
+        return depth, None
+    npath = _normals_path(spec.normals, name, path)
+    n = read_normals(npath)
+    if n.shape != (H, W, 3):
+        raise ValueError(f"normals file {npath}: shape {n.shape}, but its depth map {path} is {W}x{H}: "
+                         f"expected ({H}, {W}, 3)")
+    n = np.moveaxis(n, -1, 0).astype(np.float32)
+    if spec.convention == "opencv":  # OpenCV camera axes (+Y down, +Z forward) -> OpenGL
+        n = n * np.array([1, -1, -1], np.float32)[:, None, None]
+    length = np.linalg.norm(n, axis=0)
+    bad = fg & ~(np.isfinite(length) & (length >= MIN_NORMAL_LENGTH))
+    if bad.any():
+        raise ValueError(f"normals file {npath}: {int(bad.sum())} pixels with depth have no unit normal "
+                         f"(non-finite, or shorter than {MIN_NORMAL_LENGTH})")
+    n = np.where(fg, n / np.where(fg, length, 1), 0).astype(np.float32)  # a PNG's are quantised: unit again
+    back = _back_facing_share(n, fg, spec.intrinsics)
+    if back > MAX_BACK_FACING:
+        raise ValueError(f"normals file {npath}: {100 * back:.0f}% of the normals face away from the camera; "
+                         f"are they in the other convention than --convention {spec.convention}?")
+    return depth, n
+
+
+def _back_facing_share(n, fg, intr: Intrinsics) -> float:
+    """Share of foreground pixels whose normal faces away from the camera (n . ray > 0)."""
+    H, W = fg.shape
+    x = (np.arange(W) + 0.5 - intr.cx) / intr.fx
+    y = -(np.arange(H) + 0.5 - intr.cy) / intr.fy
+    dot = n[0] * x[None, :] + n[1] * y[:, None] - n[2]
+    return float((dot[fg] > 0).mean())
+
+
+def _record(path, spec, status, error=None, files=None, timings=None) -> dict:
+    return {"depth": path, "view": 0, "status": status, "error": error, "files": files or {},
+            "method": spec.method, "settings": spec.settings(), "radius": spec.radius,
+            "version": package_version(), "timings_ms": timings or {}}
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def _ao(spec: AoSpec, depth, normals):
+    """(AO, normals) of one batch (B, 1, H, W) through the method registry; normals estimated where None."""
+    import torch
+
+    from ..geometry import normals_from_depth
+    from ..methods.registry import METHODS, Inputs
+
+    dev = spec.device or "cpu"
+    depth = depth.to(dev)
+    K = spec.intrinsics.K().to(dev).expand(depth.shape[0], 3, 3)
+    with torch.no_grad():
+        normals = normals_from_depth(depth, K) if normals is None else normals.to(dev)
+        ao = METHODS[spec.method](Inputs(depth, normals, K), spec.radius, **spec.method_kwargs)
+    return ao.cpu(), normals.cpu()
+
+
+def _shade(spec: AoSpec, maps: list) -> list:
+    """AO of maps of one size: ``[(ao (H, W), normals (3, H, W)) or an exception]``, one per map.
+
+    One batch; if it fails, the maps one by one (a map's AO does not depend
+    on its batch), so one map the operator refuses fails alone.
+    """
+    import torch
+
+    depth = torch.from_numpy(np.stack([d for d, _ in maps]))[:, None]
+    normals = None if spec.normals is None else torch.from_numpy(np.stack([n for _, n in maps]))
+    try:
+        ao, normals = _ao(spec, depth, normals)
+        return [(ao[i, 0], normals[i]) for i in range(len(maps))]
+    except (ValueError, RuntimeError, MemoryError) as e:
+        if len(maps) == 1:
+            return [e]
+    return [_shade(spec, [m])[0] for m in maps]
+
+
+def _write(out, files, ao, normals):
+    from ..io import write_ao, write_normals
+
+    for p in files["ao"]:
+        write_ao(os.path.join(out, p), ao)
+    for p in files.get("normals", ()):
+        write_normals(os.path.join(out, p), normals)
+
+
+def _finish_batch(batch, spec, out, manifest, log):
+    """AO of a batch of read maps ``[(path, name, depth, normals, read_ms)]``, their files, their records."""
+    t0 = time.perf_counter()
+    results = _shade(spec, [(d, n) for _, _, d, n, _ in batch])
+    ao_ms = (time.perf_counter() - t0) * 1e3 / len(batch)
+    log.add_time("ao", time.perf_counter() - t0)
+    for (path, name, _, _, read_ms), res in zip(batch, results):
+        if isinstance(res, BaseException):
+            record = _record(path, spec, "failed", f"depth map {path}: AO failed: {_one_line(res)}")
+        else:
+            t1 = time.perf_counter()
+            files = map_files(name, spec)
+            try:
+                _write(out, files, *res)
+                timings = {"read": round(read_ms, 2), "ao": round(ao_ms, 2),
+                           "write": round((time.perf_counter() - t1) * 1e3, 2)}
+                record = _record(path, spec, "ok", files=files, timings=timings)
+            except OSError as e:  # a full disk, a read-only folder: this map fails, the run goes on
+                record = _record(path, spec, "failed", f"depth map {path}: writing under {out} failed: {e}")
+            log.add_time("write", time.perf_counter() - t1)
+        manifest.append(record)
+        log.done(record)
+
+
+def _inside(path, folder) -> bool:
+    path, folder = os.path.abspath(path), os.path.abspath(folder)
+    return os.path.commonpath([path, folder]) == folder
+
+
+def depth_inputs(inputs, out, spec: AoSpec, shard=(0, 1)) -> list[tuple[str, str]]:
+    """(path, name) of the depth maps of ``inputs`` that shard (I, N) does.
+
+    Files under ``out`` (the AO this command wrote, when ``out`` lies inside
+    an input folder) and under ``--normals`` are no depth maps and are left out.
+    """
+    skip = [out] + ([spec.normals] if spec.normals else [])
+    maps = [(p, n) for p, n in expand_inputs(inputs, set(DEPTH_FORMATS), "depth map")
+            if not any(_inside(p, s) for s in skip)]
+    if not maps:
+        raise ValueError(f"no depth maps in {' '.join(map(str, inputs))} outside --out"
+                         + (" and --normals" if spec.normals else ""))
+    return select_shard(maps, shard)
+
+
+def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = True) -> dict:
+    """AO for every depth map in ``inputs`` into ``out`` (see the module doc and the README).
+
+    Args:
+        inputs: depth map files (``.png``, ``.exr``, ``.npy``), folders (recursive) and globs.
+        out: the output folder; the manifest and ``run.json`` live there.
+        spec: what to compute (:class:`AoSpec`).
+        shard: (I, N): this run does maps I, I + N, ... of the sorted list.
+        progress: a progress bar on stderr.
+
+    Returns:
+        The summary: ``ok``, ``failed``, ``skipped`` (already done), ``seconds``,
+        ``views_per_s`` and ``stages_s`` (seconds reading, in AO, writing).
+    """
+    out = os.fspath(out)
+    maps = depth_inputs(inputs, out, spec, shard)  # bad arguments fail here, before anything is written
+    check_run_settings(out, spec.settings())
+    sweep_temporaries(out)
+    manifest = Manifest(out)
+    records = manifest.records()
+    todo = [(p, n) for p, n in maps if not manifest.is_done(records.get((p, 0)))]
+    log = RunLog("ao", len(todo), len(maps) - len(todo), progress, unit="map")
+    by_size = {}  # (H, W) -> read maps waiting for a full batch
+    for path, name in todo:
+        t0 = time.perf_counter()
+        try:
+            depth, normals = read_map(path, name, spec)
+        except (ValueError, FileNotFoundError, OSError) as e:
+            record = _record(path, spec, "failed", _one_line(e))
+            manifest.append(record)
+            log.done(record)
+            continue
+        finally:
+            log.add_time("read", time.perf_counter() - t0)
+        group = by_size.setdefault(depth.shape, [])
+        group.append((path, name, depth, normals, (time.perf_counter() - t0) * 1e3))
+        if len(group) == spec.batch:
+            _finish_batch(by_size.pop(depth.shape), spec, out, manifest, log)
+    for group in by_size.values():
+        _finish_batch(group, spec, out, manifest, log)
+    return log.finish()
+
+
+def spec_from_args(args) -> AoSpec:
+    """An :class:`AoSpec` from ``vsao ao``'s parsed arguments."""
+    intrinsics, convention = intrinsics_from_args(args)
+    return AoSpec(radius=parse_ao_radius(args.radius), intrinsics=intrinsics, convention=convention,
+                  method=args.method, preset=args.preset,
+                  formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
+                  depth_scale=args.depth_scale, normals=args.normals, write_normals=args.write_normals,
+                  device=args.device, batch=args.batch)
