@@ -2,6 +2,7 @@
 bitwise against the torch march in float64, the rasterizing mesh voxelizer
 against Embree's multi-hit voxelizer within stated tolerances."""
 import math
+import os
 
 import pytest
 import torch
@@ -84,17 +85,15 @@ def test_march_kernel_reads_contiguous_inputs_in_place_and_others_by_copy():
 def test_march_kernel_threads_and_jobs_change_no_bit():
     """One thread (a single job of every row) and all threads (interleaved row
     jobs on the pool) give the same bits; batches of many images too."""
-    import numba
-
     case = _random_case(6, B=2, H=31, W=23)
-    was = numba.get_num_threads()
+    was = torch.get_num_threads()
     try:
         outs = []
-        for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
-            numba.set_num_threads(threads)
+        for threads in sorted({1, os.cpu_count()}):
+            torch.set_num_threads(threads)
             outs.append((kernels.march(*case), kernels.march(*case, traversal="dda")))
     finally:
-        numba.set_num_threads(was)
+        torch.set_num_threads(was)
     for steps, dda in outs[1:]:
         _bitwise(steps, outs[0][0])
         _bitwise(dda, outs[0][1])

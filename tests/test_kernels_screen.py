@@ -297,19 +297,17 @@ def test_blur_kernel_mixed_and_half_inputs():
 @needs_numba
 def test_kernels_do_not_depend_on_the_thread_count():
     """The pool splits rows into blocks by thread count: one thread gives the same bits."""
-    import numba
-
     ao, depth, normals = _random_blur_case(9, B=2, H=61, W=47, dtype=torch.float32)
     vox, k = _random_voxels(9, B=2, NW=4, H=61, W=47)
     runs = []
-    before = numba.get_num_threads()
+    before = torch.get_num_threads()
     try:
         for threads in sorted({1, before}):
-            numba.set_num_threads(threads)
+            torch.set_num_threads(threads)
             runs.append((kernels.edge_aware_blur(ao, depth, normals, 0.3), *kernels.box_counts(vox, k, (7, 33)),
                          kernels.pack_bins(k, 128, 3), kernels.pack_bins(k, 128, None)))
     finally:
-        numba.set_num_threads(before)
+        torch.set_num_threads(before)
     for a, b in zip(runs[0], runs[-1]):
         _same(a, b)
 

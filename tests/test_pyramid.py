@@ -4,6 +4,7 @@ hits ray by ray (so its AO is the DDA's, bitwise), capped at level 0 or
 not; an open plane stays unoccluded; and the cells a ray tests grow with
 log R where the DDA's grow with R."""
 import contextlib
+import os
 import functools
 
 import numpy as np
@@ -174,14 +175,12 @@ needs_numba = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kerne
 
 @contextlib.contextmanager
 def _threads(n):
-    import numba
-
-    was = numba.get_num_threads()
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    was = torch.get_num_threads()
+    torch.set_num_threads(min(n, os.cpu_count()))
     try:
         yield
     finally:
-        numba.set_num_threads(was)
+        torch.set_num_threads(was)
 
 
 @needs_numba

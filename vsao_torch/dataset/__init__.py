@@ -11,10 +11,11 @@ Ray is an optional dependency (``pip install vsao_torch[dataset]``).
 """
 from .bake import BAKE_METHODS, BakeSpec, bake
 from .depthmaps import AoSpec, ao_depth_maps
+from .loader import AddAO, WithAO
 from .manifest import Manifest
 from .views import fibonacci_directions, load_cameras, orbit_directions, parse_radius, view_cameras
 
-__all__ = ["bake", "BakeSpec", "BAKE_METHODS", "ao_depth_maps", "AoSpec", "bake_ray", "Manifest", "view_cameras", "fibonacci_directions",
+__all__ = ["bake", "BakeSpec", "BAKE_METHODS", "ao_depth_maps", "AoSpec", "bake_ray", "AddAO", "WithAO", "Manifest", "view_cameras", "fibonacci_directions",
            "orbit_directions", "load_cameras", "parse_radius"]
 
 

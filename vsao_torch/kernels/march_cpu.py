@@ -39,7 +39,7 @@ at every R; benchmarks/results/pyramid.md).
 Threads and compile cost. The kernels are serial ``nogil`` functions, each
 called on a set of interleaved image rows (job c of C takes the rows
 c, c + C, ...) from the shared pool of :mod:`vsao_torch.kernels.threads`
-(``numba.set_num_threads`` / ``NUMBA_NUM_THREADS`` set the count), not
+(``torch.set_num_threads`` sets the count), not
 ``parallel=True`` functions over ``prange``: a parallel function compiles
 its whole call tree again into its parfor, which was most of the first
 call's cost (cold cache, process CPU: step march 5.0-5.8 -> 2.6 s, exact
@@ -718,7 +718,7 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
     """Same contract as :func:`vsao_torch.methods.vsao.march_voxels_torch`:
     accessibility of every foreground pixel, (B, 1, H, W) of ``dtype``
     (float64 or float32), NaN on background. CPU tensors in, CPU tensor out.
-    Threads: ``numba.set_num_threads`` (see :mod:`vsao_torch.kernels.threads`).
+    Threads: ``torch.set_num_threads`` (see :mod:`vsao_torch.kernels.threads`).
 
     Args:
         voxels: (B, NW, H, W) int32 packed voxels; near, far: (B,) their range.

@@ -82,8 +82,8 @@ count as an entry / exit if any member is one (``"entry"`` fills touching
 solids as their union).
 
 Threads and first-call cost: the kernels are plain serial ``nogil``
-functions, run on a ``ThreadPoolExecutor`` (kept between calls) with numba's
-thread count (``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``), not
+functions, run on a ``ThreadPoolExecutor`` (kept between calls) with torch's
+thread count (``torch.set_num_threads``; see :mod:`vsao_torch.kernels.threads`), not
 ``prange``. A ``parallel=True`` function costs up to a second more to
 compile and, called from another compiled function, recompiles its callees
 into itself: the earlier single compiled call per view took 14 s of CPU to
@@ -106,7 +106,7 @@ from numba import njit
 from ..camera import Camera
 from ..checks import check_bins, check_count, per_image
 from ..scenes import as_mesh
-from .threads import run_jobs, thread_pool
+from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["voxelize_mesh_raster", "prepare_mesh", "crossing_lists"]
 
@@ -617,12 +617,12 @@ def voxelize_mesh_raster(mesh, cameras, near, far, bins: int = 128, solid: bool 
     B = len(cams)
     near_t = per_image(near, B, "cpu", "near")
     far_t = per_image(far, B, "cpu", "far")
-    nch = max(1, int(chunks or nb.get_num_threads()))
+    nch = max(1, int(chunks or num_threads()))
     H, W = cams[0].height, cams[0].width
     if any((c.height, c.width) != (H, W) for c in cams):
         raise ValueError("all cameras must have the same image size")
     words = np.zeros((B, bins // 32, H, W), np.uint32)  # written in place (no stacking copy)
-    threads = nb.get_num_threads()
+    threads = num_threads()
     rows = np.linspace(0, H, min(H, _ROW_BLOCKS * threads) + 1).round().astype(np.int64)
     pool = thread_pool(threads)
     for b, cam in enumerate(cams):

@@ -18,11 +18,18 @@ _POOL = {}  # thread count -> ThreadPoolExecutor, made on first use
 
 
 def num_threads() -> int:
-    """Threads the CPU kernels use: numba's count (``numba.set_num_threads``,
-    ``NUMBA_NUM_THREADS``), which defaults to the cores available."""
-    import numba
+    """Threads the CPU kernels use: torch's count (``torch.set_num_threads``).
 
-    return int(numba.get_num_threads())
+    torch's, not numba's, for two reasons. A ``DataLoader`` worker sets
+    torch to one thread, and the kernels then follow: two workers do not run
+    two kernel threads each on two cores. And ``numba.get_num_threads()``
+    starts numba's OpenMP layer, which resets torch's count: in a forked
+    ``DataLoader`` worker that had set torch to one thread, the next parallel
+    torch op then deadlocked in libgomp (a fresh training script hung).
+    """
+    import torch
+
+    return int(torch.get_num_threads())
 
 
 def thread_pool(threads: int | None = None):
