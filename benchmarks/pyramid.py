@@ -157,9 +157,9 @@ def write_md(path, rows, meta):
 def _threads():
     if kernels.BACKEND != "numba":
         return None
-    import numba
+    from vsao_torch.kernels.threads import num_threads
 
-    return numba.get_num_threads()
+    return num_threads()
 
 
 def main(argv=None):
