@@ -32,7 +32,8 @@ from .inputs import expand_inputs, select_shard
 from .manifest import Manifest, RunLog, check_run_settings, sweep_temporaries
 from .views import VIEW_MODES, load_cameras, parse_radius, resolve_radius, view_cameras
 
-__all__ = ["BakeSpec", "MeshTask", "bake", "plan_bake", "shard_meshes", "spec_from_args", "chunk_tasks", "view_files", "render_mesh", "shade_and_write", "mesh_extensions",
+__all__ = ["BakeSpec", "MeshTask", "bake", "plan_bake", "shard_meshes", "spec_from_args", "chunk_tasks", "view_files",
+           "start_bake", "write_bake_shards", "render_mesh", "shade_and_write", "mesh_extensions",
            "FORMATS", "BAKE_METHODS"]
 
 FORMATS = ("npy", "png", "exr")
@@ -361,13 +362,10 @@ def bake(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), webdata
     out = os.fspath(out)
     if workers < 0:
         raise ValueError(f"--workers {workers}: expected >= 0")
-    meshes = shard_meshes(inputs, shard)  # bad inputs fail here, before anything is written
-    check_run_settings(out, spec.settings())
-    sweep_temporaries(out)
-    tasks, skipped = plan_bake(meshes, out, spec)
-    log = RunLog("bake", sum(len(t.views) for t in tasks), skipped, progress)
+    meshes, chunks, skipped = start_bake(inputs, out, spec, shard)
+    log = RunLog("bake", sum(len(t.views) for t in chunks), skipped, progress)
     manifest = Manifest(out)
-    for task, rendered in _rendered_local(chunk_tasks(tasks, spec.batch), spec, workers):
+    for task, rendered in _rendered_local(chunks, spec, workers):
         log.add_time("load", rendered.get("load_s", 0.0))  # in the render workers (parallel to the rest)
         log.add_time("render", rendered.get("render_s", 0.0))
         for r in shade_and_write(task, rendered, spec, out):
@@ -376,10 +374,29 @@ def bake(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), webdata
             manifest.append(r)
             log.done(r)
     if webdataset:
-        from .shards import write_shards
-
-        write_shards(out, {p for p, _ in meshes}, "shard" if shard[1] == 1 else f"shard-{shard[0]}-of-{shard[1]}")
+        write_bake_shards(out, meshes, shard)
     return log.finish()
+
+
+def start_bake(inputs, out, spec: BakeSpec, shard=(0, 1)):
+    """What every engine does first: the shard's meshes (bad inputs fail here, before anything is
+    written), ``run.json`` checked, dead writers' leftovers swept, and the chunks still to do.
+
+    Returns:
+        (meshes: (path, name) pairs, chunks: :class:`MeshTask` list, skipped: views already done)
+    """
+    meshes = shard_meshes(inputs, shard)
+    check_run_settings(out, spec.settings())
+    sweep_temporaries(out)
+    tasks, skipped = plan_bake(meshes, out, spec)
+    return meshes, chunk_tasks(tasks, spec.batch), skipped
+
+
+def write_bake_shards(out, meshes, shard=(0, 1)) -> list[str]:
+    """The WebDataset shards of a bake's done views of ``meshes``, named by ``shard``."""
+    from .shards import write_shards
+
+    return write_shards(out, {p for p, _ in meshes}, "shard" if shard[1] == 1 else f"shard-{shard[0]}-of-{shard[1]}")
 
 
 def spec_from_args(args) -> BakeSpec:

@@ -33,8 +33,8 @@ import pickle
 import time
 import warnings
 
-from .bake import BakeSpec, MeshTask, chunk_tasks, plan_bake, render_mesh, shade_and_write, shard_meshes
-from .manifest import Manifest, RunLog, check_run_settings, sweep_temporaries
+from .bake import BakeSpec, MeshTask, render_mesh, shade_and_write, start_bake, write_bake_shards
+from .manifest import Manifest, RunLog
 
 __all__ = ["bake_ray"]
 
@@ -163,11 +163,7 @@ def bake_ray(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), web
     out = os.fspath(out)
     if workers < 1:
         raise ValueError(f"--workers {workers}: --engine ray renders in Ray tasks; expected >= 1")
-    meshes = shard_meshes(inputs, shard)  # bad inputs fail here, before anything is written
-    check_run_settings(out, spec.settings())
-    sweep_temporaries(out)
-    tasks, skipped = plan_bake(meshes, out, spec)
-    chunks = chunk_tasks(tasks, spec.batch)
+    meshes, chunks, skipped = start_bake(inputs, out, spec, shard)
     log = RunLog("bake", sum(len(t.views) for t in chunks), skipped, progress)
     if chunks:
         t0 = time.perf_counter()
@@ -181,9 +177,7 @@ def bake_ray(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), web
 
                 ray.shutdown()
     if webdataset:
-        from .shards import write_shards
-
-        write_shards(out, {p for p, _ in meshes}, "shard" if shard[1] == 1 else f"shard-{shard[0]}-of-{shard[1]}")
+        write_bake_shards(out, meshes, shard)
     return log.finish()
 
 
