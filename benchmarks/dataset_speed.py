@@ -3,11 +3,13 @@ each row is one real ``vsao bake`` (or ``vsao ao``) process on a fresh output
 folder, its wall time measured from outside (start-up included), and the
 time per stage from the run's own ``--summary``.
 
-    python benchmarks/dataset_speed.py [--size 512] [--views 4] [--out benchmarks/results]
+    python benchmarks/dataset_speed.py [--size 512] [--views 16] [--out benchmarks/results]
 
 Meshes: four from pybullet_data (Z-up), ``--views`` each, radius 0.05x of
-each mesh's diagonal. Stages: start-up = wall - the run's own loop time;
-load and render run in the render workers (beside the AO when workers >= 1);
+each mesh's diagonal, the default --workers (0 on 2 cores) unless a row
+says. Stages: start-up = wall - the run's own loop time (the first batch's
+kernel load and GL set-up fall inside the loop); load and render run in the
+render workers (beside the AO) when workers >= 1;
 AO and write in the main process. The voxelization share of a mesh-layer AO
 is measured apart, in this process, on the same views.
 """
@@ -107,7 +109,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     ap.add_argument("--size", type=int, default=512)
-    ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--no-ray", action="store_true")
     a = ap.parse_args()
     meshes = [pybullet_data_path(m) for m in MESHES]
@@ -118,7 +120,7 @@ def main():
                ("vsao accurate, mesh layers", ["--preset", "accurate"]),
                ("vsao balanced, depth only", ["--preset", "balanced", "--layers", "depth"]),
                ("reference 64 spp", ["--method", "reference", "--spp", "64"]),
-               ("vsao balanced, workers 0", ["--preset", "balanced", "--workers", "0"]),
+               ("vsao balanced, workers 1", ["--preset", "balanced", "--workers", "1"]),
                ("vsao balanced, workers 2", ["--preset", "balanced", "--workers", "2"])]
     outs = {}
     for label, extra in configs:
@@ -163,7 +165,8 @@ def main():
                   f"{r['views_per_s']:.2f} | " + " | ".join(f"{r[k]:.1f}" if k in r else "-" for k in stages) + " |")
     md += ["", f"Mesh voxelization inside `balanced` mesh-layer AO ({MESHES[0]}, {a.views} views, this process): "
                f"{vox_ms:.0f} of {all_ms:.0f} ms ({100 * vox_ms / all_ms:.0f}%).",
-           "Load and render run in the render worker(s), beside the AO, except with workers 0."]
+           "Rows without a workers count use the default (0 here: 2 cores). With workers >= 1, load and render "
+           "run in the render process(es), beside the AO."]
     atomic_write_text(os.path.join(a.out, "dataset_speed.md"), "\n".join(md) + "\n")
     print("\n".join(md))
     shutil.rmtree(work, ignore_errors=True)

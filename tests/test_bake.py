@@ -135,7 +135,7 @@ def test_manifest_skips_a_line_cut_by_a_kill(tmp_path):
 def full_run(tmp_path_factory):
     """One uninterrupted bake of two real meshes: the bytes every other run must reproduce."""
     out = tmp_path_factory.mktemp("full")
-    vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png")
+    vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--workers", "1")  # a render process
     return out
 
 
@@ -174,7 +174,7 @@ def test_running_again_skips_what_is_done(full_run, tmp_path):
 def test_a_killed_run_resumes_to_the_same_bytes(full_run, tmp_path):
     out = tmp_path / "killed"
     args = [sys.executable, "-m", "vsao_torch", "bake", DUCK, TEDDY, "--out", str(out), *SMALL, "--formats", "npy,png",
-            "--batch", "2"]
+            "--batch", "2", "--workers", "1"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     manifest = out / "manifest.jsonl"
     deadline = time.time() + 120

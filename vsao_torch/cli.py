@@ -263,7 +263,9 @@ def _add_bake_parser(sub, presets):
     k.add_argument("--spp", type=_positive_int, default=64, help="reference rays per pixel (default 64)")
     k.add_argument("--seed", type=int, default=0, help="view placement and reference seed (default 0)")
     k.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr (default npy)")
-    k.add_argument("--workers", type=int, default=1, help="render processes (default 1; 0 renders in this one)")
+    k.add_argument("--workers", type=int, default=None,
+                   help="render processes (0: render in the AO process; default: 0 on 2 cores or fewer, else 1; "
+                        "--engine ray: render tasks at once, default 1)")
     k.add_argument("--batch", type=_positive_int, default=16, help="views of one mesh per AO batch (default 16)")
     k.add_argument("--shard", default="0/1", help="I/N: do meshes I, I+N, ... of the sorted inputs (default 0/1)")
     k.add_argument("--device", default=None, help="where the AO runs: cpu (default) or cuda")

@@ -33,7 +33,7 @@ from .manifest import Manifest, RunLog, check_run_settings, sweep_temporaries
 from .views import VIEW_MODES, load_cameras, parse_radius, resolve_radius, view_cameras
 
 __all__ = ["BakeSpec", "MeshTask", "bake", "plan_bake", "shard_meshes", "spec_from_args", "chunk_tasks", "view_files",
-           "start_bake", "write_bake_shards", "render_mesh", "shade_and_write", "mesh_extensions",
+           "start_bake", "write_bake_shards", "default_workers", "render_mesh", "shade_and_write", "mesh_extensions",
            "FORMATS", "BAKE_METHODS"]
 
 FORMATS = ("npy", "png", "exr")
@@ -342,7 +342,21 @@ def _rendered_local(chunks, spec, workers):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def bake(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), webdataset: bool = False,
+def default_workers(spec: BakeSpec) -> int:
+    """Render processes when none are asked for: 0 (render in the AO process) on 2 cores or fewer, else 1.
+
+    On 2 cores a render worker competes with the AO for both of them (llvmpipe
+    rasterizes with its own threads, the kernels use torch's): measured, 4
+    meshes x 16 views at 512x512, ``balanced``, 6.0-6.7 views/s without a
+    worker against 5.4-5.6 with one. With more cores, or with the AO on a
+    GPU, rendering the next mesh beside the AO of this one is what pays (not
+    measured here: this project's machine has 2 cores and no GPU).
+    """
+    on_gpu = bool(spec.device) and str(spec.device).startswith("cuda")
+    return 1 if on_gpu or (os.cpu_count() or 1) > 2 else 0
+
+
+def bake(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(0, 1), webdataset: bool = False,
          progress: bool = True) -> dict:
     """Bake every view of every mesh in ``inputs`` into ``out`` (see the module doc and the README).
 
@@ -350,7 +364,7 @@ def bake(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), webdata
         inputs: mesh files, folders (recursive) and globs.
         out: the output folder; the manifest and ``run.json`` live there.
         spec: what to compute (:class:`BakeSpec`).
-        workers: render processes (0: render in this process).
+        workers: render processes (0: render in this process; None: :func:`default_workers`).
         shard: (I, N): this run does inputs I, I + N, ... of the sorted list.
         webdataset: also write WebDataset tar shards of the done views.
         progress: a progress bar on stderr.
@@ -360,6 +374,7 @@ def bake(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), webdata
         ``views_per_s`` and ``stages_s`` (time in each stage).
     """
     out = os.fspath(out)
+    workers = default_workers(spec) if workers is None else workers
     if workers < 0:
         raise ValueError(f"--workers {workers}: expected >= 0")
     meshes, chunks, skipped = start_bake(inputs, out, spec, shard)

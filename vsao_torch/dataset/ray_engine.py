@@ -139,7 +139,7 @@ def _died(task: MeshTask, spec: BakeSpec) -> list[dict]:
     return shade_and_write(task, {"error": error}, spec, "")  # a failed render: records only, no files
 
 
-def bake_ray(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), webdataset: bool = False,
+def bake_ray(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(0, 1), webdataset: bool = False,
              progress: bool = True) -> dict:
     """:func:`~vsao_torch.dataset.bake.bake` on Ray Data: the same outputs, manifest and summary.
 
@@ -161,6 +161,7 @@ def bake_ray(inputs, out, spec: BakeSpec, *, workers: int = 1, shard=(0, 1), web
         also holds ``ray start`` (connecting to or starting the cluster).
     """
     out = os.fspath(out)
+    workers = 1 if workers is None else workers
     if workers < 1:
         raise ValueError(f"--workers {workers}: --engine ray renders in Ray tasks; expected >= 1")
     meshes, chunks, skipped = start_bake(inputs, out, spec, shard)
