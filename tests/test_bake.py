@@ -314,12 +314,18 @@ def test_other_methods_bake_too(method, tmp_path):
 
 
 def test_leftovers_of_dead_writers_are_swept(tmp_path):
-    from vsao_torch.dataset.manifest import sweep_temporaries
+    from vsao_torch.dataset.manifest import STALE_TEMP_S, sweep_temporaries
+    from vsao_torch.io import temp_prefix
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     (tmp_path / "a").mkdir()
-    (tmp_path / "a" / f".tmp-{dead.pid}-x_ao.npy").write_bytes(b"half")
-    (tmp_path / f".tmp-{os.getpid()}-y_ao.npy").write_bytes(b"live")
-    assert sweep_temporaries(tmp_path) == 1
-    assert sorted(p.name for p in tmp_path.rglob(".tmp-*")) == [f".tmp-{os.getpid()}-y_ao.npy"]
+    (tmp_path / "a" / f"{temp_prefix(pid=dead.pid)}x.npy").write_bytes(b"half")  # this host, process gone
+    live = [f"{temp_prefix()}y.npy", f"{temp_prefix(host='other-host', pid=dead.pid)}z.npy"]  # alive / not ours
+    for name in live:
+        (tmp_path / name).write_bytes(b"live")
+    old = tmp_path / f"{temp_prefix(host='other-host', pid=1)}w.npy"
+    old.write_bytes(b"old")
+    os.utime(old, (time.time() - STALE_TEMP_S - 60,) * 2)  # another host's, but long stale
+    assert sweep_temporaries(tmp_path) == 2
+    assert sorted(p.name for p in tmp_path.rglob(".tmp-*")) == sorted(live)

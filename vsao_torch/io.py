@@ -32,14 +32,22 @@ _EXR_AO_NAMES = ("Y",)
 _EXR_DEPTH_NAMES = ("Y", "Z", "depth")
 
 
+def temp_prefix(host: str | None = None, pid: int | None = None) -> str:
+    """``.tmp-<host>-<pid>-``: how :func:`atomic_path` starts its temporary names."""
+    import socket
+
+    host = socket.gethostname() if host is None else host
+    return f".tmp-{host.replace('-', '_')}-{os.getpid() if pid is None else pid}-"
+
+
 @contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path`` (same suffix); rename onto ``path`` on success."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    # the pid in the name lets a later run tell a dead writer's leftovers from a live one's
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".tmp-{os.getpid()}-", suffix=os.path.splitext(path)[1])
+    # host and pid in the name let a later run tell a dead writer's leftovers from a live one's
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=temp_prefix(), suffix=os.path.splitext(path)[1])
     os.close(fd)
     try:
         yield tmp

@@ -30,6 +30,8 @@ MANIFEST = "manifest.jsonl"
 RUN_FILE = "run.json"
 #: Files of a view that a record lists, by channel (relative to the output folder).
 CHANNELS = ("ao", "depth", "normals", "camera")
+#: A temporary file older than this is a leftover whoever wrote it (an hour: far above any one file's write).
+STALE_TEMP_S = 3600.0
 
 
 def _key(record) -> tuple:
@@ -109,17 +111,32 @@ def check_run_settings(folder, settings: dict) -> None:
 
 
 def sweep_temporaries(folder) -> int:
-    """Delete temporary files (``.tmp-<pid>-...``) left by killed writers whose process is gone."""
-    n = 0
+    """Delete temporary files (``.tmp-<host>-<pid>-...``, see ``io.temp_prefix``) left by killed writers.
+
+    A file is a leftover when its writer ran on this host and its process is
+    gone, or when it is older than :data:`STALE_TEMP_S` (a writer on another
+    host sharing the folder: a live one keeps a temporary file for the
+    seconds one file takes to write).
+    """
+    import socket
+
+    host = socket.gethostname().replace("-", "_")
+    now, n = time.time(), 0
     for root, _, files in os.walk(folder):
         for f in files:
             if not f.startswith(".tmp-"):
                 continue
-            pid = f.split("-")[1]
-            if pid.isdigit() and _alive(int(pid)):
-                continue  # a live writer (another shard) is still using it
+            parts = f.split("-")
+            path = os.path.join(root, f)
+            mine = len(parts) > 3 and parts[1] == host and parts[2].isdigit()
             try:
-                os.unlink(os.path.join(root, f))
+                stale = now - os.stat(path).st_mtime > STALE_TEMP_S
+            except FileNotFoundError:
+                continue
+            if not stale and (not mine or _alive(int(parts[2]))):
+                continue  # a live writer (another shard) may still be using it
+            try:
+                os.unlink(path)
                 n += 1
             except FileNotFoundError:
                 pass
