@@ -275,6 +275,9 @@ def test_bad_arguments_are_named(tmp_path):
     assert p.returncode == 2 and "--formats" in p.stderr
     p = vsao("bake", tmp_path / "missing.obj", "--out", tmp_path / "o", "--radius", "0.1", check=False)
     assert p.returncode == 2 and "missing.obj" in p.stderr
+    device = "cuda" if not torch.cuda.is_available() else "nonsense"
+    p = vsao("bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--device", device, check=False)
+    assert p.returncode == 2 and "--device" in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "o").exists()  # nothing written for a run that cannot start
 
 

@@ -7,9 +7,27 @@ import math
 import torch
 
 __all__ = ["FLOATS", "foreground", "check_depth", "check_normals", "check_K", "check_radius", "check_count",
-           "check_thickness", "check_bins", "check_window", "check_voxels", "per_image"]
+           "check_thickness", "check_bins", "check_window", "check_voxels", "per_image", "check_device"]
 
 FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)
+
+
+def check_device(device, name: str = "device") -> torch.device | None:
+    """``device`` as a ``torch.device`` (None stays None), refusing a CUDA device this torch cannot reach
+    before any work starts (torch says so only at the first tensor moved, as an AssertionError)."""
+    if device is None:
+        return None
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"`{name}` must be a torch device such as 'cpu', 'cuda' or 'cuda:1', got {device!r}") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"`{name}` {device!r}: no CUDA device is available to this torch "
+                             f"({torch.__version__}, torch.cuda.is_available() is False)")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"`{name}` {device!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return dev
 
 
 def foreground(depth: torch.Tensor) -> torch.Tensor:

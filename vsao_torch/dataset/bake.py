@@ -91,7 +91,10 @@ class BakeSpec:
     batch: int = 16
 
     def __post_init__(self):
+        from ..checks import check_device
+
         parse_radius(self.radius)
+        check_device(self.device, "--device")
         if self.method not in BAKE_METHODS:
             raise ValueError(f"--method {self.method!r}: expected one of {', '.join(BAKE_METHODS)}")
         from ..methods import PRESETS

@@ -228,6 +228,9 @@ class AoSpec:
     batch: int = 16
 
     def __post_init__(self):
+        from ..checks import check_device
+
+        check_device(self.device, "--device")
         if not (isinstance(self.radius, (int, float)) and math.isfinite(self.radius) and self.radius > 0):
             raise ValueError(f"--radius {self.radius!r}: must be a positive distance in scene units")
         if self.method not in AO_METHODS:

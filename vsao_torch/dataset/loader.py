@@ -27,7 +27,7 @@ from collections.abc import Mapping
 import torch
 from torch.utils.data import Dataset
 
-from ..checks import check_radius
+from ..checks import check_device, check_radius
 from ..methods import PRESETS, PosterPreset, voxel_ao
 
 __all__ = ["AddAO", "WithAO"]
@@ -81,7 +81,7 @@ class AddAO:
             raise TypeError(f"AddAO: `settings` must be keyword arguments of voxel_ao: {e}") from None
         self.preset, self.settings = preset, settings
         self.key_depth, self.key_normals, self.key_K, self.key_out = key_depth, key_normals, key_K, key_out
-        self.device = None if device is None else torch.device(device)
+        self.device = check_device(device)
 
     def __call__(self, sample: Mapping) -> dict:
         if not isinstance(sample, Mapping):
