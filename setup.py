@@ -13,7 +13,7 @@ setup(
         # torch is not listed here on purpose: a bare `torch` requirement lets
         # pip pull a multi-GB CUDA build. scripts/setup.sh installs
         # torch==2.13.0 (CPU) when none is present and accepts any installed torch.
-        "numpy>=1.24",
+        "numpy>=2.0",  # the pyrender fork below requires it
         "kornia>=0.7",
         "trimesh>=4.0",
         # The maintained fork (imports as `pyrender`): NumPy 2, current PyOpenGL,
@@ -21,7 +21,6 @@ setup(
         "pyrender-maintained==1.0.1",
         "embreex>=4.3",
         "scikit-image>=0.22",
-        "scipy",
         "Pillow",
         # 16-bit RGB PNG (normals), which Pillow can neither write nor read
         "pypng",

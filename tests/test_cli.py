@@ -99,6 +99,15 @@ def test_bench_runs_and_writes_tables(tmp_path):
     assert r.returncode == 2 and "64by48" in r.stderr
 
 
+def test_bench_without_pybullet_names_the_extra(tmp_path):
+    """A plain `pip install` has no pybullet (the suite's real meshes): one line naming the extra, exit 2."""
+    code = ("import sys; sys.modules['pybullet_data'] = sys.modules['pybullet'] = None  # as if not installed\n"
+            "from vsao_torch.cli import main; sys.exit(main(['bench', '--out', sys.argv[1]]))")
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "b")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "pybullet" in p.stderr and "vsao_torch[bench]" in p.stderr
+
+
 @pytest.mark.parametrize("patch,key", [({"fx": 0}, "fx"), ({"cam_to_world": [[0] * 4] * 4}, "cam_to_world"),
                                         ({"znear": 5, "zfar": 1}, "znear")])
 def test_bad_camera_values_name_file_and_key(tmp_path, patch, key):

@@ -328,7 +328,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (FileNotFoundError, ValueError, RuntimeError) as e:
+    except (FileNotFoundError, ValueError, RuntimeError, ModuleNotFoundError) as e:
         print(f"vsao {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -57,8 +57,18 @@ def as_mesh(scene) -> trimesh.Trimesh:
 
 
 def pybullet_data_path(*parts: str) -> str:
-    """Path to a file shipped in PyPI's ``pybullet`` wheel (its ``pybullet_data`` folder)."""
-    import pybullet_data
+    """Path to a file shipped in PyPI's ``pybullet`` wheel (its ``pybullet_data`` folder).
+
+    Raises:
+        ModuleNotFoundError: pybullet is not installed (a plain ``pip install``
+            leaves it out: it is the ``bench`` and ``test`` extras').
+    """
+    try:
+        import pybullet_data
+    except ModuleNotFoundError:
+        raise ModuleNotFoundError(
+            "the scene suite's real meshes ship in PyPI's pybullet wheel, which is not installed: "
+            "pip install 'vsao_torch[bench]' (or pip install pybullet)", name="pybullet_data") from None
 
     return os.path.join(pybullet_data.getDataPath(), *parts)
 
