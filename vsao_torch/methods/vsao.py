@@ -33,6 +33,7 @@ from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, get_preset
 from .pyramid import march_voxels_pyramid_torch
 from .screen import column_rays, cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, ray_lift, run_per_pixel
+from .soft import soft_oriented_ao, straight_through
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
 
@@ -43,7 +44,8 @@ STEP_SPAN = 64
 def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.Tensor | None = None, *,
              radius: float | None = None, preset: str = "poster", near=None, far=None, bins: int | None = None,
              window=None, thickness: float | None = None, voxels: torch.Tensor | None = None,
-             directions: int | None = None, steps: int | None = None, blur: bool | None = None) -> torch.Tensor:
+             directions: int | None = None, steps: int | None = None, blur: bool | None = None,
+             differentiable=False, softness: float | None = None) -> torch.Tensor:
     r"""Voxel-space ambient occlusion of a batch of depth maps.
 
     Args:
@@ -71,6 +73,13 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         directions, steps: oriented presets: override the ray count and steps per ray.
         blur: oriented presets: override the edge-aware blur (False shows the
             raw rotated-pattern estimate).
+        differentiable: oriented presets, depth-only voxels: ``True`` for the
+            soft march (:mod:`~vsao_torch.methods.soft`), a forward with its
+            exact gradient in ``depth`` and ``normals``; ``"straight_through"``
+            for this function's hard output, bit for bit, with the soft
+            march's gradient; ``False``: no gradient.
+        softness: the soft march's logistic width in units of R (default
+            :data:`~vsao_torch.methods.soft.DEFAULT_SOFTNESS`).
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
@@ -87,6 +96,13 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         (:func:`oriented_ao`). Counts are integers, so there is no useful gradient.
     """
     cfg = get_preset(preset)
+    if not (isinstance(differentiable, bool) or differentiable == "straight_through"):
+        raise ValueError(f"`differentiable` must be False, True or 'straight_through', got {differentiable!r}")
+    if differentiable is not False and (isinstance(cfg, PosterPreset) or voxels is not None):
+        raise ValueError("`differentiable` needs an oriented preset and depth-only voxels, got " + (
+            f"preset {preset!r}" if voxels is None else "`voxels` (mesh-layer voxels are not differentiable yet)"))
+    if softness is not None and differentiable is False:
+        raise ValueError("`softness` is a setting of `differentiable=True` or 'straight_through'")
     check_depth(depth)
     if normals is not None:
         check_normals(normals, depth)
@@ -104,8 +120,15 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
     changes = {k: v for k, v in (("directions", directions), ("steps", steps)) if v is not None}
     if blur is not None:
         changes["blur"] = bool(blur)
-    return oriented_ao(depth, normals, K, radius=radius, config=dataclasses.replace(cfg, **changes), near=near,
-                       far=far, bins=bins, thickness=thickness, voxels=voxels, who=f"preset {preset!r}")
+    cfg = dataclasses.replace(cfg, **changes)
+    grid = dict(radius=radius, config=cfg, near=near, far=far, bins=bins, thickness=thickness, who=f"preset {preset!r}")
+    if differentiable is False:
+        return oriented_ao(depth, normals, K, voxels=voxels, **grid)
+    soft = soft_oriented_ao(depth, normals, K, softness=softness, **grid)
+    if differentiable is True:
+        return soft
+    plain = None if normals is None else normals.detach()
+    return straight_through(oriented_ao(depth.detach(), plain, K, **grid), soft)
 
 
 def by_bin_count(depth, bins_by_image, run):
@@ -339,7 +362,8 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
 
 
 class VoxelAO(nn.Module):
-    """Module form of :func:`voxel_ao`; the keyword arguments are fixed at construction.
+    """Module form of :func:`voxel_ao`; the keyword arguments are fixed at construction
+    (``differentiable=True`` or ``"straight_through"`` and ``softness`` among them).
 
     Shape:
         depth (B, 1, H, W), normals (B, 3, H, W) or None, K (3, 3)/(B, 3, 3) or None

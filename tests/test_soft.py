@@ -1,0 +1,263 @@
+"""The differentiable VSAO (vsao_torch.methods.soft): its gradient is the
+exact gradient of its forward, the forward tends to the hard march as the
+softness shrinks, straight-through keeps the hard forward bit for bit, and
+the gradient is finite (and 0 where nothing depends on an input) at the
+extremes."""
+import math
+import os
+
+import pytest
+import torch
+
+import vsao_torch as vs
+from vsao_torch.checks import foreground
+from vsao_torch.methods import voxel_ao
+from vsao_torch.methods.screen import pixel_frame, ray_lift
+from vsao_torch.methods.soft import KEPT_BYTES_PER_PIXEL, soft_lift
+
+
+def _bumpy(H=6, W=7, dtype=torch.float64, seed=0):
+    """A tilted floor with a raised block (it occludes its neighbours) and two
+    background pixels (NaN and negative: a perturbation keeps them background),
+    generic normals facing the camera, and intrinsics with a pixel ~ R / 3."""
+    g = torch.Generator().manual_seed(seed)
+    i = torch.arange(H, dtype=torch.float64)[:, None]
+    j = torch.arange(W, dtype=torch.float64)[None]
+    depth = 3.0 + 0.15 * i + 0.05 * j + 0.02 * torch.rand(H, W, generator=g, dtype=torch.float64)
+    depth[2:4, 2:4] -= 0.6
+    depth[0, 0], depth[-1, -1] = float("nan"), -1.0
+    normals = torch.tensor([0.1, 0.5, 1.0], dtype=torch.float64)[:, None, None] + \
+        0.3 * torch.randn(3, H, W, generator=g, dtype=torch.float64)
+    normals = normals / normals.norm(dim=0, keepdim=True)
+    K = torch.tensor([[8.0, 0, W / 2], [0, 8.0, H / 2], [0, 0, 1]], dtype=torch.float64)
+    return depth[None, None].to(dtype), normals[None].to(dtype), K
+
+
+#: Few rays and steps, a fixed voxel range (the fitted one would move with
+#: the perturbed depth) and a softness well above the perturbation.
+SMALL = dict(radius=1.0, preset="fast", directions=3, steps=4, near=1.5, far=5.0, bins=32, differentiable=True)
+
+
+@pytest.fixture(scope="module")
+def render():
+    mesh, cam = vs.demo_scene(48, 36)
+    return vs.render_gbuffer(mesh, cam)
+
+
+@pytest.mark.parametrize("blur", [False, True])
+def test_gradcheck_depth_and_normals_float64(blur):
+    depth, normals, K = _bumpy()
+    depth.requires_grad_(True)
+    normals.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda d, n: voxel_ao(d, n, K, softness=0.2, blur=blur, **SMALL),
+                                    (depth, normals), eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+def test_soft_forward_tends_to_the_hard_march_as_softness_shrinks(render):
+    """Mean |soft - hard| over the foreground falls with the softness; what
+    is left at s -> 0 is the hard march's quantisation (interval ends move by
+    up to a bin), so it halves with the bin depth: measured 0.0031 at 384
+    bins (balanced's own here) and 0.0015 at 768 for s = 0.0003 R."""
+    fg = foreground(render.depth)
+    args = (render.depth, render.normals, render.K)
+
+    def error(softness, bins):
+        hard = voxel_ao(*args, radius=1.0, preset="balanced", blur=False, bins=bins)
+        soft = voxel_ao(*args, radius=1.0, preset="balanced", blur=False, bins=bins, differentiable=True,
+                        softness=softness)
+        return float((soft - hard).abs()[fg].mean())
+
+    errors = [error(s, 384) for s in (0.1, 0.03, 0.01, 0.003, 0.0003)]
+    assert all(a > b for a, b in zip(errors, errors[1:])), errors
+    assert errors[-1] < 0.004, errors
+    finer = error(0.0003, 768)
+    assert finer < 0.002 and finer < 0.6 * errors[-1], (finer, errors)
+
+
+def test_an_open_plane_does_not_darken_itself():
+    """The extra SOFT_LIFT * s origin lift: a plane facing the camera, which
+    the hard march sees as open (1), stays above 0.99 at the default
+    softness (0.77 measured without the extra lift)."""
+    K = torch.tensor([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]])
+    depth = torch.full((1, 1, 24, 32), 4.0)
+    normals = torch.tensor([0.0, 0.0, 1.0]).view(1, 3, 1, 1).expand(1, 3, 24, 32)
+    hard = voxel_ao(depth, normals, K, radius=1.0, preset="balanced")
+    soft = voxel_ao(depth, normals, K, radius=1.0, preset="balanced", differentiable=True)
+    assert (hard == 1).all() and soft.min() > 0.99
+
+
+def test_straight_through_is_the_hard_forward_with_the_soft_gradient(render):
+    args = dict(radius=1.0, preset="balanced", softness=0.05)
+    hard = voxel_ao(render.depth, render.normals, render.K, radius=1.0, preset="balanced")
+    grads = []
+    for mode in ("straight_through", True):
+        d = render.depth.clone().requires_grad_(True)
+        n = render.normals.clone().requires_grad_(True)
+        out = voxel_ao(d, n, render.K, differentiable=mode, **args)
+        if mode == "straight_through":
+            assert out.dtype == hard.dtype and torch.equal(out, hard)  # bit for bit
+        (out * torch.linspace(0, 1, out.numel()).view_as(out)).sum().backward()
+        grads.append((d.grad, n.grad))
+    (dg_st, ng_st), (dg_soft, ng_soft) = grads
+    assert dg_st.abs().sum() > 0 and ng_st.abs().sum() > 0
+    assert torch.equal(dg_st, dg_soft) and torch.equal(ng_st, ng_soft)
+
+
+def test_gradient_is_finite_and_zero_on_background():
+    depth, normals, K = _bumpy(12, 14, dtype=torch.float32)
+    depth[0, 0, 5, :3] = 0.0
+    depth[0, 0, 6, :3] = float("inf")
+    depth.requires_grad_(True)
+    normals.requires_grad_(True)
+    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=True)
+    ao.sum().backward()
+    bg = ~foreground(depth.detach())
+    assert torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
+    assert (depth.grad[bg] == 0).all() and (normals.grad.permute(1, 0, 2, 3)[:, bg[:, 0]] == 0).all()
+    assert (ao.detach()[bg] == 1).all() and depth.grad[~bg].abs().sum() > 0
+
+
+@pytest.mark.parametrize("case", ["all_background", "radius_0"])
+def test_degenerate_inputs_still_backward_with_zero_gradient(case):
+    depth, normals, K = _bumpy()
+    radius = 1.0
+    if case == "all_background":
+        depth = torch.full_like(depth, float("nan"))
+    else:
+        radius = 0.0
+    depth.requires_grad_(True)
+    normals.requires_grad_(True)
+    ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", differentiable=True)
+    assert (ao == 1).all() or case == "radius_0" and (ao[foreground(depth.detach())] == 1).all()
+    ao.sum().backward()
+    assert (depth.grad == 0).all() and (normals.grad == 0).all()
+
+
+@pytest.mark.parametrize("radius", [1e-4, 1e3])
+def test_tiny_and_huge_radii_give_finite_gradients(radius):
+    depth, normals, K = _bumpy(dtype=torch.float32)
+    depth.requires_grad_(True)
+    normals.requires_grad_(True)
+    ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", differentiable=True)
+    ao.sum().backward()
+    assert torch.isfinite(ao).all() and torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
+
+
+def test_depths_on_bin_edges_and_axis_normals_give_finite_gradients():
+    """Depths exactly on bin edges (where the hard march's bins jump) and
+    normals exactly along the view axis (where ray_lift's |n_xy| has an
+    infinite derivative) are ordinary points of the soft march."""
+    depth, normals, K = _bumpy(dtype=torch.float32)
+    near, far, bins = 1.5, 5.0, 32
+    edge = (far - near) / bins
+    depth = (near + torch.round((depth - near) / edge) * edge).float()
+    normals[:, :, ::2] = torch.tensor([0.0, 0.0, 1.0])[:, None]
+    depth.requires_grad_(True)
+    normals.requires_grad_(True)
+    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", near=near, far=far, bins=bins,
+                  differentiable="straight_through")
+    ao.sum().backward()
+    assert torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
+    assert depth.grad.abs().sum() > 0
+
+
+def test_soft_lift_is_ray_lift_bit_for_bit_with_a_finite_gradient():
+    depth, normals, K = _bumpy(9, 11)
+    normals[:, :, 4] = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)[:, None]
+    normals.requires_grad_(True)
+    idx = foreground(depth).reshape(-1).nonzero().squeeze(1)
+    f = pixel_frame(idx, 9, 11, depth, normals, K[None])
+    bin_size = torch.full_like(f.z, 0.1)
+    lift = soft_lift(f, bin_size, 1.0, 8, 16)
+    assert torch.equal(lift, ray_lift(f, bin_size, 1.0, 8, 16))
+    lift.sum().backward()
+    assert torch.isfinite(normals.grad).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_inputs_are_widened_and_get_gradients_in_their_dtype(dtype):
+    depth64, normals64, K = _bumpy(dtype=torch.float64)
+    depth, normals = depth64.to(dtype).requires_grad_(True), normals64.to(dtype).requires_grad_(True)
+    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=True)
+    assert ao.dtype == dtype
+    ao.float().sum().backward()
+    assert depth.grad.dtype == dtype and torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
+    # the same march as of the widened values
+    wide = voxel_ao(depth.detach().double(), normals.detach().double(), K, radius=1.0, preset="fast",
+                    differentiable=True)
+    assert torch.equal(ao, wide.to(dtype))
+
+
+def test_a_real_render_end_to_end_and_its_gradient_descends(render):
+    """Normals estimated from depth (kornia), balanced, blurred: a small step
+    against the gradient of an AO loss lowers that loss."""
+    target = torch.full_like(render.depth, 0.9)
+    fg = foreground(render.depth)
+
+    def loss(depth):
+        ao = vs.VoxelAO("balanced", radius=1.0, differentiable=True)(depth, None, render.K)
+        return ((ao - target)[fg] ** 2).mean()
+
+    d = render.depth.clone().requires_grad_(True)
+    before = loss(d)
+    before.backward()
+    assert torch.isfinite(d.grad).all() and d.grad[fg].abs().sum() > 0
+    step = 1e-3 / d.grad.abs().max()
+    with torch.no_grad():
+        after = loss(d - step * d.grad)
+    assert after < before
+
+
+def test_kept_graph_does_not_grow_with_rays_and_steps(render):
+    """Chunks are checkpointed: what autograd keeps (the distinct storages it
+    saves, checkpoint inputs included) is a few per-pixel images, the same
+    for 2 x 2 and 8 x 32 rays x steps, within KEPT_BYTES_PER_PIXEL."""
+    def saved_bytes(directions, steps):
+        storages = {}
+
+        def pack(t):
+            storages[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+            return t
+
+        d = render.depth.clone().requires_grad_(True)
+        with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+            voxel_ao(d, render.normals, render.K, radius=1.0, preset="balanced", directions=directions, steps=steps,
+                     differentiable=True)
+        return sum(storages.values())
+
+    small, large = saved_bytes(2, 2), saved_bytes(8, 32)
+    assert small == large and large <= KEPT_BYTES_PER_PIXEL * render.depth.numel(), (small, large)
+
+
+@pytest.mark.skipif(os.environ.get("VSAO_COMPILE_TESTS") != "1",
+                    reason="compiling the soft march took 290 s on 2 CPU cores; VSAO_COMPILE_TESTS=1 runs it")
+def test_soft_path_under_torch_compile(render):
+    def ao(d, n):
+        return voxel_ao(d, n, render.K, radius=1.0, preset="fast", near=1.0, far=20.0, bins=256, differentiable=True)
+
+    d, n = render.depth[..., :18, :24].clone(), render.normals[..., :18, :24].clone()
+    grads = []
+    for fn in (ao, torch.compile(ao)):
+        di = d.clone().requires_grad_(True)
+        out = fn(di, n)
+        out.sum().backward()
+        grads.append((out.detach(), di.grad))
+    (a, ga), (b, gb) = grads
+    assert torch.allclose(a, b, atol=1e-6) and torch.allclose(ga, gb, atol=1e-6)
+
+
+def test_refusals():
+    depth, normals, K = _bumpy()
+    with pytest.raises(ValueError, match="oriented preset"):
+        voxel_ao(depth, differentiable=True)
+    vox = torch.zeros(1, 1, 6, 7, dtype=torch.int32)
+    with pytest.raises(ValueError, match="mesh-layer"):
+        voxel_ao(depth, normals, K, radius=1.0, preset="fast", voxels=vox, near=1.0, far=5.0, differentiable=True)
+    with pytest.raises(ValueError, match="softness"):
+        voxel_ao(depth, normals, K, radius=1.0, preset="fast", softness=0.1)
+    for bad in (0.0, -1.0, math.inf):
+        with pytest.raises(ValueError, match="softness"):
+            voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=True, softness=bad)
+    for bad in ("soft", 1):
+        with pytest.raises(ValueError, match="differentiable"):
+            voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=bad)
