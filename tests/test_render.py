@@ -1,4 +1,5 @@
 import importlib.util
+import math
 import os
 import subprocess
 import sys
@@ -8,6 +9,7 @@ import pytest
 import torch
 import trimesh
 
+import vsao_torch as vs
 from vsao_torch import Camera, look_at, normals_from_depth, render_gbuffer, save_camera
 from vsao_torch.embree import EmbreeScene
 from vsao_torch.reference import primary_hits
@@ -223,3 +225,44 @@ def test_renderer_deleted_after_a_failure_inside_its_framebuffer_setup():
     assert renderer._platform is None and renderer._renderer is None  # pyrender clears these last, after the context
     mesh, cam = demo_scene(48, 36)
     assert (render_gbuffer(mesh, cam).depth > 0).float().mean() > 0.5
+
+
+def _gl_and_embree(mesh, cam):
+    from vsao_torch.render import render_gbuffer_embree
+
+    return render_gbuffer(mesh, cam, backend="gl"), render_gbuffer_embree(mesh, cam)
+
+
+def test_embree_gbuffer_matches_the_gl_one():
+    """Without OpenGL the G-buffer comes from Embree rays through the pixel centres: the same images up
+    to the 24-bit depth buffer's rounding and the few edge pixels where a ray and the rasterizer pick
+    different triangles (tolerances stated below; measured: no foreground mismatch, depth within 2e-5
+    relative on all but one pixel, normals within 2 degrees on all but 0.12% of pixels)."""
+    cases = [demo_scene(96, 72)]
+    cases += [(m, cams[0]) for name, m, cams, _ in vs.scene_suite(96, 72) if name in ("thin_chair", "terrain_scan")]
+    for mesh, cam in cases:
+        a, b = _gl_and_embree(mesh, cam)
+        fa, fb = a.depth > 0, b.depth > 0
+        assert (fa ^ fb).float().mean() <= 0.005
+        both = fa & fb
+        rel = ((a.depth - b.depth).abs() / a.depth.clamp_min(1e-9))[both]
+        assert (rel <= 1e-4).float().mean() >= 0.995
+        cos = (a.normals * b.normals).sum(1, keepdim=True)[both]
+        assert (cos >= math.cos(math.radians(2))).float().mean() >= 0.995
+        assert torch.equal(b.normals[~fb.expand_as(b.normals)], torch.zeros_like(b.normals[~fb.expand_as(b.normals)]))
+        assert torch.allclose(b.normals.norm(dim=1, keepdim=True)[fb], torch.ones(1), atol=1e-5)
+
+
+def test_gbuffer_backend_is_chosen_by_argument_or_environment(tmp_path):
+    mesh, cam = demo_scene(32, 24)
+    with pytest.raises(ValueError, match="backend"):
+        render_gbuffer(mesh, cam, backend="vulkan")
+    code = ("import sys, torch, vsao_torch as vs\n"
+            "from vsao_torch.render import render_gbuffer_embree\n"
+            "m, c = vs.demo_scene(32, 24)\n"
+            "assert torch.equal(vs.render_gbuffer(m, c).depth, render_gbuffer_embree(m, c).depth)\n"
+            "print('pyrender' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, VSAO_GBUFFER="embree"))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "False"  # no GL touched at all

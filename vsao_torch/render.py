@@ -20,8 +20,10 @@ import torch
 from .camera import Camera, load_camera
 from .scenes import as_mesh
 
-__all__ = ["GBuffer", "render_gbuffer", "crease_normals", "select_gl_platform", "import_pyrender"]
+__all__ = ["GBuffer", "render_gbuffer", "render_gbuffer_embree", "GBUFFER_BACKENDS", "crease_normals", "select_gl_platform", "import_pyrender"]
 
+#: How render_gbuffer makes a G-buffer: pyrender, Embree rays, or GL where it opens and Embree elsewhere.
+GBUFFER_BACKENDS = ("auto", "gl", "embree")
 _SHADER_DIR = os.path.join(os.path.dirname(__file__), "shaders")
 _GL_PACKAGES = {
     "egl": "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0",
@@ -327,7 +329,7 @@ def _as_cameras(cameras, K, poses, width, height, znear, zfar) -> list[Camera]:
 
 
 def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, height=None, znear: float = 0.05,
-                   zfar: float = 100.0, crease_angle: float = 30.0, device=None) -> GBuffer:
+                   zfar: float = 100.0, crease_angle: float = 30.0, device=None, backend: str | None = None) -> GBuffer:
     """Render depth and normal buffers of a scene from one or many cameras.
 
     Args:
@@ -340,6 +342,10 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
         crease_angle: normals are smoothed across edges whose faces differ by
             less than this (degrees) and kept sharp across others.
         device: where the returned tensors go (default CPU).
+        backend: ``"gl"`` (pyrender), ``"embree"`` (:func:`render_gbuffer_embree`:
+            one primary ray per pixel centre, no OpenGL) or ``"auto"``: GL, and
+            Embree where no headless GL platform opens (a warning says so).
+            Default: ``VSAO_GBUFFER`` from the environment, else ``"auto"``.
 
     Returns:
         :class:`GBuffer` with depth (B, 1, H, W), normals (B, 3, H, W), K, poses.
@@ -354,6 +360,21 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
     every path out, so a later call in the same process renders normally.
     """
     cams = _as_cameras(cameras, K, poses, width, height, znear, zfar)
+    backend = backend or os.environ.get("VSAO_GBUFFER") or "auto"
+    if backend not in GBUFFER_BACKENDS:
+        raise ValueError(f"`backend` (or VSAO_GBUFFER) must be one of {', '.join(GBUFFER_BACKENDS)}, got {backend!r}")
+    if backend == "auto":
+        try:
+            select_gl_platform()
+            backend = "gl"
+        except RuntimeError as e:
+            import warnings
+
+            warnings.warn(f"{e} Rendering G-buffers with Embree primary rays instead (render_gbuffer_embree).",
+                          RuntimeWarning, stacklevel=2)
+            backend = "embree"
+    if backend == "embree":
+        return render_gbuffer_embree(scene, cams, crease_angle=crease_angle, device=device)
     pyrender = import_pyrender()
     mesh = as_mesh(scene)
     w, h = cams[0].width, cams[0].height
@@ -404,6 +425,11 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
             pass
         raise
     _delete_renderer(renderer)
+    return _gbuffer(depths, normals, cams, device)
+
+
+def _gbuffer(depths, normals, cams, device) -> GBuffer:
+    """A :class:`GBuffer` from per-view (H, W) depths and (H, W, 3) normals."""
     dev = torch.device(device) if device is not None else torch.device("cpu")
     return GBuffer(
         depth=torch.from_numpy(np.stack(depths))[:, None].to(dev),
@@ -412,4 +438,46 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
         cam_to_world=torch.from_numpy(np.stack([c.cam_to_world for c in cams])).to(dev),
         cameras=cams,
     )
+
+
+def render_gbuffer_embree(scene, cameras, *, crease_angle: float = 30.0, device=None) -> GBuffer:
+    """The G-buffer without OpenGL: one Embree ray through each pixel centre.
+
+    Depth is the hit's view depth (the rays' camera-space z is -1, so the ray
+    parameter is the depth), clipped to each camera's [znear, zfar] as GL
+    clips: rays start at znear. Normals are the :func:`crease_normals` the GL
+    path renders, interpolated at the hit with Embree's barycentrics (u, v),
+    in view space, negated where the face's back is seen, as the GL path's
+    back-face copy carries them. Differs from the GL path only where rasterization and a ray through
+    the centre disagree (pixels on silhouettes) and by the 24-bit depth
+    buffer's rounding (``tests/test_render.py`` states the tolerances).
+
+    Args and Returns: as :func:`render_gbuffer` (``cameras``: Camera objects or paths).
+    """
+    from .camera import world_rays
+    from .embree import EmbreeScene
+
+    cams = _as_cameras(cameras, None, None, None, None, None, None)
+    es = EmbreeScene.of(scene)
+    _, corner_n = crease_normals(es.mesh, crease_angle)  # corners in face order, as Embree's primID
+    tri = np.asarray(es.mesh.triangles, np.float64)
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # the winding GL culls by
+    depths, normals = [], []
+    for c in cams:
+        o, d = world_rays(c)
+        start = (o + c.znear * d).astype(np.float32)
+        r = es.embree.run(start, np.ascontiguousarray(d, np.float32),
+                          dists=np.full(len(d), c.zfar - c.znear, np.float32), output=1)
+        hit = r["geomID"] >= 0
+        depth = np.where(hit, r["tfar"].astype(np.float64) + c.znear, 0.0)
+        prim = np.where(hit, r["primID"], 0).astype(np.int64)
+        u, v = r["u"].astype(np.float64)[:, None], r["v"].astype(np.float64)[:, None]
+        n = (1 - u - v) * corner_n[3 * prim] + u * corner_n[3 * prim + 1] + v * corner_n[3 * prim + 2]
+        back = np.sum(face_n[prim] * d, axis=1) > 0  # the face's back is seen: GL draws the copy, with -n
+        n = np.where(back[:, None], -n, n) @ c.cam_to_world[:3, :3]  # world -> view: R^T n, row vectors
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        n[~hit] = 0
+        depths.append(depth.reshape(c.height, c.width).astype(np.float32))
+        normals.append(n.reshape(c.height, c.width, 3).astype(np.float32))
+    return _gbuffer(depths, normals, cams, device)
 
