@@ -24,6 +24,8 @@ from vsao_torch.dataset.depthmaps import (AoSpec, Intrinsics, depth_inputs, intr
 from vsao_torch.io import read_ao, read_depth, write_normals
 from vsao_torch.methods.registry import METHODS, Inputs
 
+from helpers import folder_bytes, manifest_lines, run_vsao
+
 W, H = 96, 72
 RADIUS = 0.3  # metres: the scene is a room corner about 2 m across, 1.2-3.4 m away
 SCENE_SCALE = 0.35  # the demo room (about 6 m) to a size a depth camera sees whole
@@ -55,27 +57,9 @@ def sensor_depth(depth, normals, K, seed):
     return np.where(holes, 0, np.clip(np.round(noisy * 1000), 1, 65535)).astype(np.uint16)
 
 
-def vsao(*args, check=True, **kw):
-    p = subprocess.run([sys.executable, "-m", "vsao_torch", "ao", *map(str, args)], capture_output=True, text=True,
-                       timeout=300, **kw)
-    if check and p.returncode != 0:
-        raise AssertionError(f"exit {p.returncode}\n{p.stderr[-3000:]}")
-    return p
+def vsao(*args, **kw):
+    return run_vsao("ao", *args, **kw)
 
-
-def outputs(folder):
-    """Every file under ``folder`` but the bookkeeping, path -> bytes."""
-    out = {}
-    for root, _, files in os.walk(folder):
-        for f in files:
-            rel = os.path.relpath(os.path.join(root, f), folder)
-            if f not in ("manifest.jsonl", "run.json"):
-                out[rel] = open(os.path.join(root, f), "rb").read()
-    return out
-
-
-def lines(folder):
-    return [json.loads(line) for line in open(os.path.join(folder, "manifest.jsonl"))]
 
 
 @pytest.fixture(scope="module")
@@ -136,11 +120,11 @@ def test_sensor_depth_has_holes_and_noise(data):
 
 
 def test_ao_of_sensor_depth(data, full_run):
-    recs = {r["depth"]: r for r in lines(full_run)}
+    recs = {r["depth"]: r for r in manifest_lines(full_run)}
     assert len(recs) == 6 and all(r["status"] == "ok" and r["error"] is None and r["view"] == 0 for r in recs.values())
     # the tree mirrors the input tree; nothing but AO (and the asked-for normals) is written
     expect = {f"{m}_{c}.{f}" for m in MAPS for c in ("ao", "normals") for f in ("npy", "png")}
-    assert set(outputs(full_run)) == expect
+    assert set(folder_bytes(full_run)) == expect
     r = recs[os.path.normpath(data.depth / (MAPS[0] + ".png"))]
     assert r["files"] == {"ao": [f"{MAPS[0]}_ao.npy", f"{MAPS[0]}_ao.png"],
                           "normals": [f"{MAPS[0]}_normals.npy", f"{MAPS[0]}_normals.png"]}
@@ -176,7 +160,7 @@ def test_opencv_intrinsics_and_normals_give_the_opengl_bytes(data, tmp_path):
          "--radius", RADIUS, "--normals", data.root / "normals_cv", "--quiet")  # --convention opencv: the default
     vsao(data.depth, "--out", b, "--intrinsics", data.gl, "--radius", RADIUS, "--normals", data.root / "normals_gl",
          "--quiet")  # a camera.json is the conventions' own: opengl
-    assert outputs(a) == outputs(b) and len(outputs(a)) == 6
+    assert folder_bytes(a) == folder_bytes(b) and len(folder_bytes(a)) == 6
     assert json.load(open(a / "run.json"))["convention"] == "opencv"
     assert json.load(open(b / "run.json"))["convention"] == "opengl"
     # the given normals were used: unit rendered normals in the conventions' axes
@@ -205,16 +189,16 @@ def test_a_killed_run_resumes_to_the_same_bytes(data, full_run, tmp_path):
     p = vsao(data.depth, "--out", out, "--intrinsics", data.cv, "--radius", RADIUS, "--formats", "npy,png",
              "--write-normals", "--quiet")
     assert f"{6 - n_before} maps processed" in p.stderr
-    assert outputs(out) == outputs(full_run)
-    assert not [f for f in outputs(out) if ".tmp-" in f]
+    assert folder_bytes(out) == folder_bytes(full_run)
+    assert not [f for f in folder_bytes(out) if ".tmp-" in f]
     # again: nothing to do, nothing touched; other settings into the folder: refused
-    before = {q: os.stat(out / q).st_mtime_ns for q in outputs(out)}
+    before = {q: os.stat(out / q).st_mtime_ns for q in folder_bytes(out)}
     p = vsao(data.depth, "--out", out, "--intrinsics", data.cv, "--radius", RADIUS, "--formats", "npy,png",
              "--write-normals", "--quiet")
     assert "0 maps processed" in p.stderr and "6 already done" in p.stderr
     p = vsao(data.depth, "--out", out, "--intrinsics", data.cv, "--radius", 0.2, "--quiet", check=False)
     assert p.returncode == 2 and "other settings" in p.stderr and "radius" in p.stderr
-    assert {q: os.stat(out / q).st_mtime_ns for q in outputs(out)} == before
+    assert {q: os.stat(out / q).st_mtime_ns for q in folder_bytes(out)} == before
 
 
 def test_bad_maps_fail_alone_and_the_run_goes_on(data, tmp_path):
@@ -234,7 +218,7 @@ def test_bad_maps_fail_alone_and_the_run_goes_on(data, tmp_path):
     out = tmp_path / "out"
     p = vsao(d, "--out", out, "--intrinsics", data.cv, "--radius", RADIUS, "--quiet", check=False)
     assert p.returncode == 1
-    recs = {os.path.basename(r["depth"]): r for r in lines(out)}
+    recs = {os.path.basename(r["depth"]): r for r in manifest_lines(out)}
     assert recs["good.png"]["status"] == "ok" and recs["partial_nan.npy"]["status"] == "ok"
     ao = np.load(out / "partial_nan_ao.npy")
     assert (ao[10:20, 10:20] == 1).all() and np.array_equal(ao, library_ao(np.nan_to_num(partial, nan=0), data.K))

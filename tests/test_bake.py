@@ -23,32 +23,11 @@ from vsao_torch.dataset.views import fibonacci_directions, orbit_directions, res
 from vsao_torch.io import read_ao
 from vsao_torch.scenes import pybullet_data_path
 
+from helpers import folder_bytes, manifest_lines, run_vsao
+
 DUCK = pybullet_data_path("duck.obj")
 TEDDY = pybullet_data_path("teddy2_VHACD_CHs.obj")
 SMALL = ["--views", "3", "--width", "64", "--height", "48", "--radius", "0.05x", "--up", "z", "--quiet"]
-
-
-def vsao(*args, check=True, **kw):
-    p = subprocess.run([sys.executable, "-m", "vsao_torch", *map(str, args)], capture_output=True, text=True,
-                       timeout=300, **kw)
-    if check and p.returncode != 0:
-        raise AssertionError(f"exit {p.returncode}\n{p.stderr[-3000:]}")
-    return p
-
-
-def outputs(folder):
-    """Every file under ``folder`` but the bookkeeping, path -> bytes."""
-    out = {}
-    for root, _, files in os.walk(folder):
-        for f in files:
-            rel = os.path.relpath(os.path.join(root, f), folder)
-            if f not in ("manifest.jsonl", "run.json"):
-                out[rel] = open(os.path.join(root, f), "rb").read()
-    return out
-
-
-def lines(folder):
-    return [json.loads(line) for line in open(os.path.join(folder, "manifest.jsonl"))]
 
 
 # ---- views and inputs ---------------------------------------------------------------------------
@@ -135,12 +114,12 @@ def test_manifest_skips_a_line_cut_by_a_kill(tmp_path):
 def full_run(tmp_path_factory):
     """One uninterrupted bake of two real meshes: the bytes every other run must reproduce."""
     out = tmp_path_factory.mktemp("full")
-    vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--workers", "1")  # a render process
+    run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--workers", "1")  # a render process
     return out
 
 
 def test_bake_writes_every_view_as_the_library_computes_it(full_run):
-    recs = lines(full_run)
+    recs = manifest_lines(full_run)
     assert len(recs) == 6 and all(r["status"] == "ok" and r["error"] is None for r in recs)
     r = next(r for r in recs if r["mesh"] == DUCK and r["view"] == 1)
     assert r["method"] == "vsao mesh" and r["settings"]["preset"] == "balanced" and r["version"]
@@ -160,15 +139,15 @@ def test_bake_writes_every_view_as_the_library_computes_it(full_run):
 
 
 def test_running_again_skips_what_is_done(full_run, tmp_path):
-    before = {p: os.stat(full_run / p).st_mtime_ns for p in outputs(full_run)}
-    p = vsao("bake", DUCK, TEDDY, "--out", full_run, *SMALL, "--formats", "npy,png")
+    before = {p: os.stat(full_run / p).st_mtime_ns for p in folder_bytes(full_run)}
+    p = run_vsao("bake", DUCK, TEDDY, "--out", full_run, *SMALL, "--formats", "npy,png")
     assert "0 views processed" in p.stderr and "6 already done" in p.stderr
-    assert {q: os.stat(full_run / q).st_mtime_ns for q in outputs(full_run)} == before
+    assert {q: os.stat(full_run / q).st_mtime_ns for q in folder_bytes(full_run)} == before
     # other settings into the same folder: refused, nothing touched
     other = [a if a != "0.05x" else "0.1x" for a in SMALL]
-    p = vsao("bake", DUCK, TEDDY, "--out", full_run, *other, "--formats", "npy,png", check=False)
+    p = run_vsao("bake", DUCK, TEDDY, "--out", full_run, *other, "--formats", "npy,png", check=False)
     assert p.returncode == 2 and "other settings" in p.stderr and "radius" in p.stderr
-    assert {q: os.stat(full_run / q).st_mtime_ns for q in outputs(full_run)} == before
+    assert {q: os.stat(full_run / q).st_mtime_ns for q in folder_bytes(full_run)} == before
 
 
 def test_a_killed_run_resumes_to_the_same_bytes(full_run, tmp_path):
@@ -186,10 +165,10 @@ def test_a_killed_run_resumes_to_the_same_bytes(full_run, tmp_path):
     proc.wait()
     n_before = manifest.read_text().count("\n")
     assert 1 <= n_before < 6, "the kill should land mid-run"
-    vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png")
-    assert outputs(out) == outputs(full_run)
-    assert not [f for f in outputs(out) if ".tmp-" in f]
-    assert len({(r["mesh"], r["view"]) for r in lines(out)}) == 6
+    run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png")
+    assert folder_bytes(out) == folder_bytes(full_run)
+    assert not [f for f in folder_bytes(out) if ".tmp-" in f]
+    assert len({(r["mesh"], r["view"]) for r in manifest_lines(out)}) == 6
 
 
 def test_a_deleted_file_is_redone(full_run, tmp_path):
@@ -198,9 +177,9 @@ def test_a_deleted_file_is_redone(full_run, tmp_path):
     out = tmp_path / "copy"
     shutil.copytree(full_run, out)
     os.unlink(out / "duck/0002_normals.npy")
-    p = vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--workers", "0")
+    p = run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--workers", "0")
     assert "1 views processed" in p.stderr and "5 already done" in p.stderr
-    assert outputs(out) == outputs(full_run)
+    assert folder_bytes(out) == folder_bytes(full_run)
 
 
 def test_two_shards_share_a_folder(full_run, tmp_path):
@@ -209,8 +188,8 @@ def test_two_shards_share_a_folder(full_run, tmp_path):
                                "--formats", "npy,png", "--shard", f"{i}/2", "--workers", "0"],
                               stderr=subprocess.PIPE) for i in range(2)]
     assert [p.wait(timeout=300) for p in procs] == [0, 0]
-    assert outputs(out) == outputs(full_run)
-    assert sorted((r["mesh"], r["view"]) for r in lines(out)) == sorted((r["mesh"], r["view"]) for r in lines(full_run))
+    assert folder_bytes(out) == folder_bytes(full_run)
+    assert sorted((r["mesh"], r["view"]) for r in manifest_lines(out)) == sorted((r["mesh"], r["view"]) for r in manifest_lines(full_run))
 
 
 def _write_obj(path, vertices, faces):
@@ -229,9 +208,9 @@ def test_bad_inputs_fail_alone_and_the_run_goes_on(tmp_path):
     _write_obj(d / "flat.obj", [(0, 0, 0), (1, 0, 0), (2, 0, 0)], [(0, 1, 2)])
     os.symlink(DUCK, d / "duck.obj")
     out = tmp_path / "out"
-    p = vsao("bake", d, "--out", out, *SMALL, "--workers", "0", check=False)
+    p = run_vsao("bake", d, "--out", out, *SMALL, "--workers", "0", check=False)
     assert p.returncode == 1
-    recs = {(os.path.basename(r["mesh"]), r["view"]): r for r in lines(out)}
+    recs = {(os.path.basename(r["mesh"]), r["view"]): r for r in manifest_lines(out)}
     assert all(recs[("duck.obj", v)]["status"] == "ok" for v in range(3))
     reasons = {"garbage.obj": "", "empty.obj": "", "points.xyz": "no triangles", "nan.obj": "no triangles",
                "flat.obj": "zero area"}  # trimesh drops NaN faces on load: nan.obj has none left
@@ -251,32 +230,32 @@ def test_a_view_that_sees_nothing_fails_alone(tmp_path):
             Camera.from_fov(64, 48, 50, look_at((0, 0, 0.3), (0, 0, 1), up=(0, 1, 0)), znear=0.01, zfar=10)]
     (tmp_path / "cams.jsonl").write_text("".join(json.dumps(c.to_dict()) + "\n" for c in cams))
     out = tmp_path / "out"
-    p = vsao("bake", DUCK, "--out", out, "--cameras", tmp_path / "cams.jsonl", "--radius", "0.05", "--quiet",
+    p = run_vsao("bake", DUCK, "--out", out, "--cameras", tmp_path / "cams.jsonl", "--radius", "0.05", "--quiet",
              "--workers", "0", check=False)
     assert p.returncode == 1
-    recs = sorted(lines(out), key=lambda r: r["view"])
+    recs = sorted(manifest_lines(out), key=lambda r: r["view"])
     assert [r["status"] for r in recs] == ["ok", "failed"]
     assert "view 1" in recs[1]["error"] and "sees no geometry" in recs[1]["error"]
 
 
 def test_a_size_the_gl_driver_cannot_render_is_one_line_per_view(tmp_path):
     out = tmp_path / "out"
-    p = vsao("bake", DUCK, "--out", out, "--views", "2", "--width", "40000", "--height", "64", "--radius", "0.1",
+    p = run_vsao("bake", DUCK, "--out", out, "--views", "2", "--width", "40000", "--height", "64", "--radius", "0.1",
              "--quiet", "--workers", "0", check=False)
     assert p.returncode == 1 and "Traceback" not in p.stderr
-    for r in lines(out):
+    for r in manifest_lines(out):
         assert r["status"] == "failed" and DUCK in r["error"] and "40000x64" in r["error"] and "at most" in r["error"]
 
 
 def test_bad_arguments_are_named(tmp_path):
-    p = vsao("bake", DUCK, "--out", tmp_path / "o", "--views", "2", check=False)
+    p = run_vsao("bake", DUCK, "--out", tmp_path / "o", "--views", "2", check=False)
     assert p.returncode == 2 and "--radius" in p.stderr
-    p = vsao("bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--formats", "jpg", check=False)
+    p = run_vsao("bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--formats", "jpg", check=False)
     assert p.returncode == 2 and "--formats" in p.stderr
-    p = vsao("bake", tmp_path / "missing.obj", "--out", tmp_path / "o", "--radius", "0.1", check=False)
+    p = run_vsao("bake", tmp_path / "missing.obj", "--out", tmp_path / "o", "--radius", "0.1", check=False)
     assert p.returncode == 2 and "missing.obj" in p.stderr
     device = "cuda" if not torch.cuda.is_available() else "nonsense"
-    p = vsao("bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--device", device, check=False)
+    p = run_vsao("bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--device", device, check=False)
     assert p.returncode == 2 and "--device" in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "o").exists()  # nothing written for a run that cannot start
 
@@ -286,7 +265,7 @@ def test_webdataset_shards_hold_every_view(full_run, tmp_path):
 
     out = tmp_path / "wds"
     shutil.copytree(full_run, out)
-    vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
+    run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
     tars = sorted((out / "webdataset").glob("*.tar"))
     assert [t.name for t in tars] == ["shard-000000.tar"]
     with tarfile.open(tars[0]) as tar:
@@ -297,7 +276,7 @@ def test_webdataset_shards_hold_every_view(full_run, tmp_path):
         meta = json.loads(tar.extractfile("duck/0001.meta.json").read())
         assert meta["mesh"] == DUCK and meta["view"] == 1
     first = tars[0].read_bytes()
-    vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
+    run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
     assert tars[0].read_bytes() == first  # rebuilt to the same bytes
     wds = pytest.importorskip("webdataset")
     samples = list(wds.WebDataset(str(tars[0]), shardshuffle=False))
@@ -307,8 +286,8 @@ def test_webdataset_shards_hold_every_view(full_run, tmp_path):
 @pytest.mark.parametrize("method", ["reference", "hbao"])
 def test_other_methods_bake_too(method, tmp_path):
     out = tmp_path / method
-    vsao("bake", DUCK, "--out", out, *SMALL, "--method", method, "--spp", "16", "--workers", "0")
-    recs = lines(out)
+    run_vsao("bake", DUCK, "--out", out, *SMALL, "--method", method, "--spp", "16", "--workers", "0")
+    recs = manifest_lines(out)
     assert [r["status"] for r in recs] == ["ok"] * 3 and recs[0]["method"] == method
     ao = np.stack([np.load(out / r["files"]["ao"][0]) for r in recs])
     depth = np.stack([np.load(out / r["files"]["depth"][0]) for r in recs])

@@ -3,7 +3,6 @@ gives exactly: an open plane is unoccluded (A = 1), and a floor under a
 parallel ceiling at height c < R has A = (c / R)^2 (a cosine-weighted ray at
 angle theta from the normal reaches the ceiling within R when
 cos(theta) > c / R, and cos^2(theta) is uniform on [0, 1])."""
-import numpy as np
 import pytest
 import torch
 import trimesh
@@ -13,17 +12,9 @@ from vsao_torch.methods.vsao import march_voxels_torch
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
 from vsao_torch.testing import assert_same_ao, random_march_case
 
+from helpers import depth_and_mesh_voxels, plane_view, slab, world_up
+
 R = 0.3
-
-
-def _slab(top, size=40.0):
-    return trimesh.creation.box((size, 0.1, size), trimesh.transformations.translation_matrix((0, top - 0.05, 0)))
-
-
-def _world_up(gb, cam):
-    """(B, 1, H, W) world-space y of the rendered normals."""
-    rot = torch.as_tensor(cam.cam_to_world[:3, :3], dtype=torch.float32)
-    return torch.einsum("ij,bjhw->bihw", rot, gb.normals.float())[:, 1:2]
 
 
 def _mesh_voxel_ao(scene, cam, gb, preset, **kw):
@@ -41,11 +32,7 @@ def test_open_plane_at_grazing_incidence_is_one(preset, eye_height, elevation):
     a distant pixel spans tens of R of it: the lift must clear 0.71 of a
     pixel's footprint. Capped at R / 4 it did not, and 10-12 % of the plane's
     pixels in the 1 m views saw themselves."""
-    plane = _slab(0.0, 200.0)
-    d = eye_height / np.tan(np.radians(elevation))
-    cam = Camera.from_fov(96, 72, 60, look_at((0.3 * d, eye_height, d), (0, 0, 0)), znear=0.01, zfar=1000)
-    gb = render_gbuffer(plane, cam)
-    top = (gb.depth > 0) & (_world_up(gb, cam) > 0.99)  # the plane's top face (not the slab's far edge)
+    plane, cam, gb, top = plane_view(eye_height, elevation, 96, 72)
     assert top.float().mean() > 0.3
     for ao in (voxel_ao(gb.depth, gb.normals, gb.K, radius=R, preset=preset, blur=False),
                _mesh_voxel_ao(plane, cam, gb, preset, blur=False)):
@@ -53,7 +40,7 @@ def test_open_plane_at_grazing_incidence_is_one(preset, eye_height, elevation):
 
 
 def _floor_and_ceiling(eye_height, c=0.15):
-    scene = trimesh.util.concatenate([_slab(0.0), _slab(c + 0.1)])  # the ceiling's underside at height c
+    scene = trimesh.util.concatenate([slab(0.0), slab(c + 0.1)])  # the ceiling's underside at height c
     cam = Camera.from_fov(96, 72, 70, look_at((0, eye_height, 0), (0.3, eye_height, -5)), znear=0.01, zfar=100)
     return scene, cam
 
@@ -71,7 +58,7 @@ def test_floor_under_a_ceiling_at_grazing_incidence(preset, eye_height):
     c = 0.15
     scene, cam = _floor_and_ceiling(eye_height, c)
     gb = render_gbuffer(scene, cam)
-    floor = (gb.depth > 0.6) & (gb.depth < 4) & (_world_up(gb, cam) > 0.99)
+    floor = (gb.depth > 0.6) & (gb.depth < 4) & (world_up(gb, cam) > 0.99)
     floor[..., :20] = False
     floor[..., -20:] = False
     assert floor.sum() > 100
@@ -174,14 +161,9 @@ def test_dda_open_plane_is_one(eye_height, elevation):
     """Exactly 1 also where the step march's half-step intervals reach the
     plane's own bins in strong perspective (camera 5 cm above the plane, R =
     6 camera heights, 35 and 70 degrees: 0.2-0.4 % of its pixels lose a ray)."""
-    plane = _slab(0.0, 200.0)
-    d = eye_height / np.tan(np.radians(elevation))
-    cam = Camera.from_fov(64, 48, 60, look_at((0.3 * d, eye_height, d), (0, 0, 0)), znear=0.01, zfar=1000)
-    gb = render_gbuffer(plane, cam)
-    top = (gb.depth > 0) & (_world_up(gb, cam) > 0.99)
-    near, far, bins = fit_voxel_range(gb.depth, R, 24)
-    for vox in (pack_bins(depth_bins(gb.depth, near, far, bins), bins, thickness_bins(0.5 * R, near, far, bins)),
-                voxelize_mesh(plane, cam, near, far, bins, solid=True)):
+    plane, cam, gb, top = plane_view(eye_height, elevation, 64, 48)
+    near, far, bins, voxel_grids = depth_and_mesh_voxels(plane, cam, gb, R)
+    for vox in voxel_grids:
         ao = march_voxels_torch(vox, near, far, gb.depth, gb.normals, gb.K, R, 12, 1, traversal="dda")
         assert (ao[top] == 1).all(), f"{int((ao[top] < 1).sum())} of {int(top.sum())} pixels below 1"
 

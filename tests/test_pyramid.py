@@ -15,9 +15,11 @@ import trimesh
 from vsao_torch import Camera, kernels, look_at, render_gbuffer
 from vsao_torch.methods.pyramid import march_voxels_pyramid_torch, pyramid_rays
 from vsao_torch.methods.vsao import march_voxels_dda_torch
-from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import depth_bins, pack_bins
 from vsao_torch.voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from vsao_torch.testing import assert_same_ao, random_march_case
+
+from helpers import depth_and_mesh_voxels, plane_view, slab
 
 
 def _flat(vox):
@@ -75,29 +77,19 @@ def test_it_finds_the_dda_hits_capped_at_level_0_or_not(seed, bins, shape, radiu
         assert torch.equal(pyramid_rays(*case, max_level=lvl).hit, level0.hit)
 
 
-def _slab(top, size=200.0):
-    return trimesh.creation.box((size, 0.1, size), trimesh.transformations.translation_matrix((0, top - 0.05, 0)))
-
-
-def _world_up(gb, cam):
-    rot = torch.as_tensor(cam.cam_to_world[:3, :3], dtype=torch.float32)
-    return torch.einsum("ij,bjhw->bihw", rot, gb.normals.float())[:, 1:2]
-
-
 def test_finds_the_dda_hits_on_a_scene_in_fewer_tests():
     """A box, a sphere and a wall on a floor, depth and mesh voxels, ray by
     ray; the kernel (where numba is installed) gives the oracle's bits on
     1 and 2 threads."""
-    parts = [_slab(0.0, 8.0), trimesh.creation.box((1, 1, 1)).apply_translation((-0.6, 0.5, -0.4)),
+    parts = [slab(0.0, 8.0), trimesh.creation.box((1, 1, 1)).apply_translation((-0.6, 0.5, -0.4)),
              trimesh.creation.icosphere(3, radius=0.5).apply_translation((0.7, 0.5, 0.3)),
              trimesh.creation.box((4, 2, 0.1)).apply_translation((0, 1, -1.5))]
     scene = trimesh.util.concatenate(parts)
     cam = Camera.from_fov(48, 36, 55, look_at((2.5, 2.0, 3.0), (0, 0.4, -0.3)), znear=0.05, zfar=50)
     gb = render_gbuffer(scene, cam)
     R = 1.5
-    near, far, bins = fit_voxel_range(gb.depth, R, 24)
-    for vox in (pack_bins(depth_bins(gb.depth, near, far, bins), bins, thickness_bins(0.5 * R, near, far, bins)),
-                voxelize_mesh(scene, cam, near, far, bins, solid=True)):
+    near, far, bins, voxel_grids = depth_and_mesh_voxels(scene, cam, gb, R)
+    for vox in voxel_grids:
         args = (vox, near, far, gb.depth, gb.normals, gb.K, R, 8)
         dda, pyr = pyramid_rays(*args, max_level=0), pyramid_rays(*args)
         assert torch.equal(pyr.hit, dda.hit)
@@ -114,14 +106,9 @@ def test_open_plane_is_one(eye_height, elevation, radius):
     """Exactly 1 with 24 rays (the rim of the disk 8 degrees above the
     plane), R of 3-6 camera heights, in fewer tests than the DDA: coarse
     cells over the plane hold it, and the ray must descend to pass them."""
-    plane = _slab(0.0)
-    d = eye_height / np.tan(np.radians(elevation))
-    cam = Camera.from_fov(64, 48, 60, look_at((0.3 * d, eye_height, d), (0, 0, 0)), znear=0.01, zfar=1000)
-    gb = render_gbuffer(plane, cam)
-    top = (gb.depth > 0) & (_world_up(gb, cam) > 0.99)
-    near, far, bins = fit_voxel_range(gb.depth, radius, 24)
-    for vox in (pack_bins(depth_bins(gb.depth, near, far, bins), bins, thickness_bins(0.5 * radius, near, far, bins)),
-                voxelize_mesh(plane, cam, near, far, bins, solid=True)):
+    plane, cam, gb, top = plane_view(eye_height, elevation, 64, 48)
+    near, far, bins, voxel_grids = depth_and_mesh_voxels(plane, cam, gb, radius)
+    for vox in voxel_grids:
         args = (vox, near, far, gb.depth, gb.normals, gb.K, radius, 24)
         p, dda = pyramid_rays(*args), pyramid_rays(*args, max_level=0)
         assert (p.ao[top] == 1).all(), f"{int((p.ao[top] < 1).sum())} of {int(top.sum())} pixels below 1"

@@ -21,6 +21,8 @@ from vsao_torch.dataset.manifest import MANIFEST, Manifest  # noqa: E402
 from vsao_torch.dataset.ray_engine import bake_ray  # noqa: E402
 from vsao_torch.scenes import pybullet_data_path  # noqa: E402
 
+from helpers import folder_bytes  # noqa: E402
+
 MESHES = [pybullet_data_path("duck.obj"), pybullet_data_path("teddy2_VHACD_CHs.obj")]
 # batch 2 of 3 views: two chunks per mesh, so a mesh's views come from several tasks and actor calls
 SPEC = BakeSpec(radius="0.05x", views=3, width=64, height=64, up=(0.0, 0.0, 1.0), formats=("npy", "png"), batch=2)
@@ -46,13 +48,7 @@ def local_out(tmp_path_factory):
 
 def _tree(folder) -> dict:
     """Relative path -> bytes of every file but the manifest; the manifest as {(mesh, view): record sans timings}."""
-    files = {}
-    for root, _, names in os.walk(folder):
-        for n in names:
-            p = os.path.join(root, n)
-            rel = os.path.relpath(p, folder)
-            if rel != MANIFEST:
-                files[rel] = open(p, "rb").read()
+    files = folder_bytes(folder, skip=(MANIFEST,))
     records = {k: {f: v for f, v in r.items() if f != "timings_ms"} for k, r in Manifest(folder).records().items()}
     return {"files": files, "records": records}
 
