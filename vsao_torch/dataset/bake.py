@@ -29,7 +29,7 @@ import numpy as np
 
 from ..camera import camera_from_dict
 from .inputs import expand_inputs, select_shard
-from .manifest import Manifest, RunLog, check_run_settings, sweep_temporaries
+from .manifest import Manifest, RunLog, check_run_settings, device_kind, one_line, package_version, sweep_temporaries
 from .views import VIEW_MODES, load_cameras, parse_radius, resolve_radius, view_cameras
 
 __all__ = ["BakeSpec", "MeshTask", "bake", "plan_bake", "shard_meshes", "spec_from_args", "chunk_tasks", "view_files",
@@ -48,15 +48,6 @@ def mesh_extensions() -> set[str]:
     from ..scenes import trimesh
 
     return {"." + f for f in trimesh.available_formats() if f not in _ARCHIVES}
-
-
-def package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("vsao_torch")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 @dataclass(frozen=True)
@@ -129,7 +120,7 @@ class BakeSpec:
         if self.cameras is not None:
             for k in ("views", "view_mode", "fov", "up", "elevation", "width", "height"):
                 s.pop(k)
-        s["device"] = "cuda" if self.device and str(self.device).startswith("cuda") else "cpu"
+        s["device"] = device_kind(self.device)
         return s
 
     @property
@@ -215,7 +206,7 @@ def render_mesh(task: MeshTask, spec: BakeSpec) -> dict:
         gb = render_gbuffer(mesh, cams)
         t2 = time.perf_counter()
     except (ValueError, RuntimeError, FileNotFoundError, OSError, MemoryError) as e:
-        msg = " ".join(str(e).split()) or type(e).__name__
+        msg = one_line(e)
         return {"error": msg if task.path in msg else f"mesh file {task.path}: {msg}"}
     return {"error": None, "vertices": np.asarray(mesh.vertices, np.float64), "faces": np.asarray(mesh.faces, np.int64),
             "bounds": np.asarray(mesh.bounds), "cameras": [c.to_dict() for c in cams],
@@ -240,8 +231,11 @@ def _ao(spec: BakeSpec, depth, normals, K, mesh, cams, views, radius):
         x = x.to(spec.device)
     with torch.no_grad():
         if spec.method == "reference":
+            from ..embree import EmbreeScene
+
+            scene = EmbreeScene(mesh)  # one BVH for the chunk, not one per view
             # one seed per view, so a view's AO does not depend on which views share its batch
-            return torch.cat([METHODS["reference"](Inputs(mesh=mesh, cameras=[c]), radius, spp=spec.spp,
+            return torch.cat([METHODS["reference"](Inputs(mesh=scene, cameras=[c]), radius, spp=spec.spp,
                                                    seed=spec.seed + v) for v, c in zip(views, cams)])
         kw = {"preset": spec.preset} if spec.method == "vsao" else {}
         return method(x, radius, **kw).cpu()
@@ -278,7 +272,7 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
                      radius)
             error = None
         except (ValueError, RuntimeError, MemoryError) as e:
-            error = f"mesh file {task.path}: AO failed: {' '.join(str(e).split())}"
+            error = f"mesh file {task.path}: AO failed: {one_line(e)}"
         ao_ms = (time.perf_counter() - t0) * 1e3 / len(keep)
         render_ms = rendered["render_s"] * 1e3 / len(task.views)
         for j, i in enumerate(keep):
@@ -355,8 +349,7 @@ def default_workers(spec: BakeSpec) -> int:
     GPU, rendering the next mesh beside the AO of this one is what pays (not
     measured here: this project's machine has 2 cores and no GPU).
     """
-    on_gpu = bool(spec.device) and str(spec.device).startswith("cuda")
-    return 1 if on_gpu or (os.cpu_count() or 1) > 2 else 0
+    return 1 if device_kind(spec.device) == "cuda" or (os.cpu_count() or 1) > 2 else 0
 
 
 def bake(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(0, 1), webdataset: bool = False,

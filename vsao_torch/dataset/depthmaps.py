@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals
-from .bake import FORMATS, package_version
+from .bake import FORMATS
 from .inputs import expand_inputs, select_shard
-from .manifest import Manifest, RunLog, check_run_settings, sweep_temporaries
+from .manifest import Manifest, RunLog, check_run_settings, device_kind, one_line, package_version, sweep_temporaries
 from .views import parse_radius
 
 __all__ = ["AoSpec", "Intrinsics", "ao_depth_maps", "depth_inputs", "load_intrinsics", "intrinsics_from_args",
@@ -258,7 +258,7 @@ class AoSpec:
              "intrinsics": {k: getattr(self.intrinsics, k) for k in ("fx", "fy", "cx", "cy", "width", "height")},
              "convention": self.convention, "depth_scale": self.depth_scale, "normals": self.normals,
              "write_normals": self.write_normals,
-             "device": "cuda" if self.device and str(self.device).startswith("cuda") else "cpu"}
+             "device": device_kind(self.device)}
         if self.method == "vsao":
             s["preset"] = self.preset
         return s
@@ -339,10 +339,6 @@ def _record(path, spec, status, error=None, files=None, timings=None) -> dict:
             "version": package_version(), "timings_ms": timings or {}}
 
 
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split()) or type(e).__name__
-
-
 def _ao(spec: AoSpec, depth, normals):
     """(AO, normals) of one batch (B, 1, H, W) through the method registry; normals estimated where None."""
     import torch
@@ -395,7 +391,7 @@ def _finish_batch(batch, spec, out, manifest, log):
     log.add_time("ao", time.perf_counter() - t0)
     for (path, name, _, _, read_ms), res in zip(batch, results):
         if isinstance(res, BaseException):
-            record = _record(path, spec, "failed", f"depth map {path}: AO failed: {_one_line(res)}")
+            record = _record(path, spec, "failed", f"depth map {path}: AO failed: {one_line(res)}")
         else:
             t1 = time.perf_counter()
             files = map_files(name, spec)
@@ -459,7 +455,7 @@ def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = T
         try:
             depth, normals = read_map(path, name, spec)
         except (ValueError, FileNotFoundError, OSError) as e:
-            record = _record(path, spec, "failed", _one_line(e))
+            record = _record(path, spec, "failed", one_line(e))
             manifest.append(record)
             log.done(record)
             continue

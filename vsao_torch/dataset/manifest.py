@@ -17,6 +17,7 @@ appends of whole lines with ``O_APPEND`` do not interleave on a local disk.
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -24,7 +25,7 @@ import time
 
 from ..io import atomic_write_text
 
-__all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE"]
+__all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE", "package_version", "device_kind", "one_line"]
 
 MANIFEST = "manifest.jsonl"
 RUN_FILE = "run.json"
@@ -32,6 +33,27 @@ RUN_FILE = "run.json"
 CHANNELS = ("ao", "depth", "normals", "camera")
 #: A temporary file older than this is a leftover whoever wrote it (an hour: far above any one file's write).
 STALE_TEMP_S = 3600.0
+
+
+@functools.lru_cache(maxsize=1)
+def package_version() -> str:
+    """The installed vsao_torch's version, for every record (read from its metadata once)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("vsao_torch")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def device_kind(device) -> str:
+    """``"cuda"`` or ``"cpu"``: what of a run's ``--device`` changes its bytes (not which GPU)."""
+    return "cuda" if device and str(device).startswith("cuda") else "cpu"
+
+
+def one_line(e: BaseException) -> str:
+    """An exception's message on one line (a manifest's ``error``), or its type when it has none."""
+    return " ".join(str(e).split()) or type(e).__name__
 
 
 def _key(record) -> tuple:

@@ -34,7 +34,7 @@ import time
 import warnings
 
 from .bake import BakeSpec, MeshTask, render_mesh, shade_and_write, start_bake, write_bake_shards
-from .manifest import Manifest, RunLog
+from .manifest import Manifest, RunLog, device_kind
 
 __all__ = ["bake_ray"]
 
@@ -93,7 +93,7 @@ class _ShadeWriter:
     def __init__(self, spec: BakeSpec, out: str):
         import torch
 
-        if not _on_gpu(spec):
+        if device_kind(spec.device) != "cuda":
             # Ray caps an actor's torch threads at the CPUs it reserved; the AO uses its node's cores
             torch.set_num_threads(os.cpu_count())
         self.spec, self.out = spec, out
@@ -113,16 +113,12 @@ class _ShadeWriter:
         return pa.table(out)
 
 
-def _on_gpu(spec: BakeSpec) -> bool:
-    return bool(spec.device) and str(spec.device).startswith("cuda")
-
-
 def _actor_args(spec: BakeSpec) -> dict:
     """``map_batches`` arguments for the AO actors: one per GPU, or one per node on CPU."""
     import ray
     from ray.data import ActorPoolStrategy
 
-    if _on_gpu(spec):
+    if device_kind(spec.device) == "cuda":
         gpus = int(ray.cluster_resources().get("GPU", 0))
         if gpus < 1:
             raise ValueError(f"--device {spec.device}: the Ray cluster has no GPUs; use --device cpu")
