@@ -13,7 +13,7 @@ import vsao_torch as vs
 from vsao_torch.checks import foreground
 from vsao_torch.methods import voxel_ao
 from vsao_torch.methods.screen import pixel_frame, ray_lift
-from vsao_torch.methods.soft import KEPT_BYTES_PER_PIXEL, soft_lift
+from vsao_torch.methods.soft import KEPT_BYTES_PER_PIXEL
 
 
 def _bumpy(H=6, W=7, dtype=torch.float64, seed=0):
@@ -161,15 +161,22 @@ def test_depths_on_bin_edges_and_axis_normals_give_finite_gradients():
     assert depth.grad.abs().sum() > 0
 
 
-def test_soft_lift_is_ray_lift_bit_for_bit_with_a_finite_gradient():
+def test_ray_lift_has_a_finite_gradient_and_the_plain_formulas_values():
     depth, normals, K = _bumpy(9, 11)
     normals[:, :, 4] = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)[:, None]
     normals.requires_grad_(True)
     idx = foreground(depth).reshape(-1).nonzero().squeeze(1)
     f = pixel_frame(idx, 9, 11, depth, normals, K[None])
     bin_size = torch.full_like(f.z, 0.1)
-    lift = soft_lift(f, bin_size, 1.0, 8, 16)
-    assert torch.equal(lift, ray_lift(f, bin_size, 1.0, 8, 16))
+    lift = ray_lift(f, bin_size, 1.0, 8, 16)
+    # the formula as written plainly (sqrt's gradient is infinite at n_xy = 0)
+    n = f.n.detach()
+    n_xy = (1 - n[:, 2] ** 2).clamp(min=0).sqrt()
+    rz, cos_view = f.z / f.x.norm(dim=1), (n * f.view).sum(1)
+    mu = math.sqrt(0.5 / 8)
+    plain = (1.05 * bin_size * cos_view / rz + 0.71 * (f.z / f.fx) * n_xy
+             + (0.5 * (mu * n[:, 2] + math.sqrt(1 - mu * mu) * n_xy) * cos_view / rz - mu).clamp(min=0) * (1.0 / 16))
+    assert torch.equal(lift.detach(), plain.detach())
     lift.sum().backward()
     assert torch.isfinite(normals.grad).all()
 

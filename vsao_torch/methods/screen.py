@@ -314,7 +314,10 @@ def ray_lift(f, bin_size, radius, directions, steps=None):
     """
     rz = f.z / f.x.norm(dim=1)
     cos_view = (f.n * f.view).sum(1)  # n . r >= 0: n faces the camera
-    n_xy = (1 - f.n[:, 2] ** 2).clamp(min=0).sqrt()
+    # |n_xy| = sqrt(1 - n_z^2), with gradient 0 (not sqrt's infinite one) where
+    # a normal faces along the view axis: the soft march differentiates this
+    n_xy2 = (1 - f.n[:, 2] ** 2).clamp(min=0)
+    n_xy = torch.where(n_xy2 > 0, torch.where(n_xy2 > 0, n_xy2, torch.ones_like(n_xy2)).sqrt(), torch.zeros_like(n_xy2))
     lift = 1.05 * bin_size * cos_view / rz + 0.71 * (f.z / f.fx) * n_xy
     if steps is not None:
         mu = math.sqrt(0.5 / directions)

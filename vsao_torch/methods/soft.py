@@ -47,7 +47,8 @@ Choices, and why:
   logistic wider than a bin, and an open plane would darken itself (about
   0.77 at s = 0.02 R, balanced). The origin moves a further ``SOFT_LIFT * s``
   along n, which vanishes with s. The hard lift keeps its gradient
-  (:func:`soft_lift`), so the gradient is exact.
+  (:func:`~vsao_torch.methods.screen.ray_lift` gives |n_xy| gradient 0
+  where sqrt's is infinite), so the gradient is exact.
 * **The voxel range is held fixed.** Fitted from depth (when ``near`` and
   ``far`` are not given), it sets only the lift's bin size, which columns
   hold voxels and where they are clipped; the gradient is exact for the
@@ -89,9 +90,9 @@ from ..geometry import project
 from ..voxel import bins_for_span, fit_voxel_range
 from .presets import OrientedPreset
 from .screen import cosine_directions, edge_aware_blur_torch, finish, foreground_indices, pixel_frame, pixel_noise, \
-    prepare
+    prepare, ray_lift
 
-__all__ = ["soft_oriented_ao", "soft_march", "soft_lift", "straight_through", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
+__all__ = ["soft_oriented_ao", "soft_march", "straight_through", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
            "SOFT_LIFT", "KEPT_BYTES_PER_PIXEL"]
 
 #: Default logistic width s / R: on the demo scene (balanced, 160 x 120,
@@ -192,7 +193,7 @@ def _chunk_visibility(z, n_view, K, idx, holds, near, far, bin_size, radius, thi
     B, _, H, W = z.shape
     f = pixel_frame(idx, H, W, z, n_view, K)
     bs = bin_size[f.b]
-    lift = soft_lift(f, bs, radius, directions, steps) + SOFT_LIFT * width
+    lift = ray_lift(f, bs, radius, directions, steps) + SOFT_LIFT * width
     o = f.x + lift[:, None] * f.n
     rot, jitter = pixel_noise(f.i, f.j)
     dirs = cosine_directions(directions, 2 * math.pi * rot, f.n)
@@ -216,22 +217,6 @@ def _chunk_visibility(z, n_view, K, idx, holds, near, far, bin_size, radius, thi
     occ = torch.sigmoid((z_hi - d) / width) * torch.sigmoid((top - z_lo) / width)
     occ = torch.where(occupied, occ, torch.zeros_like(occ))
     return torch.prod(1 - occ, dim=2).sum(1) / directions
-
-
-def soft_lift(f, bin_size, radius, directions, steps):
-    """:func:`~vsao_torch.methods.screen.ray_lift` (bit for bit the same
-    values) with a finite gradient where a normal faces along the view axis:
-    there |n_xy| = sqrt(1 - n_z^2) = 0 and sqrt' is infinite; |n_xy| is a
-    kink at 0, and its gradient is taken as 0 there."""
-    n_xy2 = (1 - f.n[:, 2] ** 2).clamp(min=0)
-    n_xy = torch.where(n_xy2 > 0, torch.sqrt(torch.where(n_xy2 > 0, n_xy2, torch.ones_like(n_xy2))),
-                       torch.zeros_like(n_xy2))
-    rz = f.z / f.x.norm(dim=1)
-    cos_view = (f.n * f.view).sum(1)
-    lift = 1.05 * bin_size * cos_view / rz + 0.71 * (f.z / f.fx) * n_xy
-    mu = math.sqrt(0.5 / directions)
-    w_z = mu * f.n[:, 2] + math.sqrt(1 - mu * mu) * n_xy
-    return lift + (0.5 * w_z * cos_view / rz - mu).clamp(min=0) * (radius / steps)
 
 
 def straight_through(hard: torch.Tensor, soft: torch.Tensor) -> torch.Tensor:
