@@ -3,6 +3,7 @@ exact gradient of its forward, the forward tends to the hard march as the
 softness shrinks, straight-through keeps the hard forward bit for bit, and
 the gradient is finite (and 0 where nothing depends on an input) at the
 extremes."""
+import dataclasses
 import math
 import os
 
@@ -13,7 +14,8 @@ import vsao_torch as vs
 from vsao_torch.checks import foreground
 from vsao_torch.methods import voxel_ao
 from vsao_torch.methods.screen import pixel_frame, ray_lift
-from vsao_torch.methods.soft import KEPT_BYTES_PER_PIXEL
+from vsao_torch.methods.presets import get_preset
+from vsao_torch.methods.soft import KEPT_BYTES_PER_PIXEL, soft_oriented_ao
 
 
 def _bumpy(H=6, W=7, dtype=torch.float64, seed=0):
@@ -268,3 +270,15 @@ def test_refusals():
     for bad in ("soft", 1):
         with pytest.raises(ValueError, match="differentiable"):
             voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=bad)
+
+
+def test_gradcheck_thickness_tensor_float64():
+    """A one-element thickness tensor gets the exact gradient (fitting T)."""
+    depth, normals, K = _bumpy()
+    cfg = dataclasses.replace(get_preset("fast"), directions=3, steps=4, blur=False)
+    T = torch.tensor(0.4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(
+        lambda t: soft_oriented_ao(depth, normals, K, radius=1.0, config=cfg, near=1.5, far=5.0, bins=32,
+                                   thickness=t, softness=0.2), (T,), eps=1e-6, atol=1e-6, rtol=1e-4)
+    with pytest.raises(ValueError, match="thickness"):
+        soft_oriented_ao(depth, normals, K, radius=1.0, config=cfg, thickness=torch.tensor(-0.1))

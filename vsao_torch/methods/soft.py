@@ -122,6 +122,8 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
 
     Args:
         softness: logistic width s / R, > 0 (default :data:`DEFAULT_SOFTNESS`).
+        thickness: T in scene units (default ``config.thickness_per_radius * R``);
+            a one-element tensor gets a gradient too (fitting T to a reference).
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``, background
@@ -140,10 +142,8 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
         return _zero_gradient(torch.ones_like(depth), depth, given)
     check_count(config.directions, "directions")
     check_count(config.steps, "steps")
-    if thickness is not None:
-        check_thickness(thickness)
     near_t, far_t, bins_t = _grid(depth, radius, config, near, far, bins)
-    th = radius * config.thickness_per_radius if thickness is None else float(thickness)
+    th = radius * config.thickness_per_radius if thickness is None else _soft_thickness(thickness)
     ao = soft_march(depth, normals, K, near_t, far_t, (far_t - near_t) / bins_t, radius, th,
                     softness * radius, config.directions, config.steps)
     if config.blur:
@@ -243,6 +243,17 @@ def _grid(depth, radius, config, near, far, bins):
         check_bins(n)
     bins_t = per_image(bins, B, depth.device, "bins")
     return per_image(near, B, depth.device, "near"), per_image(far, B, depth.device, "far"), bins_t
+
+
+def _soft_thickness(thickness):
+    """A number (checked as the hard path checks it) or a positive one-element
+    tensor, kept as a float64 scalar so that its gradient flows (fitting T)."""
+    if not torch.is_tensor(thickness):
+        return check_thickness(thickness)
+    if thickness.numel() != 1 or not thickness.is_floating_point() or not bool(thickness.detach().reshape(()) > 0):
+        raise ValueError("`thickness` must be a positive distance in scene units (a number, or a one-element "
+                         f"floating-point tensor to fit it), got {thickness!r}")
+    return thickness.reshape(()).double()
 
 
 def _zero_gradient(out, depth, normals):
