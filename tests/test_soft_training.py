@@ -1,0 +1,107 @@
+"""The differentiable VSAO where training code runs it: under torch.compile
+(the compiled forward and backward equal eager), in DataLoader worker
+processes (forward and backward there equal the main process's), and on
+every available device (CUDA equal to CPU where a GPU exists)."""
+import pytest
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+import vsao_torch as vs
+from vsao_torch.methods import voxel_ao
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+#: A fixed voxel range (a fitted one reads the depth: a graph break, and a
+#: range that moves with the input) and few rays: fast, as training would set it.
+FIXED = dict(radius=1.0, preset="fast", near=1.0, far=20.0, bins=256)
+
+
+@pytest.fixture(scope="module")
+def crops():
+    """Four 18 x 24 crops of the demo render (foreground, silhouettes and background)."""
+    mesh, cam = vs.demo_scene(48, 36)
+    gb = vs.render_gbuffer(mesh, cam)
+    tiles = [(0, 0), (0, 24), (18, 0), (18, 24)]
+    depth = torch.cat([gb.depth[..., i:i + 18, j:j + 24] for i, j in tiles])
+    normals = torch.cat([gb.normals[..., i:i + 18, j:j + 24] for i, j in tiles])
+    K = gb.K.clone()
+    return depth, normals, K
+
+
+def ao_and_depth_grad(depth, normals, K, differentiable=True):
+    """AO of one batch and d(sum AO)/d depth (float64 leaves, so that grads compare tightly)."""
+    d = depth.detach().double().requires_grad_(True)
+    n = normals.detach().double().requires_grad_(True)
+    ao = voxel_ao(d, n, K, differentiable=differentiable, **FIXED)
+    ao.sum().backward()
+    return ao.detach(), d.grad, n.grad
+
+
+class SoftAODataset(Dataset):
+    """Each item: the crop's AO and its gradients, computed in the worker."""
+
+    def __init__(self, depth, normals, K, differentiable):
+        self.depth, self.normals, self.K, self.differentiable = depth, normals, K, differentiable
+
+    def __len__(self):
+        return self.depth.shape[0]
+
+    def __getitem__(self, i):
+        return ao_and_depth_grad(self.depth[i:i + 1], self.normals[i:i + 1], self.K, self.differentiable)
+
+
+@pytest.mark.parametrize("differentiable", [True, "straight_through"])
+def test_forward_and_backward_in_dataloader_workers_equal_the_main_process(crops, differentiable):
+    depth, normals, K = crops
+    main = [ao_and_depth_grad(depth[i:i + 1], normals[i:i + 1], K, differentiable) for i in range(depth.shape[0])]
+    got = list(DataLoader(SoftAODataset(depth, normals, K, differentiable), batch_size=None, num_workers=2))
+    assert len(got) == len(main)
+    for (a, gd, gn), (b, hd, hn) in zip(main, got):
+        assert torch.equal(a.isnan(), b.isnan()) and torch.allclose(a, b, atol=1e-12, equal_nan=True)
+        assert torch.isfinite(hd).all() and torch.allclose(gd, hd, atol=1e-10)
+        assert torch.allclose(gn, hn, atol=1e-10)
+        assert gd.abs().sum() > 0  # the crops have occluded foreground: a gradient, not zeros
+
+
+def test_soft_path_under_torch_compile_aot_eager(crops):
+    """Dynamo traces the soft march (graph breaks where the input checks read
+    values) and AOTAutograd builds its backward: both equal eager. The
+    inductor backend compiles the same graphs to C++ (minutes on 2 cores;
+    tests/test_soft.py runs it with VSAO_COMPILE_TESTS=1)."""
+    depth, normals, K = crops
+    d = depth[:1].double()
+    n = normals[:1].double()
+
+    def ao(dd, nn):
+        return voxel_ao(dd, nn, K, differentiable=True, **FIXED)
+
+    results = []
+    for fn in (ao, torch.compile(ao, backend="aot_eager")):
+        di, ni = d.clone().requires_grad_(True), n.clone().requires_grad_(True)
+        out = fn(di, ni)
+        out.sum().backward()
+        results.append((out.detach(), di.grad, ni.grad))
+    (a, ga, gna), (b, gb, gnb) = results
+    assert torch.allclose(a, b, atol=1e-12, equal_nan=True)
+    assert torch.allclose(ga, gb, atol=1e-10) and torch.allclose(gna, gnb, atol=1e-10)
+    assert ga.abs().sum() > 0
+
+
+@pytest.mark.skipif(len(DEVICES) < 2, reason="needs a CUDA device")
+@pytest.mark.parametrize("differentiable", [True, "straight_through"])
+def test_cuda_forward_and_backward_equal_cpu(crops, differentiable):
+    """The soft march is torch ops: on CUDA its forward and backward are the
+    CPU's up to float64 rounding. Straight-through's forward is the hard
+    march, float32 on CUDA (its Triton kernel), so it is held to the kernel's
+    own tolerance: at most 0.1 % of pixels one ray apart."""
+    depth, normals, K = crops
+    cpu = ao_and_depth_grad(depth, normals, K, differentiable)
+    gpu = ao_and_depth_grad(depth.cuda(), normals.cuda(), K.cuda(), differentiable)
+    a, b = cpu[0], gpu[0].cpu()
+    if differentiable is True:
+        assert torch.allclose(a, b, atol=1e-9, equal_nan=True)
+    else:
+        off = ((a - b).abs() > 1e-6) & a.isfinite()
+        assert off.float().mean() <= 1e-3
+    for g, h in zip(cpu[1:], gpu[1:]):
+        assert torch.isfinite(h).all() and torch.allclose(g, h.cpu(), atol=1e-8)
