@@ -347,10 +347,10 @@ def test_compiles_for_sm90(tmp_path):
 def test_dispatch_serves_cuda_with_triton():
     from vsao_torch import kernels
 
-    for stage in ("march", "pack_bins", "box_counts", "edge_aware_blur"):
+    for stage in ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur"):
         assert kernels.available("cuda", stage) == kernels.available("cuda:1", stage) == kernels.TRITON
         assert kernels.available("cpu", stage) == (kernels.BACKEND == "numba")
-    assert not kernels.available("cuda", "march_dda")  # the exact traversal has no CUDA kernel
+    assert not kernels.available("cuda", "voxelize_mesh")  # the mesh voxelizer runs on the CPU
 
 
 @pytest.mark.skipif(os.environ.get("TRITON_INTERPRET") == "1", reason="CPU tensors are allowed under the interpreter")

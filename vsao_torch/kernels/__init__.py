@@ -6,8 +6,10 @@ oracle it replaces (tests/test_kernels.py):
   equal to :func:`vsao_torch.methods.vsao.march_voxels_torch` in float64;
   ``traversal="dda"`` and ``"pyramid"`` (stages "march_dda", "march_pyramid")
   bitwise their torch oracles (tests/test_march.py, tests/test_pyramid.py).
-  On CUDA tensors a Triton kernel (``march_triton``, float32, tiles of 8 x 16
-  pixels), tested under ``TRITON_INTERPRET=1`` on CPU (tests/test_kernels_triton.py).
+  On CUDA tensors Triton kernels (float32, tiles of 8 x 16 pixels), tested
+  under ``TRITON_INTERPRET=1`` on CPU: ``march_triton`` for the steps
+  (tests/test_kernels_triton.py), ``traverse_triton`` for both exact
+  traversals, one kernel (tests/test_kernels_triton_traverse.py).
 - :func:`voxelize_mesh`: every surface layer of a mesh by rasterizing its
   triangles once per view (Eisemann and Decoret's single pass, crossings
   resolved by the Embree voxelizer's own rules; ``meshvox_cpu``), against
@@ -30,9 +32,9 @@ The backend is chosen once, at import (as trimesh picks Embree for rays):
 numba for CPU tensors when numba is importable, else the torch oracles; the
 environment variable ``VSAO_KERNELS=torch`` forces the oracles. CUDA
 tensors take the Triton kernels where triton is installed (CUDA builds of
-torch bring it): the step march, packing, the box count and the blur. The
-exact traversals (``march_dda``, ``march_pyramid``) have none there (their
-torch oracles run); the mesh voxelizer runs on the CPU and its voxels are copied to the device
+torch bring it): the step march and the exact traversals (``march_dda``,
+``march_pyramid``: the pyramid's levels are built by torch ops on the
+device), packing, the box count and the blur. The mesh voxelizer runs on the CPU and its voxels are copied to the device
 (``methods.vsao.mesh_voxel_ao``). Range fitting is torch ops
 on any device (:func:`vsao_torch.voxel.grid.foreground_quantiles`: topk, no
 per-image loop). Compiled code is cached on disk by numba
@@ -58,7 +60,7 @@ BACKEND = "torch" if os.environ.get("VSAO_KERNELS", "").lower() == "torch" or \
 TRITON = BACKEND == "numba" and importlib.util.find_spec("triton") is not None
 
 #: The stages with a Triton kernel for CUDA tensors.
-CUDA_KERNELS = ("march", "pack_bins", "box_counts", "edge_aware_blur")
+CUDA_KERNELS = ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur")
 
 
 def available(device, kernel: str) -> bool:
@@ -78,15 +80,18 @@ def available(device, kernel: str) -> bool:
 def march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps", pyramid=None):
     """The oriented march (contract of ``march_voxels_torch``): (B, 1, H, W) float64, NaN on background.
     ``traversal``: "steps", "dda" or "pyramid". CPU tensors: numba, bitwise the oracle in float64.
-    CUDA: Triton in float32, "steps" only (at most 0.1 % of pixels one ray apart from the oracle;
-    tests/test_kernels_triton.py). ``pyramid``: for "pyramid", the flattened
-    levels (``voxel.pyramid.flatten_pyramid``), built by the caller."""
-    if depth.device.type == "cuda":
-        if traversal != "steps":
-            raise ValueError(f"the CUDA march has traversal 'steps' only, got {traversal!r}")
-        from .march_triton import march_triton  # triton loads (and compiles, once) on first use
+    CUDA: Triton in float32 (at most 0.1 % of pixels one ray apart from the oracle;
+    tests/test_kernels_triton.py, tests/test_kernels_triton_traverse.py). ``pyramid``: for "pyramid", the
+    flattened levels (``voxel.pyramid.flatten_pyramid``), built by the caller."""
+    if depth.device.type == "cuda":  # triton loads (and compiles, once) on first use
+        if traversal == "steps":
+            from .march_triton import march_triton
 
-        return march_triton(voxels, near, far, depth, normals, K, radius, directions, steps)
+            return march_triton(voxels, near, far, depth, normals, K, radius, directions, steps)
+        from .traverse_triton import traverse_triton
+
+        return traverse_triton(voxels, near, far, depth, normals, K, radius, directions, traversal=traversal,
+                               pyramid=pyramid)
     from .march_cpu import oriented_ao_numba  # numba loads (and compiles, once) on first use
 
     return oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, traversal=traversal,
