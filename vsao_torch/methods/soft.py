@@ -30,6 +30,36 @@ hard march on the continuous intervals; what remains is the hard march's
 quantisation (each interval end moves by up to a bin), measured in
 ``tests/test_soft.py``.
 
+**Mesh-layer voxels** (``voxels=``, e.g. from
+:func:`~vsao_torch.voxel.mesh.voxelize_mesh`). A column's set bins form runs
+[a_k, b_k] (bins a_k..b_k set, a_k - 1 and b_k + 1 not). The hard march's
+step tests the bins lo = floor((z_lo - near) / b) .. hi = floor((z_hi - near)
+/ b) (b the bin depth), and a run meets them iff lo <= b_k and hi >= a_k,
+that is iff ``z_hi >= A_k and z_lo < B_k`` with the run's depth interval
+
+    A_k = near + a_k b,   B_k = near + (b_k + 1) b.
+
+So ``blocked_s = 1 - prod_k (1 - [z_hi >= A_k] [z_lo < B_k])`` (the union of
+the runs' tests: exact for indicators), and the soft march relaxes each
+pair as above::
+
+    o_sk = sigmoid((z_hi - A_k) / s) * sigmoid((B_k - z_lo) / s),
+    V_m = prod_s prod_k (1 - o_sk).
+
+The run that starts at the column's own depth bin (a_k = the bin
+:func:`~vsao_torch.voxel.grid.depth_bins` gives that pixel's depth d_c: its
+visible surface) takes A_k = d_c, so the gradient reaches the occluder's
+depth as in the depth-only case; the other ends are constants, since the
+mesh is not an input (its back faces and hidden layers have no depth in the
+G-buffer to move). As s -> 0 every o_sk tends to its indicator, so the soft
+forward tends to the hard mesh-layer march but for the visible runs' starts,
+each moved by d_c - (near + a_k b) in [0, b): less than a bin, the same
+quantisation as the depth-only case's (measured in ``tests/test_soft.py``;
+with every d_c on its bin's near edge the limit is the hard march). The hard march's
+``STEP_SPAN`` cap (a step tests 64 bins at most) has no counterpart; no
+preset's step spans that many. The runs are extracted once per call
+(:func:`column_runs`), at most :data:`MAX_RUNS` per column.
+
 Choices, and why:
 
 * **s in units of R**, not bins: the relaxation then means the same at every
@@ -75,8 +105,14 @@ normals (24) the chunks read, the foreground indices (8), the per-pixel AO
 (8), the blur's inputs (16 for float32 depth and normals), the clamp's input
 (8) and masks: :data:`KEPT_BYTES_PER_PIXEL` in all, the same for any M and
 S (measured by counting the storages autograd saves, ``tests/test_soft.py``).
+Mesh-layer voxels keep :data:`KEPT_BYTES_PER_RUN` more per run slot (R
+slots: the most runs a column of the batch holds, at most MAX_RUNS) and 2
+for the own bin, not the 1 of the depth-only ``holds`` mask.
 Backward rebuilds one chunk's graph at a time: it saves 88 bytes per ray
 step (measured), ``SOFT_CHUNK * M * S * 88`` bytes, 11.5 MB at balanced.
+With R run slots it saves about 62 + 26 R bytes per ray step (measured, R =
+1 to 16), so a chunk is ``SOFT_CHUNK // R`` pixels: its graph is then no
+larger than the depth-only one's.
 """
 from __future__ import annotations
 
@@ -85,15 +121,15 @@ import math
 import torch
 from torch.utils.checkpoint import checkpoint
 
-from ..checks import check_bins, check_count, check_thickness, foreground, per_image
+from ..checks import check_bins, check_count, check_thickness, check_voxels, foreground, per_image
 from ..geometry import project
-from ..voxel import bins_for_span, fit_voxel_range
+from ..voxel import bins_for_span, depth_bins, fit_voxel_range
 from .presets import OrientedPreset
 from .screen import cosine_directions, edge_aware_blur_torch, finish, foreground_indices, pixel_frame, pixel_noise, \
     prepare, ray_lift
 
-__all__ = ["soft_oriented_ao", "soft_march", "straight_through", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
-           "SOFT_LIFT", "KEPT_BYTES_PER_PIXEL"]
+__all__ = ["soft_oriented_ao", "soft_march", "column_runs", "straight_through", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
+           "SOFT_LIFT", "KEPT_BYTES_PER_PIXEL", "KEPT_BYTES_PER_RUN", "MAX_RUNS", "RUN_PIECE"]
 
 #: Default logistic width s / R: on the demo scene (balanced, 160 x 120,
 #: R = 1) mean |soft - hard| over the foreground is 0.007 and 66 % of its
@@ -111,19 +147,37 @@ SOFT_CHUNK = 1024
 #: backward, float32 depth and normals, blurred: 72 measured on the demo
 #: render (82 % foreground), at most 76 (all foreground).
 KEPT_BYTES_PER_PIXEL = 76
+#: Run slots a mesh-layer column keeps at most. The suite's meshes, as
+#: :func:`~vsao_torch.methods.vsao.mesh_voxel_ao` voxelizes them (16 scenes x
+#: 3 views at 240 x 180), hold at most 14 runs in a column at balanced's bins
+#: (10 at fast's; 99.9 % of columns hold 6 or fewer): 16 keeps them all. A
+#: column with more has its runs from the 16th on merged into one (the 16th's
+#: start to the last's end): conservative, more occlusion, never less.
+MAX_RUNS = 16
+#: Bytes kept per pixel per run slot: its first and last bin, int16 each.
+KEPT_BYTES_PER_RUN = 4
+#: Pixels per piece of :func:`column_runs`: its int64 word temporaries
+#: (about 48 bytes per word per pixel) then stay under 50 MiB at 1024 bins.
+RUN_PIECE = 1 << 15
 
 
 def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None, far=None, bins=None,
-                     thickness=None, softness=None, who: str = "soft_oriented_ao") -> torch.Tensor:
-    """The soft oriented VSAO of depth-only voxels, differentiable with
-    respect to ``depth`` and ``normals`` (arguments as
+                     thickness=None, softness=None, voxels=None, who: str = "soft_oriented_ao") -> torch.Tensor:
+    """The soft oriented VSAO of depth-only or mesh-layer voxels,
+    differentiable with respect to ``depth`` and ``normals`` (arguments as
     :func:`~vsao_torch.methods.vsao.oriented_ao`; the voxel range and bins
-    are resolved as there and set only the bin-sized lift).
+    are resolved as there and set the bin-sized lift, and for depth-only
+    voxels which columns hold voxels).
 
     Args:
         softness: logistic width s / R, > 0 (default :data:`DEFAULT_SOFTNESS`).
-        thickness: T in scene units (default ``config.thickness_per_radius * R``);
-            a one-element tensor gets a gradient too (fitting T to a reference).
+        thickness: depth-only voxels: T in scene units (default
+            ``config.thickness_per_radius * R``); a one-element tensor gets a
+            gradient too (fitting T to a reference). Mesh-layer voxels hold
+            their thickness already (a number is checked and unused, as the
+            hard path does; a tensor is refused: it would get no gradient).
+        voxels: (B, NW, H, W) int32 mesh-layer voxels and the ``near``, ``far``
+            they were made with (module docstring: their runs; no gradient).
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``, background
@@ -142,10 +196,25 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
         return _zero_gradient(torch.ones_like(depth), depth, given)
     check_count(config.directions, "directions")
     check_count(config.steps, "steps")
+    runs = None
+    if voxels is not None:
+        if near is None or far is None:
+            raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
+        bins = check_voxels(voxels, depth)
+        if torch.is_tensor(thickness):
+            raise ValueError("`thickness` as a tensor (fitting T) needs depth-only voxels: mesh-layer `voxels` "
+                             "hold their thickness already")
+        if thickness is not None:
+            check_thickness(thickness)
     near_t, far_t, bins_t = _grid(depth, radius, config, near, far, bins)
-    th = radius * config.thickness_per_radius if thickness is None else _soft_thickness(thickness)
+    if voxels is not None:
+        # Each pixel's own bin, as the hard path bins depth: its run (if one
+        # starts there) takes the pixel's depth as its start.
+        runs = column_runs(voxels), depth_bins(depth, near_t, far_t, bins).reshape(-1).to(torch.int16)
+    th = radius * config.thickness_per_radius if thickness is None or runs is not None \
+        else _soft_thickness(thickness)
     ao = soft_march(depth, normals, K, near_t, far_t, (far_t - near_t) / bins_t, radius, th,
-                    softness * radius, config.directions, config.steps)
+                    softness * radius, config.directions, config.steps, runs)
     if config.blur:
         # Weights from finite stand-ins on background: a NaN there makes a NaN
         # weight, and its 0 gradient times NaN reaches the neighbours' AO. The
@@ -157,7 +226,7 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
     return _zero_gradient(finish(ao, depth), depth, given)
 
 
-def soft_march(depth, normals, K, near, far, bin_size, radius, thickness, width, directions, steps):
+def soft_march(depth, normals, K, near, far, bin_size, radius, thickness, width, directions, steps, runs=None):
     """Soft visible fraction of ``directions`` rays per foreground pixel.
 
     Args:
@@ -165,6 +234,10 @@ def soft_march(depth, normals, K, near, far, bin_size, radius, thickness, width,
         near, far, bin_size: (B,) float64 voxel range and bin depth.
         radius: R; thickness: T in scene units (``math.inf``: to ``far``);
         width: the logistic width s in scene units; directions, steps: M, S.
+        runs: None for depth-only voxels (each column [d_c, min(d_c + T, far)]),
+            or mesh-layer voxels as (runs, own): :func:`column_runs` (B H W, R, 2)
+            and each pixel's own bin (B H W,) int16, -1 for none (``thickness``
+            is then unused).
 
     Returns:
         (B, 1, H, W) float64, NaN on background; differentiable in depth and normals.
@@ -176,20 +249,30 @@ def soft_march(depth, normals, K, near, far, bin_size, radius, thickness, width,
     # its rows without a copy of the image.
     n_last = normals.double().permute(0, 2, 3, 1).contiguous()
     n_view = n_last.permute(0, 3, 1, 2)
-    b_of = torch.arange(B, device=depth.device).repeat_interleave(H * W)
     zd = z_flat.detach()
-    # Which columns hold voxels, as depth_bins decides: foreground in [near, far].
-    holds = foreground(zd) & (zd >= near[b_of]) & (zd <= far[b_of])
+    holds = own = None
+    chunk = SOFT_CHUNK
+    if runs is None:
+        b_of = torch.arange(B, device=depth.device).repeat_interleave(H * W)
+        # Which columns hold voxels, as depth_bins decides: foreground in [near, far].
+        holds = foreground(zd) & (zd >= near[b_of]) & (zd <= far[b_of])
+    else:
+        runs, own = runs
+        chunk = max(1, SOFT_CHUNK // runs.shape[1])  # a chunk's graph no larger than R = 1's
     out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=depth.device)
-    for idx in foreground_indices(zd.view(B, 1, H, W)).split(SOFT_CHUNK):
-        out[idx] = checkpoint(_chunk_visibility, z, n_view, K, idx, holds, near, far, bin_size, radius, thickness,
-                              width, directions, steps, use_reentrant=False)
+    for idx in foreground_indices(zd.view(B, 1, H, W)).split(chunk):
+        # every tensor a top-level argument, so that what checkpoint keeps is what autograd's hooks see
+        out[idx] = checkpoint(_chunk_visibility, z, n_view, K, idx, holds, runs, own, near, far, bin_size, radius,
+                              thickness, width, directions, steps, use_reentrant=False)
     return out.view(B, 1, H, W)
 
 
-def _chunk_visibility(z, n_view, K, idx, holds, near, far, bin_size, radius, thickness, width, directions, steps):
+def _chunk_visibility(z, n_view, K, idx, holds, runs, own, near, far, bin_size, radius, thickness, width, directions,
+                      steps):
     """(N,) soft visible fraction of the pixels ``idx``: the hard march's
-    ``per_chunk`` with the soft occupancy (see the module docstring)."""
+    ``per_chunk`` with the soft occupancy (see the module docstring).
+    Depth-only voxels: ``holds`` (B H W,) bool, ``runs`` and ``own`` None;
+    mesh layers: ``runs`` and ``own`` as :func:`soft_march` takes them."""
     B, _, H, W = z.shape
     f = pixel_frame(idx, H, W, z, n_view, K)
     bs = bin_size[f.b]
@@ -204,19 +287,84 @@ def _chunk_visibility(z, n_view, K, idx, holds, near, far, bin_size, radius, thi
     jj, ii = torch.floor(u).detach(), torch.floor(v).detach()
     inside = in_front & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
     row = f.b[:, None, None] * (H * W) + ii.long().clamp(0, H - 1) * W + jj.long().clamp(0, W - 1)
-    occupied = inside & holds[row]
-    # A safe depth where no voxels are: where() then passes them exactly 0
-    # gradient (a NaN background depth times 0 would be NaN).
-    d = torch.where(occupied, z.reshape(-1)[row], torch.ones_like(qz))
     # A step covers the depths from halfway back to the previous point (the
     # origin for the first) to its own, as in the hard march.
     prev_z = torch.cat([(-o[:, 2])[:, None, None].expand(N, M, 1), qz[..., :-1]], 2)
     z_half = 0.5 * (prev_z + qz)
-    z_lo, z_hi = torch.minimum(z_half, qz), torch.maximum(z_half, qz)
-    top = torch.minimum(d + thickness, far[f.b][:, None, None])  # the voxels end at d + T, clipped at far
-    occ = torch.sigmoid((z_hi - d) / width) * torch.sigmoid((top - z_lo) / width)
-    occ = torch.where(occupied, occ, torch.zeros_like(occ))
-    return torch.prod(1 - occ, dim=2).sum(1) / directions
+    z_lo, z_hi = torch.minimum(z_half, qz)[..., None], torch.maximum(z_half, qz)[..., None]
+    # Each column's layers as depth intervals [start, end], (N, M, S, R), and
+    # which of them are there. Where there is no layer, or the start is a
+    # background depth, where() passes exactly 0 gradient (a NaN depth times
+    # 0 would be NaN).
+    if runs is None:  # depth-only: one layer, [d_c, d_c + T] clipped at far
+        present = (inside & holds[row])[..., None]
+        start = torch.where(present, z.reshape(-1)[row][..., None], torch.ones_like(z_lo))
+        end = torch.minimum(start + thickness, far[f.b][:, None, None, None])
+    else:
+        first, last = runs[row].long().unbind(-1)  # bins, -1 for no run
+        present = inside[..., None] & (first >= 0)
+        base, size = near[f.b][:, None, None, None], bs[:, None, None, None]
+        visible = present & (first == own[row].long()[..., None])  # the run at the column's own depth bin
+        start = torch.where(visible, z.reshape(-1)[row][..., None], base + first * size)
+        end = base + (last + 1) * size
+    occ = torch.sigmoid((z_hi - start) / width) * torch.sigmoid((end - z_lo) / width)
+    free = torch.where(present, 1 - occ, torch.ones_like(occ))
+    # One layer: the product over it is the layer itself (skipping it keeps
+    # the backward's saved tensors to the depth-only march's).
+    free = free[..., 0] if free.shape[-1] == 1 else free.prod(-1)
+    return torch.prod(free, dim=2).sum(1) / directions
+
+
+def column_runs(voxels: torch.Tensor, cap: int = MAX_RUNS) -> torch.Tensor:
+    """The runs of set bins in every column of packed voxels, nearest first.
+
+    A run is bins a..b all set with a - 1 and b + 1 not (or off the column).
+    Torch ops over pieces of :data:`RUN_PIECE` pixels (no per-pixel loop),
+    on the words: a run starts at a set bit whose nearer neighbour (the bit
+    below, or bit 31 of the word before) is clear, and ends at one whose
+    farther neighbour is clear. Only the words holding a start or an end are
+    unpacked (most are empty); ``nonzero`` lists their bits in (pixel, bin)
+    order, and a start's rank in its column is its slot.
+
+    Args:
+        voxels: (B, NW, H, W) int32.
+        cap: slots per column at most; a column with more runs keeps its
+            first ``cap - 1`` and one from the ``cap``-th's start to its
+            last run's end (see :data:`MAX_RUNS`).
+
+    Returns:
+        (B H W, R, 2) int16 (int32 past 32768 bins): each slot's first and
+        last bin, -1 where a column has fewer runs; R = the most runs any
+        column holds, capped at ``cap`` (at least 1). One host read (R).
+
+    Shape:
+        (B, NW, H, W) -> (B * H * W, R, 2), pixels in (b, row, column) order.
+    """
+    check_count(cap, "cap", " of run slots")
+    B, NW, H, W = voxels.shape
+    P, dev = B * H * W, voxels.device
+    dtype = torch.int16 if NW * 32 <= 2 ** 15 else torch.int32
+    out = torch.full((P, cap, 2), -1, dtype=dtype, device=dev)
+    flat = voxels.permute(0, 2, 3, 1).reshape(P, NW)
+    bit = torch.arange(32, device=dev)
+    most = torch.zeros((), dtype=torch.int64, device=dev)
+    for s in range(0, P, RUN_PIECE):
+        w = flat[s:s + RUN_PIECE].long() & 0xFFFFFFFF  # the 32 bits, unsigned, in int64 (no sign fill)
+        none = torch.zeros_like(w[:, :1])
+        below = (w << 1 & 0xFFFFFFFF) | torch.cat([none, w[:, :-1] >> 31], 1)  # each bit's nearer neighbour
+        above = (w >> 1) | torch.cat([w[:, 1:] & 1, none], 1) << 31  # and its farther one
+        for end, edge in enumerate((w & ~below, w & ~above)):  # run starts, run ends
+            pix, word = edge.nonzero(as_tuple=True)
+            at, b = ((edge[pix, word][:, None] >> bit) & 1).nonzero(as_tuple=True)
+            pix, k = pix[at], word[at] * 32 + b
+            count = torch.bincount(pix, minlength=w.shape[0])
+            rank = torch.arange(pix.numel(), device=dev) - (count.cumsum(0) - count)[pix]
+            # starts: the first cap; ends: the first cap - 1 and each column's
+            # last in slot cap - 1 (a column's start and end counts are equal)
+            keep = rank < cap if end == 0 else (rank < cap - 1) | (rank == count[pix] - 1)
+            out[s + pix[keep], rank[keep].clamp(max=cap - 1), end] = k[keep].to(dtype)
+        most = torch.maximum(most, count.max())
+    return out[:, :max(1, min(cap, int(most)))].contiguous()
 
 
 def straight_through(hard: torch.Tensor, soft: torch.Tensor) -> torch.Tensor:

@@ -73,11 +73,14 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         directions, steps: oriented presets: override the ray count and steps per ray.
         blur: oriented presets: override the edge-aware blur (False shows the
             raw rotated-pattern estimate).
-        differentiable: oriented presets, depth-only voxels: ``True`` for the
-            soft march (:mod:`~vsao_torch.methods.soft`), a forward with its
-            exact gradient in ``depth`` and ``normals``; ``"straight_through"``
-            for this function's hard output, bit for bit, with the soft
-            march's gradient; ``False``: no gradient.
+        differentiable: oriented presets, depth-only or mesh-layer
+            ``voxels``: ``True`` for the soft march
+            (:mod:`~vsao_torch.methods.soft`), a forward with its exact
+            gradient in ``depth`` and ``normals``; ``"straight_through"`` for
+            this function's hard output, bit for bit, with the soft march's
+            gradient; ``False``: no gradient. Given ``voxels`` are constants
+            but for each column's visible run, which starts at that pixel's
+            depth (so occluders' depths get a gradient as without voxels).
         softness: the soft march's logistic width in units of R (default
             :data:`~vsao_torch.methods.soft.DEFAULT_SOFTNESS`).
 
@@ -93,14 +96,15 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
 
         Oriented presets: :math:`A \approx \frac{1}{M}\sum_m (1 - V_m)` with M
         cosine-distributed rays marched through the voxels
-        (:func:`oriented_ao`). Counts are integers, so there is no useful gradient.
+        (:func:`oriented_ao`). Counts are integers, so there is no useful
+        gradient; ``differentiable`` relaxes each step's test to a logistic
+        overlap of the step's depth interval with the column's voxel runs.
     """
     cfg = get_preset(preset)
     if not (isinstance(differentiable, bool) or differentiable == "straight_through"):
         raise ValueError(f"`differentiable` must be False, True or 'straight_through', got {differentiable!r}")
-    if differentiable is not False and (isinstance(cfg, PosterPreset) or voxels is not None):
-        raise ValueError("`differentiable` needs an oriented preset and depth-only voxels, got " + (
-            f"preset {preset!r}" if voxels is None else "`voxels` (mesh-layer voxels are not differentiable yet)"))
+    if differentiable is not False and isinstance(cfg, PosterPreset):
+        raise ValueError(f"`differentiable` needs an oriented preset, got preset {preset!r}")
     if softness is not None and differentiable is False:
         raise ValueError("`softness` is a setting of `differentiable=True` or 'straight_through'")
     check_depth(depth)
@@ -124,11 +128,11 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
     grid = dict(radius=radius, config=cfg, near=near, far=far, bins=bins, thickness=thickness, who=f"preset {preset!r}")
     if differentiable is False:
         return oriented_ao(depth, normals, K, voxels=voxels, **grid)
-    soft = soft_oriented_ao(depth, normals, K, softness=softness, **grid)
+    soft = soft_oriented_ao(depth, normals, K, softness=softness, voxels=voxels, **grid)
     if differentiable is True:
         return soft
     plain = None if normals is None else normals.detach()
-    return straight_through(oriented_ao(depth.detach(), plain, K, **grid), soft)
+    return straight_through(oriented_ao(depth.detach(), plain, K, voxels=voxels, **grid), soft)
 
 
 def by_bin_count(depth, bins_by_image, run):
@@ -329,7 +333,8 @@ def march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directi
     return run_per_pixel(depth, normals, K, per_chunk)
 
 
-def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str = "accurate") -> torch.Tensor:
+def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str = "accurate", *,
+                  differentiable=False, softness: float | None = None) -> torch.Tensor:
     """:func:`voxel_ao` over every surface layer of a mesh: the range fitted
     to ``depth``, :func:`~vsao_torch.voxel.mesh.voxelize_mesh` with interiors
     filled from entry to exit and the preset's thickness behind open surfaces
@@ -339,16 +344,20 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
         mesh: a path, trimesh mesh/scene or EmbreeScene; cameras: the views of
             ``depth`` (B of them); depth, normals, K: their G-buffer.
         radius: AO radius R in scene units; preset: an oriented preset.
+        differentiable, softness: as :func:`voxel_ao`'s: the gradient reaches
+            ``depth`` and ``normals``; the voxelization itself has none (the
+            mesh is not an input).
     """
     cfg = get_preset(preset, OrientedPreset)
     radius = check_radius(radius, "mesh_voxel_ao")
+    soft = dict(differentiable=differentiable, softness=softness)
     if radius == 0:
-        return voxel_ao(depth, normals, K, radius=0.0, preset=preset)
+        return voxel_ao(depth, normals, K, radius=0.0, preset=preset, **soft)
     near, far, fit_bins = fit_voxel_range(depth, radius, cfg.bins_per_radius, by_image=True)
     if len(set(fit_bins)) > 1:  # each view as it is alone: see by_bin_count
         K = check_K(K, depth)
         return by_bin_count(depth, fit_bins, lambda sel, n: mesh_voxel_ao(
-            mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius, preset))
+            mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius, preset, **soft))
     bins = fit_bins[0]
     t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
     if kernels.BACKEND == "numba":  # rasterized once per view; the Embree voxelizer is its oracle
@@ -358,12 +367,14 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
 
         vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
     vox = vox.to(depth.device)
-    return voxel_ao(depth, normals, K, radius=radius, preset=preset, voxels=vox, near=near, far=far)
+    return voxel_ao(depth, normals, K, radius=radius, preset=preset, voxels=vox, near=near, far=far, **soft)
 
 
 class VoxelAO(nn.Module):
     """Module form of :func:`voxel_ao`; the keyword arguments are fixed at construction
-    (``differentiable=True`` or ``"straight_through"`` and ``softness`` among them).
+    (``differentiable=True`` or ``"straight_through"`` and ``softness`` among
+    them). Mesh-layer voxels are made per batch: pass them to :func:`voxel_ao`
+    or use :func:`mesh_voxel_ao`, whose ``differentiable`` means the same.
 
     Shape:
         depth (B, 1, H, W), normals (B, 3, H, W) or None, K (3, 3)/(B, 3, 3) or None
