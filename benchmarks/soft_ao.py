@@ -1,5 +1,7 @@
 """The differentiable VSAO (``voxel_ao(differentiable=...)``) against the hard
-one on the demo scene at 160x120, ``balanced``, R = 1, in one process:
+one on the demo scene at 160x120, ``balanced``, R = 1, in one process, for
+depth-only voxels and for the mesh's layers (voxelized once beforehand, as
+``mesh_voxel_ao`` does, so the times compare the marches):
 
 1. how close the soft forward is to the hard output per softness (mean and
    max |soft - hard| over the foreground) and how many foreground pixels get
@@ -21,6 +23,8 @@ import vsao_torch as vs
 from vsao_torch.bench import machine_info
 from vsao_torch.checks import foreground
 from vsao_torch.io import atomic_write_text
+from vsao_torch.methods.presets import get_preset
+from vsao_torch.voxel import thickness_bins
 
 SOFTNESS = (0.1, 0.05, 0.02, 0.01, 0.005, 0.001)
 
@@ -43,40 +47,51 @@ def main():
     mesh, cam = vs.demo_scene(160, 120)
     gb = vs.render_gbuffer(mesh, cam)
     fg = foreground(gb.depth)
-    kw = dict(radius=1.0, preset="balanced")
-    hard = vs.voxel_ao(gb.depth, gb.normals, gb.K, **kw)
-    closeness = []
-    for s in SOFTNESS:
-        d = gb.depth.clone().requires_grad_(True)
-        soft = vs.voxel_ao(d, gb.normals, gb.K, differentiable=True, softness=s, **kw)
-        soft.sum().backward()
-        g = d.grad.abs()[fg]
-        e = (soft - hard).detach()[fg]
-        closeness.append(dict(softness=s, mean_abs=float(e.abs().mean()), max_abs=float(e.abs().max()),
-                              mean=float(e.mean()), with_gradient=float((g > 1e-3 * g.max()).float().mean())))
-    timing = []
-    for threads in (1, 2):
-        torch.set_num_threads(threads)
-        d = gb.depth.clone().requires_grad_(True)
-        n = gb.normals.clone().requires_grad_(True)
-        runs = {"hard forward": lambda: vs.voxel_ao(gb.depth, gb.normals, gb.K, **kw),
-                "soft forward": lambda: vs.voxel_ao(d, n, gb.K, differentiable=True, **kw),
-                "soft forward + backward": lambda: vs.voxel_ao(d, n, gb.K, differentiable=True, **kw).sum().backward(),
-                "straight-through forward + backward":
-                    lambda: vs.voxel_ao(d, n, gb.K, differentiable="straight_through", **kw).sum().backward()}
-        timing.append(dict(threads=threads, **{k: median_ms(f, a.repeats) for k, f in runs.items()}))
+    radius = 1.0
+    cfg = get_preset("balanced")
+    near, far, bins = vs.fit_voxel_range(gb.depth, radius, cfg.bins_per_radius)
+    t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
+    modes = {"depth only": dict(radius=radius, preset="balanced"),
+             "mesh layers": dict(radius=radius, preset="balanced", near=near, far=far,
+                                 voxels=vs.kernels.voxelize_mesh(mesh, cam, near, far, bins, solid=True,
+                                                                 thickness=t_bins))}
+    closeness, timing = [], []
+    for mode, kw in modes.items():
+        hard = vs.voxel_ao(gb.depth, gb.normals, gb.K, **kw)
+        for s in SOFTNESS:
+            d = gb.depth.clone().requires_grad_(True)
+            soft = vs.voxel_ao(d, gb.normals, gb.K, differentiable=True, softness=s, **kw)
+            soft.sum().backward()
+            g = d.grad.abs()[fg]
+            e = (soft - hard).detach()[fg]
+            closeness.append(dict(mode=mode, softness=s, mean_abs=float(e.abs().mean()), max_abs=float(e.abs().max()),
+                                  mean=float(e.mean()), with_gradient=float((g > 1e-3 * g.max()).float().mean())))
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            d = gb.depth.clone().requires_grad_(True)
+            n = gb.normals.clone().requires_grad_(True)
+            runs = {"hard forward": lambda: vs.voxel_ao(gb.depth, gb.normals, gb.K, **kw),
+                    "soft forward": lambda: vs.voxel_ao(d, n, gb.K, differentiable=True, **kw),
+                    "soft forward + backward":
+                        lambda: vs.voxel_ao(d, n, gb.K, differentiable=True, **kw).sum().backward(),
+                    "straight-through forward + backward":
+                        lambda: vs.voxel_ao(d, n, gb.K, differentiable="straight_through", **kw).sum().backward()}
+            timing.append(dict(mode=mode, threads=threads, **{k: median_ms(f, a.repeats) for k, f in runs.items()}))
     machine = machine_info()
     os.makedirs(a.out, exist_ok=True)
     atomic_write_text(os.path.join(a.out, "soft_ao.json"),
                       json.dumps(dict(machine=machine, closeness=closeness, timing=timing), indent=1))
-    md = [f"Machine: {machine}. Demo scene 160x120, `balanced` (blurred), R = 1.", "",
-          "| softness (R) | mean abs(soft - hard) | max abs | mean soft - hard | pixels with gradient |",
-          "|---|---|---|---|---|"]
-    md += [f"| {c['softness']} | {c['mean_abs']:.4f} | {c['max_abs']:.3f} | {c['mean']:+.4f} | "
+    md = [f"Machine: {machine}. Demo scene 160x120, `balanced` (blurred), R = 1; mesh layers voxelized once "
+          "beforehand (not timed).", "",
+          "| voxels | softness (R) | mean abs(soft - hard) | max abs | mean soft - hard | pixels with gradient |",
+          "|---|---|---|---|---|---|"]
+    md += [f"| {c['mode']} | {c['softness']} | {c['mean_abs']:.4f} | {c['max_abs']:.3f} | {c['mean']:+.4f} | "
            f"{c['with_gradient']:.0%} |" for c in closeness]
-    keys = [k for k in timing[0] if k != "threads"]
-    md += ["", "| threads | " + " | ".join(f"{k} (ms)" for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]
-    md += [f"| {t['threads']} | " + " | ".join(f"{t[k]:.0f}" for k in keys) + " |" for t in timing]
+    keys = [k for k in timing[0] if k not in ("mode", "threads")]
+    md += ["", "| voxels | threads | " + " | ".join(f"{k} (ms)" for k in keys) + " | backward / soft forward |",
+           "|---" * (len(keys) + 3) + "|"]
+    md += [f"| {t['mode']} | {t['threads']} | " + " | ".join(f"{t[k]:.0f}" for k in keys) +
+           f" | {(t['soft forward + backward'] - t['soft forward']) / t['soft forward']:.1f}x |" for t in timing]
     atomic_write_text(os.path.join(a.out, "soft_ao.md"), "\n".join(md) + "\n")
     print("\n".join(md))
 

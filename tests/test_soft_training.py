@@ -16,45 +16,57 @@ DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 FIXED = dict(radius=1.0, preset="fast", near=1.0, far=20.0, bins=256)
 
 
-@pytest.fixture(scope="module")
-def crops():
-    """Four 18 x 24 crops of the demo render (foreground, silhouettes and background)."""
+@pytest.fixture(scope="module", params=["depth only", "mesh layers"])
+def crops(request):
+    """Four 18 x 24 crops of the demo render (foreground, silhouettes and
+    background), and for "mesh layers" the same crops of the mesh's voxels
+    (a column is a pixel's: cropping voxels crops their image)."""
     mesh, cam = vs.demo_scene(48, 36)
     gb = vs.render_gbuffer(mesh, cam)
     tiles = [(0, 0), (0, 24), (18, 0), (18, 24)]
-    depth = torch.cat([gb.depth[..., i:i + 18, j:j + 24] for i, j in tiles])
-    normals = torch.cat([gb.normals[..., i:i + 18, j:j + 24] for i, j in tiles])
-    K = gb.K.clone()
-    return depth, normals, K
+
+    def crop(t):
+        return torch.cat([t[..., i:i + 18, j:j + 24] for i, j in tiles])
+
+    vox = None
+    if request.param == "mesh layers":
+        vox = crop(vs.kernels.voxelize_mesh(mesh, cam, FIXED["near"], FIXED["far"], FIXED["bins"], solid=True))
+    return crop(gb.depth), crop(gb.normals), gb.K.clone(), vox
 
 
-def ao_and_depth_grad(depth, normals, K, differentiable=True):
-    """AO of one batch and d(sum AO)/d depth (float64 leaves, so that grads compare tightly)."""
+def ao_and_depth_grad(depth, normals, K, voxels=None, differentiable=True):
+    """AO of one batch and its gradients in depth and normals (float64 leaves, so that they compare tightly)."""
     d = depth.detach().double().requires_grad_(True)
     n = normals.detach().double().requires_grad_(True)
-    ao = voxel_ao(d, n, K, differentiable=differentiable, **FIXED)
+    ao = voxel_ao(d, n, K, differentiable=differentiable, voxels=voxels, **FIXED)
     ao.sum().backward()
     return ao.detach(), d.grad, n.grad
+
+
+def _item(voxels, i):
+    return None if voxels is None else voxels[i:i + 1]
 
 
 class SoftAODataset(Dataset):
     """Each item: the crop's AO and its gradients, computed in the worker."""
 
-    def __init__(self, depth, normals, K, differentiable):
-        self.depth, self.normals, self.K, self.differentiable = depth, normals, K, differentiable
+    def __init__(self, depth, normals, K, voxels, differentiable):
+        self.depth, self.normals, self.K, self.voxels, self.differentiable = depth, normals, K, voxels, differentiable
 
     def __len__(self):
         return self.depth.shape[0]
 
     def __getitem__(self, i):
-        return ao_and_depth_grad(self.depth[i:i + 1], self.normals[i:i + 1], self.K, self.differentiable)
+        return ao_and_depth_grad(self.depth[i:i + 1], self.normals[i:i + 1], self.K, _item(self.voxels, i),
+                                 self.differentiable)
 
 
 @pytest.mark.parametrize("differentiable", [True, "straight_through"])
 def test_forward_and_backward_in_dataloader_workers_equal_the_main_process(crops, differentiable):
-    depth, normals, K = crops
-    main = [ao_and_depth_grad(depth[i:i + 1], normals[i:i + 1], K, differentiable) for i in range(depth.shape[0])]
-    got = list(DataLoader(SoftAODataset(depth, normals, K, differentiable), batch_size=None, num_workers=2))
+    depth, normals, K, vox = crops
+    main = [ao_and_depth_grad(depth[i:i + 1], normals[i:i + 1], K, _item(vox, i), differentiable)
+            for i in range(depth.shape[0])]
+    got = list(DataLoader(SoftAODataset(depth, normals, K, vox, differentiable), batch_size=None, num_workers=2))
     assert len(got) == len(main)
     for (a, gd, gn), (b, hd, hn) in zip(main, got):
         assert torch.equal(a.isnan(), b.isnan()) and torch.allclose(a, b, atol=1e-12, equal_nan=True)
@@ -68,12 +80,12 @@ def test_soft_path_under_torch_compile_aot_eager(crops):
     values) and AOTAutograd builds its backward: both equal eager. The
     inductor backend compiles the same graphs to C++ (minutes on 2 cores;
     tests/test_soft.py runs it with VSAO_COMPILE_TESTS=1)."""
-    depth, normals, K = crops
+    depth, normals, K, vox = crops
     d = depth[:1].double()
     n = normals[:1].double()
 
     def ao(dd, nn):
-        return voxel_ao(dd, nn, K, differentiable=True, **FIXED)
+        return voxel_ao(dd, nn, K, differentiable=True, voxels=_item(vox, 0), **FIXED)
 
     results = []
     for fn in (ao, torch.compile(ao, backend="aot_eager")):
@@ -94,9 +106,9 @@ def test_cuda_forward_and_backward_equal_cpu(crops, differentiable):
     CPU's up to float64 rounding. Straight-through's forward is the hard
     march, float32 on CUDA (its Triton kernel), so it is held to the kernel's
     own tolerance: at most 0.1 % of pixels one ray apart."""
-    depth, normals, K = crops
-    cpu = ao_and_depth_grad(depth, normals, K, differentiable)
-    gpu = ao_and_depth_grad(depth.cuda(), normals.cuda(), K.cuda(), differentiable)
+    depth, normals, K, vox = crops
+    cpu = ao_and_depth_grad(depth, normals, K, vox, differentiable)
+    gpu = ao_and_depth_grad(depth.cuda(), normals.cuda(), K.cuda(), None if vox is None else vox.cuda(), differentiable)
     a, b = cpu[0], gpu[0].cpu()
     if differentiable is True:
         assert torch.allclose(a, b, atol=1e-9, equal_nan=True)
