@@ -30,13 +30,13 @@ argument within ~1e-14 of an integer: it is asserted bitwise on these inputs.
 import importlib.util
 import json
 import os
-import subprocess
 import sys
 
 import pytest
 import torch
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from triton_harness import run_script
+
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
 
@@ -59,7 +59,7 @@ def _random_case(seed, steps=7, **kw):
     return (*random_march_case(seed, **kw), steps)
 
 
-def _scene_case(name, W=48, H=36, preset="balanced"):
+def scene_case(name, W=48, H=36, preset="balanced"):
     """A rendered view at preset settings, depth-only voxels (thickness 0.5 R)."""
     import vsao_torch as vs
     from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins
@@ -82,7 +82,7 @@ def _one(case, b):
     return (vox, near, far, depth, normals, K) + tuple(case[6:])
 
 
-def _cover(case):
+def cover(case):
     """The smallest tile covering the image: one program per image (the
     interpreter's cost is per operation per program)."""
     H, W = case[3].shape[-2:]
@@ -93,32 +93,25 @@ def _runs():
     """{key: (args, dtype name, tile)} for the interpreter."""
     runs = {}
     for name in SCENES:
-        case = _scene_case(name, preset="balanced" if name == "demo" else "fast")
-        runs[f"{name}/float32"] = (case, "float32", _cover(case))
+        case = scene_case(name, preset="balanced" if name == "demo" else "fast")
+        runs[f"{name}/float32"] = (case, "float32", cover(case))
         if name == "demo":
-            runs[f"{name}/float64"] = (case[:7] + (6, 6), "float64", _cover(case))
-            runs["empty/float32"] = ((torch.zeros_like(case[0]),) + case[1:7] + (4, 4), "float32", _cover(case))
+            runs[f"{name}/float64"] = (case[:7] + (6, 6), "float64", cover(case))
+            runs["empty/float32"] = ((torch.zeros_like(case[0]),) + case[1:7] + (4, 4), "float32", cover(case))
     batch = _random_case(0, directions=4, steps=5)
-    runs["batch/float32"] = (batch, "float32", _cover(batch))
-    runs["batch/float64"] = (batch, "float64", _cover(batch))
+    runs["batch/float32"] = (batch, "float32", cover(batch))
+    runs["batch/float64"] = (batch, "float64", cover(batch))
     for b in range(2):
-        runs[f"batch{b}/float32"] = (_one(batch, b), "float32", _cover(batch))
+        runs[f"batch{b}/float32"] = (_one(batch, b), "float32", cover(batch))
     small = _random_case(1, B=1, H=5, W=9, bins=64, directions=2, steps=3)
     for tile in (TILE, (2, 4)):  # the default, and 3 x 3 tiles that do not divide 5 x 9
         runs[f"tile{tile[0]}x{tile[1]}/float32"] = (small, "float32", tile)
     for shape in ((1, 1), (1, 7), (7, 1), (9, 9)):  # radius 40: behind the camera, off the image, past the bins
         case = _random_case(3, B=1, H=shape[0], W=shape[1], directions=4, steps=4, radius=40.0)
-        runs[f"long{shape[0]}x{shape[1]}/float32"] = (case, "float32", _cover(case))
+        runs[f"long{shape[0]}x{shape[1]}/float32"] = (case, "float32", cover(case))
     return runs
 
 
-def _subprocess(args, env_extra, timeout=300):
-    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
-    env.update(PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]), **env_extra)
-    r = subprocess.run([sys.executable, os.path.abspath(__file__), *args], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=timeout)
-    assert r.returncode == 0, f"subprocess failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-6000:]}"
-    return r
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +120,7 @@ def interpreted(tmp_path_factory):
     d = tmp_path_factory.mktemp("triton")
     runs = _runs()
     torch.save(runs, d / "in.pt")
-    _subprocess(["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
+    run_script(__file__, ["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
     return runs, torch.load(d / "out.pt")
 
 
@@ -137,7 +130,7 @@ def _oracle(case):
     return march_voxels_torch(*case)
 
 
-def _ray_changes(got, want, directions):
+def ray_changes(got, want, directions):
     """(fraction of foreground pixels that differ, most rays by which one differs); background must match."""
     assert got.shape == want.shape and got.dtype == want.dtype == torch.float64
     assert torch.equal(torch.isnan(got), torch.isnan(want)), "background (NaN) differs"
@@ -146,8 +139,8 @@ def _ray_changes(got, want, directions):
     return float((rays > 0).float().mean()) if fg.any() else 0.0, float(rays.max()) if fg.any() else 0.0
 
 
-def _assert_float32_close(got, want, directions):
-    frac, most = _ray_changes(got, want, directions)
+def assert_float32_close(got, want, directions):
+    frac, most = ray_changes(got, want, directions)
     assert most <= F32_MAX_RAYS and frac <= F32_MAX_FRACTION, f"{100 * frac:.3f} % of pixels differ, up to {most} rays"
     # every value is still k / M exactly
     fg = ~torch.isnan(got)
@@ -170,7 +163,7 @@ def test_interpreter_matches_oracle_on_renders(interpreted, scene):
     """48 x 36: the demo scene at balanced settings (float64 at 6 x 6), the others at fast."""
     runs, out = interpreted
     case = runs[f"{scene}/float32"][0]
-    _assert_float32_close(out[f"{scene}/float32"], _oracle(case), case[7])
+    assert_float32_close(out[f"{scene}/float32"], _oracle(case), case[7])
     if f"{scene}/float64" in runs:
         _assert_bitwise(out[f"{scene}/float64"], _oracle(runs[f"{scene}/float64"][0]))
 
@@ -179,7 +172,7 @@ def test_interpreter_matches_oracle_on_random_batch_and_background_is_nan(interp
     runs, out = interpreted
     case = runs["batch/float32"][0]
     want = _oracle(case)
-    _assert_float32_close(out["batch/float32"], want, case[7])
+    assert_float32_close(out["batch/float32"], want, case[7])
     _assert_bitwise(out["batch/float64"], want)
     depth = case[3]
     background = ~(torch.isfinite(depth) & (depth > 0))
@@ -205,14 +198,14 @@ def test_interpreter_tiles_do_not_change_the_result(interpreted):
     a = out[f"tile{TILE[0]}x{TILE[1]}/float32"]
     _assert_bitwise(out["tile2x4/float32"], a)
     case = runs["tile2x4/float32"][0]
-    _assert_float32_close(a, _oracle(case), case[7])
+    assert_float32_close(a, _oracle(case), case[7])
 
 
 @pytest.mark.parametrize("shape", ["1x1", "1x7", "7x1", "9x9"])
 def test_interpreter_tiny_images_and_long_rays(interpreted, shape):
     runs, out = interpreted
     case = runs[f"long{shape}/float32"][0]
-    _assert_float32_close(out[f"long{shape}/float32"], _oracle(case), case[7])
+    assert_float32_close(out[f"long{shape}/float32"], _oracle(case), case[7])
 
 
 # --------------------------------------------------------------------------
@@ -222,7 +215,7 @@ def test_interpreter_tiny_images_and_long_rays(interpreted, shape):
 def test_compiles_for_sm90_with_ieee_divisions_and_no_fma(tmp_path):
     """Triton's frontend is stricter than the interpreter: the kernel must
     compile; and the PTX must hold what makes CUDA equal the interpreter."""
-    _subprocess(["ptx", str(tmp_path / "ops.json")], {})
+    run_script(__file__, ["ptx", str(tmp_path / "ops.json")], {})
     ops = json.loads((tmp_path / "ops.json").read_text())
     for dt in ("fp32", "fp64"):
         o = ops[dt]
@@ -262,10 +255,10 @@ def _to(case, device):
 def test_cuda_matches_oracle_320x240(preset):
     from vsao_torch.kernels.march_triton import march_triton
 
-    case = _scene_case("demo", 320, 240, preset)
+    case = scene_case("demo", 320, 240, preset)
     want = _oracle(case)
-    _assert_float32_close(march_triton(*_to(case, "cuda")).cpu(), want, case[7])
-    frac, most = _ray_changes(march_triton(*_to(case, "cuda"), dtype=torch.float64).cpu(), want, case[7])
+    assert_float32_close(march_triton(*_to(case, "cuda")).cpu(), want, case[7])
+    frac, most = ray_changes(march_triton(*_to(case, "cuda"), dtype=torch.float64).cpu(), want, case[7])
     assert most <= F32_MAX_RAYS and frac <= F32_MAX_FRACTION
 
 

@@ -25,13 +25,13 @@ oracle only where torch's exp (MKL) and numpy's round differently (1 ulp):
 import importlib.util
 import json
 import os
-import subprocess
 import sys
 
 import pytest
 import torch
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from triton_harness import run_script
+
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
 
@@ -58,7 +58,7 @@ def _render(name, W=48, H=36):
     return vs.render_gbuffer(mesh, cams[0] if isinstance(cams, list) else cams), radius
 
 
-def _cover(H, W):
+def cover(H, W):
     """The smallest tile covering the image: one program per image (the
     interpreter's cost is per operation per program)."""
     return 1 << (H - 1).bit_length(), 1 << (W - 1).bit_length()
@@ -149,17 +149,17 @@ def _runs():
     # box counts: (voxels, k, window), option tile
     from vsao_torch.voxel.pack import pack_bins_torch
 
-    runs["poster/demo"] = ("poster", (pack_bins_torch(k_demo, 128, None), k_demo, (7, 33)), dict(tile=_cover(36, 48)))
+    runs["poster/demo"] = ("poster", (pack_bins_torch(k_demo, 128, None), k_demo, (7, 33)), dict(tile=cover(36, 48)))
     for bins, window in ((32, (5, 65)), (32, (3, 5)), (64, (7, 33)), (128, (1, 1))):
         k = _valid_bins(bins, 2, 9, 11, bins)
         vox = _random_voxels(bins, k, bins, None if bins < 64 else 9)
-        runs[f"poster/{bins}/{window[0]}x{window[1]}"] = ("poster", (vox, k, window), dict(tile=_cover(9, 11)))
+        runs[f"poster/{bins}/{window[0]}x{window[1]}"] = ("poster", (vox, k, window), dict(tile=cover(9, 11)))
         if bins == 64:
             for b in range(2):
                 runs[f"poster/{bins}/{window[0]}x{window[1]}/image{b}"] = (
-                    "poster", (vox[b:b + 1], k[b:b + 1], window), dict(tile=_cover(9, 11)))
+                    "poster", (vox[b:b + 1], k[b:b + 1], window), dict(tile=cover(9, 11)))
             # tiles that do not divide 9 x 11 (a 3 x 5 window: the interpreter's cost is per program and neighbour)
-            runs["poster/tiles/cover"] = ("poster", (vox, k, (3, 5)), dict(tile=_cover(9, 11)))
+            runs["poster/tiles/cover"] = ("poster", (vox, k, (3, 5)), dict(tile=cover(9, 11)))
             runs["poster/tiles/4x8"] = ("poster", (vox, k, (3, 5)), dict(tile=(4, 8)))
     for shape in ((1, 1), (1, 7), (7, 1)):
         k = _valid_bins(7, 1, *shape, 64, background=0.0)
@@ -172,12 +172,12 @@ def _runs():
         ao, depth, normals, radius = _blur_scene_case(name)
         for r in (radius, radius / 4):
             for dt in ("float32", "float64"):
-                runs[f"blur/{name}/{r:g}/{dt}"] = ("blur", (ao, depth, normals, r), dict(dtype=dt, tile=_cover(36, 48)))
+                runs[f"blur/{name}/{r:g}/{dt}"] = ("blur", (ao, depth, normals, r), dict(dtype=dt, tile=cover(36, 48)))
     case = _random_blur_case(0)
     for dt in ("float32", "float64"):
-        runs[f"blur/random/{dt}"] = ("blur", case, dict(dtype=dt, tile=_cover(9, 11)))
+        runs[f"blur/random/{dt}"] = ("blur", case, dict(dtype=dt, tile=cover(9, 11)))
     for b in range(2):
-        runs[f"blur/random/image{b}"] = ("blur", _one(case, b), dict(dtype="float32", tile=_cover(9, 11)))
+        runs[f"blur/random/image{b}"] = ("blur", _one(case, b), dict(dtype="float32", tile=cover(9, 11)))
     runs["blur/random/tile4x8"] = ("blur", case, dict(dtype="float32", tile=(4, 8)))  # does not divide 9 x 11
     for shape in ((1, 1), (1, 7), (7, 1)):
         runs[f"blur/tiny{shape[0]}x{shape[1]}"] = ("blur", _random_blur_case(1, 1, *shape), dict(dtype="float32"))
@@ -186,13 +186,6 @@ def _runs():
     return runs
 
 
-def _subprocess(args, env_extra, timeout=300):
-    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
-    env.update(PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]), **env_extra)
-    r = subprocess.run([sys.executable, os.path.abspath(__file__), *args], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=timeout)
-    assert r.returncode == 0, f"subprocess failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-6000:]}"
-    return r
 
 
 @pytest.fixture(scope="module")
@@ -201,7 +194,7 @@ def interpreted(tmp_path_factory):
     d = tmp_path_factory.mktemp("triton_stages")
     runs = _runs()
     torch.save(runs, d / "in.pt")
-    _subprocess(["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
+    run_script(__file__, ["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
     return runs, torch.load(d / "out.pt")
 
 
@@ -331,7 +324,7 @@ def test_compiles_for_sm90(tmp_path):
     instruction; the float32 blur does no float64 arithmetic (it reads and
     writes float64 AO only) and no FMA (as the interpreter: the ops in the
     same order, only exp and / approximate)."""
-    _subprocess(["ptx", str(tmp_path / "ops.json")], {})
+    run_script(__file__, ["ptx", str(tmp_path / "ops.json")], {})
     ops = json.loads((tmp_path / "ops.json").read_text())
     assert set(ops) == {"pack", "pack/solid", "poster", "blur_fp32", "blur_fp64", "pack/ones", "poster/ones",
                         "blur_fp32/ones"}
@@ -347,10 +340,12 @@ def test_compiles_for_sm90(tmp_path):
 def test_dispatch_serves_cuda_with_triton():
     from vsao_torch import kernels
 
-    for stage in ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur"):
+    for stage in kernels.CUDA_KERNELS:
         assert kernels.available("cuda", stage) == kernels.available("cuda:1", stage) == kernels.TRITON
         assert kernels.available("cpu", stage) == (kernels.BACKEND == "numba")
-    assert not kernels.available("cuda", "voxelize_mesh")  # the mesh voxelizer runs on the CPU
+    assert set(kernels.CUDA_KERNELS) == {"march", "march_dda", "march_pyramid", "pack_bins", "box_counts",
+                                         "edge_aware_blur", "voxelize_mesh"}
+    assert not kernels.available("cuda", "a stage with no kernel")
 
 
 @pytest.mark.skipif(os.environ.get("TRITON_INTERPRET") == "1", reason="CPU tensors are allowed under the interpreter")

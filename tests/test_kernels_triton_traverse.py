@@ -31,17 +31,17 @@ asserted bitwise on these inputs.
 import importlib.util
 import json
 import os
-import subprocess
 import sys
 
 import pytest
 import torch
 
-# The step march's harness (private to that file, imported from it: pytest puts tests/ on sys.path).
-from test_kernels_triton import F32_MAX_FRACTION, F32_MAX_RAYS, _assert_float32_close, _cover, _ray_changes, \
-    _scene_case
+from triton_harness import run_script
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The step march's cases and its float32 tolerance, shared (pytest puts tests/ on sys.path).
+from test_kernels_triton import F32_MAX_FRACTION, F32_MAX_RAYS, assert_float32_close, cover, ray_changes, \
+    scene_case
+
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
 
@@ -96,7 +96,7 @@ def _runs():
     def add(name, case, dtypes=("float32",), tile=None):
         for trav in TRAVERSALS:
             for dt in dtypes:
-                runs[f"{name}/{trav}/{dt}"] = (case, trav, dt, tile or _cover(case))
+                runs[f"{name}/{trav}/{dt}"] = (case, trav, dt, tile or cover(case))
 
     for name, case in _grazing_cases().items():
         add(name, case)
@@ -111,14 +111,6 @@ def _runs():
     return runs
 
 
-def _subprocess(args, env_extra, timeout=300):
-    """This file run as a script (below) in a fresh process."""
-    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
-    env.update(PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]), **env_extra)
-    r = subprocess.run([sys.executable, os.path.abspath(__file__), *args], cwd=ROOT, env=env, capture_output=True,
-                       text=True, timeout=timeout)
-    assert r.returncode == 0, f"subprocess failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-6000:]}"
-    return r
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +119,7 @@ def interpreted(tmp_path_factory):
     d = tmp_path_factory.mktemp("traverse")
     runs = _runs()
     torch.save(runs, d / "in.pt")
-    _subprocess(["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
+    run_script(__file__, ["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
     return runs, torch.load(d / "out.pt")
 
 
@@ -156,7 +148,7 @@ def test_interpreter_matches_oracle_on_renders(interpreted, scene, traversal):
     case = runs[key][0]
     want = _oracle(case, traversal)
     assert (want < 1).sum() >= 100  # the box's and the pole's contact shadows: rays do hit
-    _assert_float32_close(out[key], want, case[7])
+    assert_float32_close(out[key], want, case[7])
 
 
 @pytest.mark.parametrize("traversal", TRAVERSALS)
@@ -165,7 +157,7 @@ def test_interpreter_matches_oracle_on_random_batch_and_background_is_nan(interp
     case = runs[f"batch/{traversal}/float32"][0]
     want = _oracle(case, traversal)
     got = out[f"batch/{traversal}/float32"]
-    _assert_float32_close(got, want, case[7])
+    assert_float32_close(got, want, case[7])
     _assert_bitwise(out[f"batch/{traversal}/float64"], want)
     depth = case[3]
     background = ~(torch.isfinite(depth) & (depth > 0))
@@ -180,7 +172,7 @@ def test_interpreter_long_rays_and_many_words(interpreted, name, traversal):
     runs, out = interpreted
     key = f"{name}/{traversal}/float32"
     case = runs[key][0]
-    _assert_float32_close(out[key], _oracle(case, traversal), case[7])
+    assert_float32_close(out[key], _oracle(case, traversal), case[7])
 
 
 @pytest.mark.parametrize("traversal", TRAVERSALS)
@@ -189,7 +181,7 @@ def test_interpreter_tiles_do_not_change_the_result(interpreted, traversal):
     a = out[f"tile{TILE[0]}x{TILE[1]}/{traversal}/float32"]
     _assert_bitwise(out[f"tile4x8/{traversal}/float32"], a)
     case = runs[f"tile4x8/{traversal}/float32"][0]
-    _assert_float32_close(a, _oracle(case, traversal), case[7])
+    assert_float32_close(a, _oracle(case, traversal), case[7])
 
 
 @pytest.mark.parametrize("traversal", TRAVERSALS)
@@ -212,7 +204,7 @@ def test_import_does_not_import_triton(interpreted):
 # --------------------------------------------------------------------------
 
 def test_compiles_for_sm90_with_ieee_divisions_and_no_fma(tmp_path):
-    _subprocess(["ptx", str(tmp_path / "ops.json")], {})
+    run_script(__file__, ["ptx", str(tmp_path / "ops.json")], {})
     ops = json.loads((tmp_path / "ops.json").read_text())
     assert set(ops) == {f"{t}/{dt}" for t in TRAVERSALS for dt in ("fp32", "fp64")}
     for key, o in ops.items():
@@ -272,13 +264,13 @@ def test_cuda_matches_oracle_320x240(preset, traversal):
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
     from vsao_torch.kernels.traverse_triton import traverse_triton
 
-    case = _scene_case("floor_grazing", 320, 240, preset)[:8]
+    case = scene_case("floor_grazing", 320, 240, preset)[:8]
     levels = _levels(case)
     want = oriented_ao_numba(*case, 1, traversal=traversal, pyramid=levels)  # bitwise the oracle (test_march.py)
     got = traverse_triton(*_to(case, "cuda"), traversal=traversal, pyramid=_to(levels, "cuda")).cpu()
-    _assert_float32_close(got, want, case[7])
+    assert_float32_close(got, want, case[7])
     got = traverse_triton(*_to(case, "cuda"), traversal=traversal, pyramid=_to(levels, "cuda"), dtype=torch.float64)
-    frac, most = _ray_changes(got.cpu(), want, case[7])
+    frac, most = ray_changes(got.cpu(), want, case[7])
     assert most <= F32_MAX_RAYS and frac <= F32_MAX_FRACTION
 
 

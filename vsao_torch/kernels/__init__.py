@@ -34,8 +34,9 @@ environment variable ``VSAO_KERNELS=torch`` forces the oracles. CUDA
 tensors take the Triton kernels where triton is installed (CUDA builds of
 torch bring it): the step march and the exact traversals (``march_dda``,
 ``march_pyramid``: the pyramid's levels are built by torch ops on the
-device), packing, the box count and the blur. The mesh voxelizer runs on the CPU and its voxels are copied to the device
-(``methods.vsao.mesh_voxel_ao``). Range fitting is torch ops
+device), packing, the box count, the blur and the mesh voxelizer
+(``meshvox_triton``: triangles set up, rasterized into per-pixel crossing
+lists and resolved on the device; ``methods.vsao.mesh_voxel_ao``). Range fitting is torch ops
 on any device (:func:`vsao_torch.voxel.grid.foreground_quantiles`: topk, no
 per-image loop). Compiled code is cached on disk by numba
 (``cache=True``: beside the package, or under ``~/.cache/numba`` where the
@@ -60,7 +61,7 @@ BACKEND = "torch" if os.environ.get("VSAO_KERNELS", "").lower() == "torch" or \
 TRITON = BACKEND == "numba" and importlib.util.find_spec("triton") is not None
 
 #: The stages with a Triton kernel for CUDA tensors.
-CUDA_KERNELS = ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur")
+CUDA_KERNELS = ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur", "voxelize_mesh")
 
 
 def available(device, kernel: str) -> bool:
@@ -100,7 +101,14 @@ def march(voxels, near, far, depth, normals, K, radius, directions, steps, trave
 
 def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
     """Every surface layer of ``mesh`` seen from ``cameras`` (contract of
-    :func:`vsao_torch.voxel.mesh.voxelize_mesh`)."""
+    :func:`vsao_torch.voxel.mesh.voxelize_mesh`), on ``near``'s device: CUDA
+    tensors take the Triton rasterizer (float32 coverage test, float64
+    depths: bitwise the CPU kernel on the cases tested, <= 0.1 % of columns
+    allowed; tests/test_kernels_triton_meshvox.py), anything else the CPU kernel."""
+    if getattr(near, "is_cuda", False) and TRITON:  # a CUDA tensor (numbers have no is_cuda)
+        from .meshvox_triton import voxelize_mesh_raster as on_device  # triton loads on first use
+
+        return on_device(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
     from .meshvox_cpu import voxelize_mesh_raster
 
     return voxelize_mesh_raster(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)

@@ -360,7 +360,9 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
             mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius, preset, **soft))
     bins = fit_bins[0]
     t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
-    if kernels.BACKEND == "numba":  # rasterized once per view; the Embree voxelizer is its oracle
+    if depth.device.type == "cuda" and kernels.TRITON:  # rasterized once per view, on the device
+        vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
+    elif kernels.BACKEND == "numba":  # on the CPU (then moved to the device); the Embree voxelizer is its oracle
         vox = kernels.voxelize_mesh(mesh, cameras, near.cpu(), far.cpu(), bins, solid=True, thickness=t_bins)
     else:
         from ..voxel import voxelize_mesh  # Embree loads only when mesh layers are asked for
