@@ -97,3 +97,31 @@ def test_torch_compile_traces_and_matches():
     depth = torch.rand(2, 1, 12, 12, generator=torch.Generator().manual_seed(5)) + 1
     compiled = torch.compile(voxel_ao, backend="aot_eager")
     assert torch.equal(compiled(depth), voxel_ao(depth))
+
+
+def test_tone_curve_of_a_preset_is_applied_after_the_blur(bunny_on_floor):
+    """A preset's (occlusion_gain, exponent) is screen.tone on the untoned
+    estimate (computed in float64 before the float32 output: within 1e-6 of
+    toning that output), hard and soft; bad values are refused."""
+    import dataclasses
+
+    from vsao_torch import render_gbuffer
+    from vsao_torch.methods.presets import OrientedPreset, get_preset
+    from vsao_torch.methods.screen import tone
+    from vsao_torch.methods.soft import soft_oriented_ao
+    from vsao_torch.methods.vsao import oriented_ao
+
+    scene, camera = bunny_on_floor
+    gb = render_gbuffer(scene, camera(48, 36))
+    plain = get_preset("fast")
+    toned = dataclasses.replace(plain, occlusion_gain=1.3, exponent=0.7)
+    kw = dict(radius=0.3, near=1.0, far=8.0, bins=128)
+    for run in (oriented_ao, soft_oriented_ao):
+        a = run(gb.depth, gb.normals, gb.K, config=plain, **kw)
+        b = run(gb.depth, gb.normals, gb.K, config=toned, **kw)
+        fg = gb.depth > 0
+        assert torch.allclose(b[fg], tone(a, 1.3, 0.7)[fg], atol=1e-6, rtol=0) and torch.equal(b[~fg], a[~fg])
+        assert (b[fg] < a[fg] - 0.01).any()
+    for bad in (0.0, -1.0, float("inf"), float("nan"), True):
+        with pytest.raises(ValueError, match="exponent"):
+            OrientedPreset(directions=2, steps=2, bins_per_radius=12, exponent=bad)

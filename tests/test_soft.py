@@ -517,3 +517,14 @@ def test_mesh_layer_refusals():
         voxel_ao(depth, normals, K, voxels=vox, thickness=torch.tensor(0.4, requires_grad=True), **kw)
     with pytest.raises(ValueError, match="oriented preset"):
         voxel_ao(depth, voxels=vox, near=1.5, far=5.0, differentiable=True)
+
+
+def test_gradcheck_with_the_tone_curve_float64():
+    """A toned preset (the fitted preset's kind) keeps the exact gradient."""
+    depth, normals, K = _bumpy()
+    cfg = dataclasses.replace(get_preset("fast"), directions=3, steps=4, blur=False, occlusion_gain=1.2,
+                              exponent=0.8)
+    depth.requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda d: soft_oriented_ao(d, normals, K, radius=1.0, config=cfg, near=1.5, far=5.0, bins=32, softness=0.2),
+        (depth,), eps=1e-6, atol=1e-6, rtol=1e-4)

@@ -79,10 +79,20 @@ class OrientedPreset(_Mapping):
     #: same through OR-reduced cells that widen with distance, cost ~ log R,
     #: conservative: :mod:`vsao_torch.methods.pyramid`; ``steps`` unused).
     traversal: str = "steps"
+    #: Tone curve after the blur, A' = max(0, 1 - gain (1 - A)) ** exponent
+    #: (:func:`~vsao_torch.methods.screen.tone`): 1 and 1 leave the estimate
+    #: as it is; other values are fitted to ray tracing by gradient descent
+    #: (``benchmarks/soft_fit.py``).
+    occlusion_gain: float = 1.0
+    exponent: float = 1.0
 
     def __post_init__(self):
         if self.traversal not in TRAVERSALS:
             raise ValueError(f"`traversal` must be one of {list(TRAVERSALS)}, got {self.traversal!r}")
+        for name in ("occlusion_gain", "exponent", "thickness_per_radius"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
+                raise ValueError(f"`{name}` must be a positive finite number, got {v!r}")
 
 
 #: The oriented settings sit on the Pareto front of SSIM against time over

@@ -16,7 +16,7 @@ from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..geometry import IN_FRONT, normals_from_depth, tangent_frames
 
-__all__ = ["CHUNK", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
+__all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
            "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
            "ScreenAOModule", "ray_lift", "column_rays"]
@@ -162,6 +162,20 @@ def prepare(depth, normals, K, radius, who):
     if normals is None and radius > 0:
         normals = normals_from_depth(depth, K)
     return normals, K, radius
+
+
+def tone(ao, gain: float = 1.0, exponent: float = 1.0):
+    r"""The presets' tone curve on accessibility in [0, 1] (NaN stays NaN):
+    :math:`A' = \max(0, 1 - g (1 - A))^p`, gain g on the occlusion, exponent p;
+    g = p = 1 returns ``ao`` itself (bit for bit). The gradient is finite at
+    A' = 0 for any p > 0 (0 there: the clamp holds it)."""
+    if gain == 1 and exponent == 1:
+        return ao
+    base = (1 - gain * (1 - ao)).clamp(min=0)
+    if exponent == 1:
+        return base
+    lifted = base.clamp(min=torch.finfo(base.dtype).tiny) ** exponent  # p x^(p-1) finite where it is used
+    return torch.where(base > 0, lifted, base)
 
 
 def finish(ao, depth):

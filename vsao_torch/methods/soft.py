@@ -126,7 +126,7 @@ from ..geometry import project
 from ..voxel import bins_for_span, depth_bins, fit_voxel_range
 from .presets import OrientedPreset
 from .screen import cosine_directions, edge_aware_blur_torch, finish, foreground_indices, pixel_frame, pixel_noise, \
-    prepare, ray_lift
+    prepare, ray_lift, tone
 
 __all__ = ["soft_oriented_ao", "soft_march", "column_runs", "straight_through", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
            "SOFT_LIFT", "KEPT_BYTES_PER_PIXEL", "KEPT_BYTES_PER_RUN", "MAX_RUNS", "RUN_PIECE"]
@@ -223,7 +223,7 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
         z_w = torch.where(fg, depth, torch.zeros_like(depth))
         n_w = torch.where(fg, normals, torch.zeros_like(normals))
         ao = checkpoint(edge_aware_blur_torch, ao, z_w, n_w, radius, use_reentrant=False)
-    return _zero_gradient(finish(ao, depth), depth, given)
+    return _zero_gradient(finish(tone(ao, config.occlusion_gain, config.exponent), depth), depth, given)
 
 
 def soft_march(depth, normals, K, near, far, bin_size, radius, thickness, width, directions, steps, runs=None):

@@ -32,7 +32,8 @@ from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, get_preset
 from .pyramid import march_voxels_pyramid_torch
-from .screen import column_rays, cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, ray_lift, run_per_pixel
+from .screen import column_rays, cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, ray_lift, \
+    run_per_pixel, tone
 from .soft import soft_oriented_ao, straight_through
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
@@ -193,7 +194,7 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
     del voxels  # dead: the blur's memory is then its own (a caller's voxels stay the caller's)
     if config.blur:
         ao = edge_aware_blur(ao, depth, normals, radius)
-    return finish(ao, depth)
+    return finish(tone(ao, config.occlusion_gain, config.exponent), depth)
 
 
 def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
