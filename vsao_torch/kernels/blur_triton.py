@@ -21,14 +21,13 @@ error of order 1e-6 (tests/test_kernels_triton_stages.py states and tests the
 bound from measurement).
 
 triton is imported on first launch, never when this module is imported
-(see :mod:`vsao_torch.kernels.march_triton`).
+(see :mod:`vsao_torch.kernels.triton_common`).
 """
 from __future__ import annotations
 
-import functools
-import os
-
 import torch
+
+from . import triton_common as tc
 
 __all__ = ["edge_aware_blur_triton", "TILE"]
 
@@ -36,20 +35,16 @@ __all__ = ["edge_aware_blur_triton", "TILE"]
 TILE = (8, 16)
 _DTYPES = (torch.float32, torch.float64)
 
-tl = None  # triton.language, bound by _kernel() at the first launch
+tl = None  # triton.language, bound by tc.bind() at the first launch
 
 
+@tc.lazy_jit
 def _blur_kernel(ao_ptr, z_ptr, n_ptr, sigma_ptr, out_ptr, H, W,
                  DT: tl.constexpr, TILE_H: tl.constexpr, TILE_W: tl.constexpr):
     """Blur of one tile of image ``program_id(1)``; sigma: (1,) in the compute dtype."""
     b = tl.program_id(1).to(tl.int64)
-    tiles_w = tl.cdiv(W, TILE_W)
-    lane = tl.arange(0, TILE_H * TILE_W)
-    i = (tl.program_id(0) // tiles_w) * TILE_H + lane // TILE_W
-    j = (tl.program_id(0) % tiles_w) * TILE_W + lane % TILE_W
+    lane, i, j, in_img, pix = tc.tile_pixels(H, W, TILE_H, TILE_W)
     HW = H * W
-    in_img = (i < H) & (j < W)
-    pix = i * W + j
     ao = ao_ptr + b * HW
     zz = z_ptr + b * HW
     nrm = n_ptr + b * 3 * HW
@@ -90,15 +85,8 @@ def _blur_kernel(ao_ptr, z_ptr, n_ptr, sigma_ptr, out_ptr, H, W,
     tl.store(out_ptr + b * HW + pix, tl.where(ok, res.to(tl.float64), a_p), mask=in_img)
 
 
-@functools.cache
-def _kernel():
-    """The jitted kernel; imports triton (first call only)."""
-    global tl
-    import triton
-    import triton.language
-
-    tl = triton.language
-    return triton.jit(_blur_kernel)
+#: The jitted kernel; imports triton (first call only).
+_kernel = tc.kernel_loader(globals(), "_blur_kernel")
 
 
 def edge_aware_blur_triton(ao: torch.Tensor, depth: torch.Tensor, normals: torch.Tensor, radius: float,
@@ -132,11 +120,8 @@ def edge_aware_blur_triton(ao: torch.Tensor, depth: torch.Tensor, normals: torch
     if depth.device != dev or normals.device != dev:
         raise ValueError(f"`depth` and `normals` must be on ao's device {dev}, got {depth.device} and "
                          f"{normals.device}")
-    if dev.type != "cuda" and os.environ.get("TRITON_INTERPRET") != "1":
-        raise ValueError(f"edge_aware_blur_triton needs CUDA tensors (or TRITON_INTERPRET=1 for CPU ones), got {dev}")
-    th, tw = tile
-    if th < 1 or tw < 1 or th & (th - 1) or tw & (tw - 1):
-        raise ValueError(f"`tile` must be two powers of two, got {tile}")
+    tc.check_device(dev, "edge_aware_blur_triton")
+    th, tw = tc.check_tile(tile)
     out = torch.empty_like(ao, memory_format=torch.contiguous_format)
     if out.numel() == 0:
         return out

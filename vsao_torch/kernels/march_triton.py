@@ -39,11 +39,11 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 
 import torch
 
 from ..geometry import IN_FRONT
+from . import triton_common as tc
 
 __all__ = ["march_triton", "TILE"]
 
@@ -51,137 +51,50 @@ __all__ = ["march_triton", "TILE"]
 TILE = (8, 16)
 #: Bins one step tests at most: 64 bins span at most 3 words (as the oracle's STEP_SPAN).
 _SPAN = 64
-#: 4x4 ordered-dither ranks, as the oracle's per-pixel rotation and jitter.
-_BAYER4 = (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
 _DTYPES = (torch.float32, torch.float64)
 
-# Importing this module must not import triton: ``tl`` is bound to
-# triton.language by _kernel() on first use (the kernels look it up when they
-# compile), and the functions marked _lazy_jit are replaced by their
-# triton.jit versions then.
-tl = None
-_JIT = []
+tl = None  # triton.language, bound by tc.bind() at the first launch (importing this module must not import triton)
 
 
-def _lazy_jit(fn):
-    _JIT.append(fn.__name__)
-    return fn
-
-
-@_lazy_jit
-def _div(a, b):
-    """a / b correctly rounded (float32 ``/`` is approximate on CUDA; float64's is IEEE)."""
-    if a.dtype == tl.float32:
-        r = tl.math.div_rn(a, b)
-    else:
-        r = a / b
-    return r
-
-
-@_lazy_jit
-def _sqrt(a):
-    """sqrt(a) correctly rounded."""
-    if a.dtype == tl.float32:
-        r = tl.math.sqrt_rn(a)
-    else:
-        r = tl.sqrt(a)
-    return r
-
-
-@_lazy_jit
+@tc.lazy_jit
 def _march_kernel(vox_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, tstab_ptr, bayer_ptr, out_ptr,
                   H, W, NW, M, S,
                   DT: tl.constexpr, TILE_H: tl.constexpr, TILE_W: tl.constexpr, SPAN: tl.constexpr):
     """AO of one tile of image ``program_id(1)``. par (B, 10): fx, fy, cx, cy,
     near, bin size, mu, sqrt(1 - mu^2), R / S, IN_FRONT; dtab (16, M, 3); tstab (16, S); bayer (16,)."""
-    b = tl.program_id(1)
-    tiles_w = tl.cdiv(W, TILE_W)
-    lane = tl.arange(0, TILE_H * TILE_W)
-    i = (tl.program_id(0) // tiles_w) * TILE_H + lane // TILE_W
-    j = (tl.program_id(0) % tiles_w) * TILE_W + lane % TILE_W
+    b64 = tl.program_id(1).to(tl.int64)
+    lane, i, j, in_img, pix = tc.tile_pixels(H, W, TILE_H, TILE_W)
     HW = H * W
-    in_img = (i < H) & (j < W)
-    pix = i * W + j
-    b64 = b.to(tl.int64)
-    zr = tl.load(depth_ptr + b64 * HW + pix, mask=in_img, other=0)
-    fg = in_img & (zr > 0) & (zr < float("inf"))  # finite and positive (NaN compares False)
-    zz = tl.where(fg, zr, 1).to(DT)
     par = par_ptr + b64 * 10
-    fx = tl.load(par)
-    fy = tl.load(par + 1)
-    cx = tl.load(par + 2)
-    cy = tl.load(par + 3)
-    nb = tl.load(par + 4)
-    bs = tl.load(par + 5)
+    fx, fy, cx, cy, nb, bs = tc.load_march_params(par)  # nb: near, bs: bin size
     mu = tl.load(par + 6)  # the half step's lowest ray: w . n = sqrt(0.5 / M)
     mu_c = tl.load(par + 7)  # sqrt(1 - mu^2)
     step_len = tl.load(par + 8)  # R / S
     in_front_rel = tl.load(par + 9)
 
-    # ---- pixel frame (screen.pixel_frame): position x, view vector v, normal n facing the camera
-    x0 = _div(j.to(DT) + 0.5 - cx, fx) * zz
-    x1 = _div(-(i.to(DT) + 0.5 - cy), fy) * zz
-    x2 = -zz
-    xn = _sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    v0 = _div(-x0, xn)
-    v1 = _div(-x1, xn)
-    v2 = _div(-x2, xn)
-    nrm = nrm_ptr + b64 * 3 * HW + pix
-    n0 = tl.load(nrm, mask=fg, other=0).to(DT)
-    n1 = tl.load(nrm + HW, mask=fg, other=0).to(DT)
-    n2 = tl.load(nrm + 2 * HW, mask=fg, other=0).to(DT)
-    nl = _sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    has_n = nl > 1e-6  # False for a zero or NaN normal: then face the camera
-    nd = tl.maximum(nl, 1e-30)
-    n0 = tl.where(has_n, _div(n0, nd), v0)
-    n1 = tl.where(has_n, _div(n1, nd), v1)
-    n2 = tl.where(has_n, _div(n2, nd), v2)
-    flip = n0 * v0 + n1 * v1 + n2 * v2 < 0
-    n0 = tl.where(flip, -n0, n0)
-    n1 = tl.where(flip, -n1, n1)
-    n2 = tl.where(flip, -n2, n2)
-    cos_view = n0 * v0 + n1 * v1 + n2 * v2  # n . r >= 0
-    n0 = tl.where(fg, n0, 0)  # background lanes: finite garbage, never stored
-    n1 = tl.where(fg, n1, 0)
-    n2 = tl.where(fg, n2, 1)
-
+    # ---- pixel frame (screen.pixel_frame): position x, normal n facing the camera, n . r
+    fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view = tc.pixel_frame(depth_ptr, nrm_ptr, b64, i, j, in_img, pix, HW,
+                                                                  fx, fy, cx, cy, DT)
     # ---- the lift eps (methods.screen.ray_lift): 1.05 bin (n . r) / rz + 0.71 (depth / fx) |n_xy|, plus the
     # half step of the lowest ray, max(0, 0.5 w_z (n . r) / rz - mu) R / S
-    rz = _div(zz, xn)
-    n_xy = _sqrt(tl.maximum(1 - n2 * n2, 0.0))
-    eps = _div(1.05 * bs * cos_view, rz) + 0.71 * _div(zz, fx) * n_xy
+    eps, rz, n_xy = tc.ray_lift(zz, xn, bs, fx, cos_view, n2)
     w_z = mu * n2 + mu_c * n_xy
-    eps = eps + tl.maximum(_div(0.5 * w_z * cos_view, rz) - mu, 0.0) * step_len
+    eps = eps + tl.maximum(tc.div(0.5 * w_z * cos_view, rz) - mu, 0.0) * step_len
     o0 = x0 + eps * n0
     o1 = x1 + eps * n1
     o2 = x2 + eps * n2
-
-    # ---- tangent frame (geometry.tangent_frames, Duff et al. 2017)
-    sg = tl.where(n2 >= 0, 1.0, -1.0).to(DT)
-    a = _div(tl.full(n2.shape, -1.0, DT), sg + n2)
-    bxy = n0 * n1 * a
-    t0 = 1 + sg * (n0 * n0) * a
-    t1 = sg * bxy
-    t2 = -sg * n0
-    c0 = bxy
-    c1 = sg + (n1 * n1) * a
-    c2 = -n1
-    rank = tl.load(bayer_ptr + (i % 4) * 4 + j % 4)  # rotation rank (screen.pixel_noise)
-    jrank = tl.load(bayer_ptr + ((i + 2) % 4) * 4 + (j + 1) % 4)  # jitter rank
+    # ---- tangent frame (geometry.tangent_frames, Duff et al. 2017), Bayer ranks (screen.pixel_noise)
+    t0, t1, t2, c0, c1, c2 = tc.tangent_frame(n0, n1, n2, DT)
+    rank = tc.bayer_rank(bayer_ptr, i, j)  # rotation
+    jrank = tc.bayer_rank(bayer_ptr, i + 2, j + 1)  # jitter
 
     lo_max = NW * 32 - 1
     vox = vox_ptr + b64 * NW * HW
     one = tl.full(lane.shape, 1, tl.int64)
     visible = tl.zeros(lane.shape, tl.int32)
     for m in range(M):
-        # ray m (screen.cosine_directions): (r cos phi) t + (r sin phi) b + sqrt(1 - r^2) n
-        drow = dtab_ptr + (rank * M + m) * 3
-        rc = tl.load(drow)
-        rs = tl.load(drow + 1)
-        sz = tl.load(drow + 2)
-        d0 = rc * t0 + rs * c0 + sz * n0
-        d1 = rc * t1 + rs * c1 + sz * n1
-        d2 = rc * t2 + rs * c2 + sz * n2
+        # ray m (screen.cosine_directions)
+        d0, d1, d2 = tc.ray_direction(dtab_ptr, rank, M, m, t0, t1, t2, c0, c1, c2, n0, n1, n2)
         blocked = ~fg  # background lanes never load
         prev_z = -o2  # the first step's range reaches back to the ray origin
         for s in range(S):
@@ -192,10 +105,10 @@ def _march_kernel(vox_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, tstab_ptr, bay
             # geometry.project
             in_front = qz > in_front_rel * zz
             qz_safe = tl.where(in_front, qz, 1)
-            jj = tl.floor(_div(fx * q0, qz_safe) + cx)
-            ii = tl.floor(cy - _div(fy * q1, qz_safe))
-            bq = tl.floor(_div(qz - nb, bs))
-            bh = tl.floor(_div(0.5 * (prev_z + qz) - nb, bs))
+            jj = tl.floor(tc.div(fx * q0, qz_safe) + cx)
+            ii = tl.floor(cy - tc.div(fy * q1, qz_safe))
+            bq = tl.floor(tc.div(qz - nb, bs))
+            bh = tl.floor(tc.div(0.5 * (prev_z + qz) - nb, bs))
             prev_z = qz
             lo = tl.minimum(bh, bq)
             hi = tl.maximum(bh, bq)
@@ -210,41 +123,23 @@ def _march_kernel(vox_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, tstab_ptr, bay
             for k in tl.static_range(3):
                 w = w0 + k
                 use = live & (w <= w1)
-                a_bit = tl.minimum(tl.maximum(lo_i - 32 * w, 0), 31).to(tl.int64)
-                b_bit = tl.minimum(tl.maximum(hi_i - 32 * w + 1, 0), 32).to(tl.int64)
-                mask = ((one << b_bit) - 1) - ((one << a_bit) - 1)  # bits a_bit .. b_bit - 1
+                mask = tc.word_bits(lo_i, hi_i, w, one)  # the interval's bits in word w
                 word = tl.load(col + w.to(tl.int64) * HW, mask=use, other=0).to(tl.int64)
                 blocked = blocked | (use & ((word & mask) != 0))
         visible += tl.where(blocked, 0, 1)
-    ao = visible.to(tl.float64) / M  # k / M in float64, as the oracle: equal counts give equal bits
-    tl.store(out_ptr + b64 * HW + pix, tl.where(fg, ao, float("nan")), mask=in_img)
+    tc.store_ao(out_ptr, b64, HW, pix, fg, in_img, visible, M)  # k / M
 
 
-@functools.cache
-def _kernel():
-    """The jitted kernel; imports triton (first call only)."""
-    global tl
-    import triton
-    import triton.language
-
-    tl = triton.language
-    for name in _JIT:
-        globals()[name] = triton.jit(globals()[name])
-    return _march_kernel
+#: The jitted kernel; imports triton (first call only).
+_kernel = tc.kernel_loader(globals(), "_march_kernel")
 
 
 @functools.lru_cache(maxsize=32)
-def _tables(directions: int, steps: int, radius: float, dtype: torch.dtype, device: str):
-    """Direction disk (16, M, 3), step distances (16, S) and Bayer ranks (16,)
-    on ``device``: built on the CPU in float64 with torch's ops (bitwise the
-    oracle's values), then rounded to ``dtype``; cached, so a repeated call
-    copies nothing to the device."""
-    from .march_cpu import direction_table, step_table
+def _step_table(steps: int, radius: float, dtype: torch.dtype, device: str):
+    """Step distances (16, S) on ``device``, as :func:`triton_common.direction_tables` builds its tables."""
+    from .march_cpu import step_table
 
-    dtab = direction_table(directions, torch.float64).to(device=device, dtype=dtype).contiguous()
-    tstab = step_table(steps, radius, torch.float64).to(device=device, dtype=dtype).contiguous()
-    bayer = torch.tensor(_BAYER4, dtype=torch.int32, device=device)
-    return dtab, tstab, bayer
+    return step_table(steps, radius, torch.float64).to(device=device, dtype=dtype).contiguous()
 
 
 def march_triton(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float32,
@@ -268,35 +163,16 @@ def march_triton(voxels, near, far, depth, normals, K, radius, directions, steps
     """
     if dtype not in _DTYPES:
         raise TypeError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
-    if not isinstance(voxels, torch.Tensor) or voxels.dim() != 4 or voxels.dtype != torch.int32:
-        raise ValueError("`voxels` must be a (B, NW, H, W) int32 tensor"
-                         + (f", got {tuple(voxels.shape)} {voxels.dtype}" if isinstance(voxels, torch.Tensor) else ""))
-    B, NW, H, W = voxels.shape
+    B, NW, H, W = tc.check_march_inputs(voxels, depth, normals)
     dev = depth.device
-    if voxels.device != dev or normals.device != dev:
-        raise ValueError(f"`voxels` and `normals` must be on depth's device {dev}, got {voxels.device} and "
-                         f"{normals.device}")
-    if dev.type != "cuda" and os.environ.get("TRITON_INTERPRET") != "1":
-        raise ValueError(f"march_triton needs CUDA tensors (or TRITON_INTERPRET=1 for CPU ones), got {dev}")
-    if tuple(depth.shape) != (B, 1, H, W) or tuple(normals.shape) != (B, 3, H, W):
-        raise ValueError(f"`depth` must be (B, 1, H, W) = {(B, 1, H, W)} and `normals` (B, 3, H, W), got "
-                         f"{tuple(depth.shape)} and {tuple(normals.shape)}")
-    th, tw = tile
-    if th < 1 or tw < 1 or th & (th - 1) or tw & (tw - 1):
-        raise ValueError(f"`tile` must be two powers of two, got {tile}")
+    tc.check_device(dev, "march_triton")
+    th, tw = tc.check_tile(tile)
     kernel = _kernel()
-    K = K.detach().to(device=dev, dtype=torch.float64)
-    K = K.expand(B, 3, 3) if K.dim() == 2 else K
-    near_t = torch.as_tensor(near, device=dev)
-    far_t = torch.as_tensor(far, device=dev)
-    # As the oracle: near and (far - near) / bins in their own dtype (float64), then the compute dtype.
-    bin_size = ((far_t - near_t) / (NW * 32)).reshape(-1).expand(B).double()
     mu = math.sqrt(0.5 / int(directions))  # as ray_lift, in Python float64
-    par = torch.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], near_t.reshape(-1).expand(B).double(),
-                       bin_size] + [torch.full((B,), c, dtype=torch.float64, device=dev) for c in (
-                           mu, math.sqrt(1 - mu * mu), float(radius) / int(steps), IN_FRONT)], 1)
-    par = par.to(dtype).contiguous()
-    dtab, tstab, bayer = _tables(int(directions), int(steps), float(radius), dtype, str(dev))
+    par = tc.march_params(K, near, far, B, NW, dev, (mu, math.sqrt(1 - mu * mu), float(radius) / int(steps), IN_FRONT),
+                          dtype)
+    dtab, bayer = tc.direction_tables(int(directions), dtype, str(dev))
+    tstab = _step_table(int(steps), float(radius), dtype, str(dev))
     out = torch.empty(B, 1, H, W, dtype=torch.float64, device=dev)
     if B * H * W == 0:
         return out

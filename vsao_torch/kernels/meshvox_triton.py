@@ -54,11 +54,10 @@ and a 4-byte counter: 324 bytes at the default capacity and ``max_layers``
 32; plus 17 values per triangle and camera.
 
 triton is imported on first launch, never when this module is imported
-(see :mod:`vsao_torch.kernels.march_triton`).
+(see :mod:`vsao_torch.kernels.triton_common`).
 """
 from __future__ import annotations
 
-import functools
 import math
 import os
 
@@ -67,6 +66,7 @@ import torch
 
 from ..camera import Camera
 from ..checks import check_bins, check_count, per_image
+from . import triton_common as tc
 from .meshvox_cpu import prepare_mesh
 
 __all__ = ["voxelize_mesh_raster", "DeviceMesh", "device_mesh", "CAPACITY"]
@@ -90,25 +90,26 @@ _MAX_FACES = 2 ** 30
 _COINCIDENT = {"nearest": 0, "entry": 1, "exit": 2}
 _DTYPES = (torch.float32, torch.float64)
 
-# Importing this module must not import triton: ``tl`` is bound by _kernels()
-# on first use and the functions marked _lazy_jit are jitted then.
-tl = None
-_JIT = []
+tl = None  # triton.language, bound by tc.bind() at the first launch (importing this module must not import triton)
 
 
-def _lazy_jit(fn):
-    _JIT.append(fn.__name__)
-    return fn
-
-
-@_lazy_jit
+@tc.lazy_jit
 def _view(par, x, y, z, r):
     """Row r of world_to_cam applied to (x, y, z), in meshvox_cpu._view_vertices' order."""
     return ((tl.load(par + 4 * r) * x + tl.load(par + 4 * r + 1) * y) + tl.load(par + 4 * r + 2) * z) \
         + tl.load(par + 4 * r + 3)
 
 
-@_lazy_jit
+@tc.lazy_jit
+def _view_vertex(par, v_ptr, iv, live):
+    """World vertex at ``v_ptr + iv`` (three float64) in view space: (x, y, z)."""
+    wx = tl.load(v_ptr + iv, mask=live, other=0)
+    wy = tl.load(v_ptr + iv + 1, mask=live, other=0)
+    wz = tl.load(v_ptr + iv + 2, mask=live, other=0)
+    return _view(par, wx, wy, wz, 0), _view(par, wx, wy, wz, 1), _view(par, wx, wy, wz, 2)
+
+
+@tc.lazy_jit
 def _grow(box0, box1, box2, box3, add, x, y, z, fx, fy, cx, cy):
     """The box (umin, umax, vmin, vmax) grown by the projection of view point (x, y, z), z < 0, where ``add``
     (meshvox_cpu._bbox_add: comparisons, so a NaN never enters)."""
@@ -122,7 +123,7 @@ def _grow(box0, box1, box2, box3, add, x, y, z, fx, fy, cx, cy):
     return box0, box1, box2, box3
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _setup_kernel(v_ptr, f_ptr, par_ptr, recg_ptr, recn_ptr, reci_ptr, cnt_ptr, T, H, W, DT: tl.constexpr,
                   BLOCK: tl.constexpr):
     """Triangles ``BLOCK`` of camera ``program_id(1)``: record q = b * T + f and its box pixel count (0: culled).
@@ -140,24 +141,9 @@ def _setup_kernel(v_ptr, f_ptr, par_ptr, recg_ptr, recn_ptr, reci_ptr, cnt_ptr, 
     ia = tl.load(f_ptr + 3 * f, mask=live, other=0).to(tl.int64) * 3
     ib = tl.load(f_ptr + 3 * f + 1, mask=live, other=0).to(tl.int64) * 3
     ic = tl.load(f_ptr + 3 * f + 2, mask=live, other=0).to(tl.int64) * 3
-    wx = tl.load(v_ptr + ia, mask=live, other=0)
-    wy = tl.load(v_ptr + ia + 1, mask=live, other=0)
-    wz = tl.load(v_ptr + ia + 2, mask=live, other=0)
-    ax = _view(par, wx, wy, wz, 0)
-    ay = _view(par, wx, wy, wz, 1)
-    az = _view(par, wx, wy, wz, 2)
-    wx = tl.load(v_ptr + ib, mask=live, other=0)
-    wy = tl.load(v_ptr + ib + 1, mask=live, other=0)
-    wz = tl.load(v_ptr + ib + 2, mask=live, other=0)
-    bx = _view(par, wx, wy, wz, 0)
-    by = _view(par, wx, wy, wz, 1)
-    bz = _view(par, wx, wy, wz, 2)
-    wx = tl.load(v_ptr + ic, mask=live, other=0)
-    wy = tl.load(v_ptr + ic + 1, mask=live, other=0)
-    wz = tl.load(v_ptr + ic + 2, mask=live, other=0)
-    qx = _view(par, wx, wy, wz, 0)
-    qy = _view(par, wx, wy, wz, 1)
-    qz = _view(par, wx, wy, wz, 2)
+    ax, ay, az = _view_vertex(par, v_ptr, ia, live)
+    bx, by, bz = _view_vertex(par, v_ptr, ib, live)
+    qx, qy, qz = _view_vertex(par, v_ptr, ic, live)
 
     # Box of the projection of the part at z <= -zclip (Sutherland-Hodgman against that plane), edge by edge.
     box0 = tl.full(ax.shape, float("inf"), tl.float64)
@@ -242,7 +228,7 @@ def _setup_kernel(v_ptr, f_ptr, par_ptr, recg_ptr, recn_ptr, reci_ptr, cnt_ptr, 
     tl.store(cnt_ptr + q, bh * bw.to(tl.int64), mask=live)
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _edge(rf, k, own, bit, x, y):
     """Whether pixel ray (x, y, -1) is on the inner side of edge k (F > 0, or F == 0 and the edge owns it);
     meshvox_cpu's test verbatim, so a NaN F counts as inside there and here."""
@@ -253,7 +239,7 @@ def _edge(rf, k, own, bit, x, y):
     return ~(F < 0.0) & ~((F == 0.0) & ((own & bit) == 0))
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _raster_kernel(recg_ptr, recn_ptr, reci_ptr, cum_ptr, cnt_ptr, xs_ptr, ys_ptr, xd_ptr, yd_ptr, zbuf_ptr,
                    tbuf_ptr, count_ptr, N, T, H, W, CAP, SEARCH, NPROG, BLOCK: tl.constexpr):
     """Program ``program_id(0)`` of ``NPROG`` takes every NPROG-th block of the line of all box pixels
@@ -302,7 +288,7 @@ def _raster_kernel(recg_ptr, recn_ptr, reci_ptr, cum_ptr, cnt_ptr, xs_ptr, ys_pt
         tl.store(tbuf_ptr + at, 2 * f + (ndir < 0.0).to(tl.int32), mask=ok)
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _resolve_kernel(zbuf_ptr, tbuf_ptr, count_ptr, rpar_ptr, scr_ptr, out_ptr, HW, CAP, LCAP, NW, thickness,
                     max_layers, COINCIDENT: tl.constexpr, SOLID: tl.constexpr, BLOCK: tl.constexpr):
     """Words of ``BLOCK`` pixels of image ``program_id(1)``, in float64. rpar (B, 5): near, far, step, the
@@ -404,17 +390,8 @@ def _resolve_kernel(zbuf_ptr, tbuf_ptr, count_ptr, rpar_ptr, scr_ptr, out_ptr, H
         tl.store(out + w * HW, word.to(tl.int32), mask=in_img)
 
 
-@functools.cache
-def _kernels():
-    """(setup, raster, resolve) jitted; imports triton (first call only)."""
-    global tl
-    import triton
-    import triton.language
-
-    tl = triton.language
-    for name in _JIT:
-        globals()[name] = triton.jit(globals()[name])
-    return _setup_kernel, _raster_kernel, _resolve_kernel
+#: (setup, raster, resolve) jitted; imports triton (first call only).
+_kernels = tc.kernel_loader(globals(), "_setup_kernel", "_raster_kernel", "_resolve_kernel")
 
 
 class DeviceMesh:

@@ -9,23 +9,23 @@ int64 where a shift by 32 is safe.
 No temporaries: the packed voxels are all the memory it takes.
 
 triton is imported on first launch, never when this module is imported
-(see :mod:`vsao_torch.kernels.march_triton`).
+(see :mod:`vsao_torch.kernels.triton_common`).
 """
 from __future__ import annotations
 
-import functools
-import os
-
 import torch
+
+from . import triton_common as tc
 
 __all__ = ["pack_bins_triton", "BLOCK"]
 
 #: Pixels per program (4 warps, two pixels a thread). Not tuned on a GPU yet.
 BLOCK = 256
 
-tl = None  # triton.language, bound by _kernel() at the first launch
+tl = None  # triton.language, bound by tc.bind() at the first launch
 
 
+@tc.lazy_jit
 def _pack_kernel(k_ptr, t_ptr, out_ptr, HW, NW, BINS, SOLID: tl.constexpr, BLOCK: tl.constexpr):
     """Words of ``BLOCK`` pixels of image ``program_id(1)``: bins k .. k + t - 1, t = thickness[b]
     (int64, so that any t is exact), or with SOLID to the last bin."""
@@ -49,15 +49,8 @@ def _pack_kernel(k_ptr, t_ptr, out_ptr, HW, NW, BINS, SOLID: tl.constexpr, BLOCK
         out += HW  # the next word plane
 
 
-@functools.cache
-def _kernel():
-    """The jitted kernel; imports triton (first call only)."""
-    global tl
-    import triton
-    import triton.language
-
-    tl = triton.language
-    return triton.jit(_pack_kernel)
+#: The jitted kernel; imports triton (first call only).
+_kernel = tc.kernel_loader(globals(), "_pack_kernel")
 
 
 def pack_bins_triton(k: torch.Tensor, bins: int, thickness, block: int = BLOCK) -> torch.Tensor:
@@ -80,8 +73,7 @@ def pack_bins_triton(k: torch.Tensor, bins: int, thickness, block: int = BLOCK) 
     if not isinstance(k, torch.Tensor) or k.dim() != 4 or k.shape[1] != 1 or k.dtype.is_floating_point:
         raise ValueError("`k` must be a (B, 1, H, W) integer tensor"
                          + (f", got {tuple(k.shape)} {k.dtype}" if isinstance(k, torch.Tensor) else ""))
-    if k.device.type != "cuda" and os.environ.get("TRITON_INTERPRET") != "1":
-        raise ValueError(f"pack_bins_triton needs CUDA tensors (or TRITON_INTERPRET=1 for CPU ones), got {k.device}")
+    tc.check_device(k.device, "pack_bins_triton")
     if block < 1 or block & (block - 1):
         raise ValueError(f"`block` must be a power of two, got {block}")
     B, _, H, W = k.shape

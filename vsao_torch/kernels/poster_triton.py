@@ -13,34 +13,29 @@ the window reaches past the last bin, the neighbour's last bin once per bin
 past it (the oracle's rule: the column's last bin repeats).
 
 triton is imported on first launch, never when this module is imported
-(see :mod:`vsao_torch.kernels.march_triton`).
+(see :mod:`vsao_torch.kernels.triton_common`).
 """
 from __future__ import annotations
 
-import functools
-import os
-
 import torch
+
+from . import triton_common as tc
 
 __all__ = ["box_counts_triton", "TILE"]
 
 #: Pixels per program, (rows, columns): 128 lanes, 4 warps. Not tuned on a GPU yet.
 TILE = (8, 16)
 
-tl = None  # triton.language, bound by _kernel() at the first launch
+tl = None  # triton.language, bound by tc.bind() at the first launch
 
 
+@tc.lazy_jit
 def _box_counts_kernel(vox_ptr, k_ptr, set_ptr, sampled_ptr, H, W, NW, P, D,
                        NT: tl.constexpr, TILE_H: tl.constexpr, TILE_W: tl.constexpr):
     """Counts of one tile of image ``program_id(1)``; NT: the words a window touches at most."""
     b = tl.program_id(1).to(tl.int64)
-    tiles_w = tl.cdiv(W, TILE_W)
-    lane = tl.arange(0, TILE_H * TILE_W)
-    i = (tl.program_id(0) // tiles_w) * TILE_H + lane // TILE_W
-    j = (tl.program_id(0) % tiles_w) * TILE_W + lane % TILE_W
+    lane, i, j, in_img, pix = tc.tile_pixels(H, W, TILE_H, TILE_W)
     HW = H * W
-    in_img = (i < H) & (j < W)
-    pix = i * W + j
     kk = tl.load(k_ptr + b * HW + pix, mask=in_img, other=-1).to(tl.int32)
     fg = in_img & (kk >= 0)
     bins = NW * 32
@@ -83,15 +78,8 @@ def _box_counts_kernel(vox_ptr, k_ptr, set_ptr, sampled_ptr, H, W, NW, P, D,
     tl.store(sampled_ptr + b * HW + pix, sampled, mask=in_img)
 
 
-@functools.cache
-def _kernel():
-    """The jitted kernel; imports triton (first call only)."""
-    global tl
-    import triton
-    import triton.language
-
-    tl = triton.language
-    return triton.jit(_box_counts_kernel)
+#: The jitted kernel; imports triton (first call only).
+_kernel = tc.kernel_loader(globals(), "_box_counts_kernel")
 
 
 def box_counts_triton(voxels: torch.Tensor, bins_idx: torch.Tensor, window, tile=TILE):
@@ -118,12 +106,8 @@ def box_counts_triton(voxels: torch.Tensor, bins_idx: torch.Tensor, window, tile
     if tuple(bins_idx.shape) != (B, 1, H, W) or bins_idx.device != voxels.device:
         raise ValueError(f"`bins_idx` must be (B, 1, H, W) = {(B, 1, H, W)} on {voxels.device}, got "
                          f"{tuple(bins_idx.shape)} on {bins_idx.device}")
-    if voxels.device.type != "cuda" and os.environ.get("TRITON_INTERPRET") != "1":
-        raise ValueError(f"box_counts_triton needs CUDA tensors (or TRITON_INTERPRET=1 for CPU ones), got "
-                         f"{voxels.device}")
-    th, tw = tile
-    if th < 1 or tw < 1 or th & (th - 1) or tw & (tw - 1):
-        raise ValueError(f"`tile` must be two powers of two, got {tile}")
+    tc.check_device(voxels.device, "box_counts_triton")
+    th, tw = tc.check_tile(tile)
     P, D = (int(v) for v in window)
     set_n = torch.empty(B, 1, H, W, dtype=torch.int64, device=voxels.device)
     sampled = torch.empty_like(set_n)

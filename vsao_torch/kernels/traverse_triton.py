@@ -18,8 +18,8 @@ spans, up to all NW: the exact interval, not a capped one), then the step to
 the next cell, or, in the pyramid, one level up after an empty cell and one
 down, into the child the ray is in, after an occupied coarse one. The pixel
 setup (frame, lift without the step march's half-step term, Bayer rotation,
-tangent frame) is the same operations as :mod:`vsao_torch.kernels.march_triton`'s
-(written out again: that module's jitted helpers are private to it).
+tangent frame) is :mod:`vsao_torch.kernels.march_triton`'s, from
+:mod:`vsao_torch.kernels.triton_common`.
 Compiled for sm_90: DDA 64 registers, pyramid 80 (float64: 96, 128), no
 spills. Not timed on a GPU yet (tile size, a lane taking its next ray when
 its last one stops, and the per-iteration tile reductions are untuned).
@@ -49,12 +49,10 @@ imported (importing triton after an OpenGL render crashes; see
 """
 from __future__ import annotations
 
-import functools
-import os
-
 import torch
 
 from ..geometry import IN_FRONT
+from . import triton_common as tc
 
 __all__ = ["traverse_triton", "TILE"]
 
@@ -63,73 +61,42 @@ TILE = (8, 16)
 #: |origin column or row| kept before int32 conversion: 2^30, far beyond what a ray can walk back
 #: within the oracle's bound on tests ((H + W + 8) (2 L + 1) cells of at most 2^L pixels).
 _INDEX_CLAMP = float(2 ** 30)
-#: 4x4 ordered-dither ranks, as the oracle's per-pixel rotation.
-_BAYER4 = (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
 _DTYPES = (torch.float32, torch.float64)
 _TRAVERSALS = ("dda", "pyramid")
 
-# Importing this module must not import triton: ``tl`` is bound to
-# triton.language by _kernel() on first use, and the functions marked
-# _lazy_jit are replaced by their triton.jit versions then.
-tl = None
-_JIT = []
+tl = None  # triton.language, bound by tc.bind() at the first launch (importing this module must not import triton)
 
 
-def _lazy_jit(fn):
-    _JIT.append(fn.__name__)
-    return fn
-
-
-@_lazy_jit
-def _div(a, b):
-    """a / b correctly rounded (float32 ``/`` is approximate on CUDA; float64's is IEEE)."""
-    if a.dtype == tl.float32:
-        r = tl.math.div_rn(a, b)
-    else:
-        r = a / b
-    return r
-
-
-@_lazy_jit
-def _sqrt(a):
-    """sqrt(a) correctly rounded."""
-    if a.dtype == tl.float32:
-        r = tl.math.sqrt_rn(a)
-    else:
-        r = tl.sqrt(a)
-    return r
-
-
-@_lazy_jit
+@tc.lazy_jit
 def _sign(a):
     """torch.sign as int32 (0 for +-0)."""
     return tl.where(a > 0, 1, tl.where(a < 0, -1, 0)).to(tl.int32)
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _cross_u(U, su, fx, cx, z0, o0, wx, wz):
     """The t where a ray crosses the vertical line u = U moving as su says (inf: never),
     as the oracles' t_u: fx x(t) = (U - cx) z(t). ``su * slope > 0`` without the product."""
     slope = fx * wx + (U - cx) * wz
     crosses = ((su > 0) & (slope > 0)) | ((su < 0) & (slope < 0))
-    return tl.where(crosses, _div((U - cx) * z0 - fx * o0, tl.where(crosses, slope, 1)), float("inf"))
+    return tl.where(crosses, tc.div((U - cx) * z0 - fx * o0, tl.where(crosses, slope, 1)), float("inf"))
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _cross_v(V, sv, fy, cy, z0, o1, wy, wz):
     """The t where a ray crosses the horizontal line v = V, as the oracles' t_v (``sv * slope < 0``)."""
     slope = fy * wy + (cy - V) * wz
     crosses = ((sv > 0) & (slope < 0)) | ((sv < 0) & (slope > 0))
-    return tl.where(crosses, _div((cy - V) * z0 - fy * o1, tl.where(crosses, slope, 1)), float("inf"))
+    return tl.where(crosses, tc.div((cy - V) * z0 - fy * o1, tl.where(crosses, slope, 1)), float("inf"))
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _past(origin_past, crossed, sign):
     """methods.pyramid._past: whether the ray is past a mid line at t on one axis."""
     return tl.where(sign > 0, origin_past | crossed, tl.where(sign < 0, origin_past & ~crossed, origin_past))
 
 
-@_lazy_jit
+@tc.lazy_jit
 def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, bayer_ptr, out_ptr,
                      H, W, NW, M, L,
                      DT: tl.constexpr, TILE_H: tl.constexpr, TILE_W: tl.constexpr, PYRAMID: tl.constexpr,
@@ -137,59 +104,18 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
     """AO of one tile of image ``program_id(1)``. par (B, 8): fx, fy, cx, cy, near, bin size, R, IN_FRONT;
     dtab (16, M, 3); bayer (16,). PYRAMID: words from tab_ptr (flattened levels 0 .. L, level l's
     first row at off_ptr[l]), else from vox_ptr (B, NW, H, W) and L unused."""
-    b = tl.program_id(1)
-    tiles_w = tl.cdiv(W, TILE_W)
-    lane = tl.arange(0, TILE_H * TILE_W)
-    i_px = (tl.program_id(0) // tiles_w) * TILE_H + lane // TILE_W
-    j_px = (tl.program_id(0) % tiles_w) * TILE_W + lane % TILE_W
+    b64 = tl.program_id(1).to(tl.int64)
+    lane, i_px, j_px, in_img, pix = tc.tile_pixels(H, W, TILE_H, TILE_W)
     HW = H * W
-    in_img = (i_px < H) & (j_px < W)
-    pix = i_px * W + j_px
-    b64 = b.to(tl.int64)
-    zr = tl.load(depth_ptr + b64 * HW + pix, mask=in_img, other=0)
-    fg = in_img & (zr > 0) & (zr < float("inf"))  # finite and positive (NaN compares False)
-    zz = tl.where(fg, zr, 1).to(DT)
     par = par_ptr + b64 * 8
-    fx = tl.load(par)
-    fy = tl.load(par + 1)
-    cx = tl.load(par + 2)
-    cy = tl.load(par + 3)
-    nb = tl.load(par + 4)
-    bs = tl.load(par + 5)
+    fx, fy, cx, cy, nb, bs = tc.load_march_params(par)  # nb: near, bs: bin size
     radius = tl.load(par + 6)
     in_front_rel = tl.load(par + 7)
 
-    # ---- pixel frame (screen.pixel_frame), as march_triton
-    x0 = _div(j_px.to(DT) + 0.5 - cx, fx) * zz
-    x1 = _div(-(i_px.to(DT) + 0.5 - cy), fy) * zz
-    x2 = -zz
-    xn = _sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    v0 = _div(-x0, xn)
-    v1 = _div(-x1, xn)
-    v2 = _div(-x2, xn)
-    nrm = nrm_ptr + b64 * 3 * HW + pix
-    n0 = tl.load(nrm, mask=fg, other=0).to(DT)
-    n1 = tl.load(nrm + HW, mask=fg, other=0).to(DT)
-    n2 = tl.load(nrm + 2 * HW, mask=fg, other=0).to(DT)
-    nl = _sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    has_n = nl > 1e-6  # False for a zero or NaN normal: then face the camera
-    nd = tl.maximum(nl, 1e-30)
-    n0 = tl.where(has_n, _div(n0, nd), v0)
-    n1 = tl.where(has_n, _div(n1, nd), v1)
-    n2 = tl.where(has_n, _div(n2, nd), v2)
-    flip = n0 * v0 + n1 * v1 + n2 * v2 < 0
-    n0 = tl.where(flip, -n0, n0)
-    n1 = tl.where(flip, -n1, n1)
-    n2 = tl.where(flip, -n2, n2)
-    cos_view = n0 * v0 + n1 * v1 + n2 * v2
-    n0 = tl.where(fg, n0, 0)  # background lanes: finite garbage, never stored
-    n1 = tl.where(fg, n1, 0)
-    n2 = tl.where(fg, n2, 1)
-
-    # ---- the lift (methods.screen.ray_lift, steps=None): 1.05 bin (n . r) / rz + 0.71 (depth / fx) |n_xy|
-    rz = _div(zz, xn)
-    n_xy = _sqrt(tl.maximum(1 - n2 * n2, 0.0))
-    eps = _div(1.05 * bs * cos_view, rz) + 0.71 * _div(zz, fx) * n_xy
+    # ---- pixel frame (screen.pixel_frame) and the lift (methods.screen.ray_lift, steps=None), as march_triton
+    fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view = tc.pixel_frame(depth_ptr, nrm_ptr, b64, i_px, j_px, in_img, pix,
+                                                                  HW, fx, fy, cx, cy, DT)
+    eps, _, _ = tc.ray_lift(zz, xn, bs, fx, cos_view, n2)
     o0 = x0 + eps * n0
     o1 = x1 + eps * n1
     o2 = x2 + eps * n2
@@ -198,25 +124,17 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
     start = fg & (z0 > zmin)  # a ray starting behind the camera sees nothing
     z_safe = tl.where(start, z0, 1)
     # the origin's column and row (geometry.project), kept for the pyramid's descents
-    j0f = tl.floor(_div(fx * o0, z_safe) + cx)
-    i0f = tl.floor(cy - _div(fy * o1, z_safe))
+    j0f = tl.floor(tc.div(fx * o0, z_safe) + cx)
+    i0f = tl.floor(cy - tc.div(fy * o1, z_safe))
     # clamped before the int conversion (see _INDEX_CLAMP); the pyramid compares the float
     j0f = tl.minimum(tl.maximum(tl.where(start, j0f, 0), -CLAMP), CLAMP)
     i0f = tl.minimum(tl.maximum(tl.where(start, i0f, 0), -CLAMP), CLAMP)
     j0 = j0f.to(tl.int32)
     i0 = i0f.to(tl.int32)
 
-    # ---- tangent frame (geometry.tangent_frames, Duff et al. 2017)
-    sg = tl.where(n2 >= 0, 1.0, -1.0).to(DT)
-    a = _div(tl.full(n2.shape, -1.0, DT), sg + n2)
-    bxy = n0 * n1 * a
-    t0 = 1 + sg * (n0 * n0) * a
-    t1 = sg * bxy
-    t2 = -sg * n0
-    c0 = bxy
-    c1 = sg + (n1 * n1) * a
-    c2 = -n1
-    rank = tl.load(bayer_ptr + (i_px % 4) * 4 + j_px % 4)  # rotation rank (screen.pixel_noise)
+    # ---- tangent frame (geometry.tangent_frames, Duff et al. 2017), rotation rank (screen.pixel_noise)
+    t0, t1, t2, c0, c1, c2 = tc.tangent_frame(n0, n1, n2, DT)
+    rank = tc.bayer_rank(bayer_ptr, i_px, j_px)
 
     lo_max = NW * 32 - 1
     vox = vox_ptr + b64 * NW * HW
@@ -230,16 +148,10 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
         max_tests = H + W + 8
     visible = zero_i
     for m in range(M):
-        # ray m (screen.cosine_directions): (r cos phi) t + (r sin phi) b + sqrt(1 - r^2) n
-        drow = dtab_ptr + (rank * M + m) * 3
-        rc = tl.load(drow)
-        rs = tl.load(drow + 1)
-        sz = tl.load(drow + 2)
-        wx = rc * t0 + rs * c0 + sz * n0
-        wy = rc * t1 + rs * c1 + sz * n1
-        wz = rc * t2 + rs * c2 + sz * n2
+        # ray m (screen.cosine_directions)
+        wx, wy, wz = tc.ray_direction(dtab_ptr, rank, M, m, t0, t1, t2, c0, c1, c2, n0, n1, n2)
         # ---- column_rays: where the ray stops, which way it moves on screen
-        te = tl.where(wz > 0, tl.minimum(_div(z0 - zmin, tl.where(wz > 0, wz, 1)), radius), radius)
+        te = tl.where(wz > 0, tl.minimum(tc.div(z0 - zmin, tl.where(wz > 0, wz, 1)), radius), radius)
         su = _sign(wx * z0 + o0 * wz)
         sv = -_sign(wy * z0 + o1 * wz)
         t = tl.zeros(lane.shape, DT)
@@ -250,7 +162,7 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
         exits_known = zero_i != 0
         t_u = t
         t_v = t
-        b_in = tl.floor(_div(z0 - t * wz - nb, bs))
+        b_in = tl.floor(tc.div(z0 - t * wz - nb, bs))
         alive = start
         blocked = zero_i != 0
         tests = 0
@@ -272,7 +184,7 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
             t_v = tl.where(exits_known, t_v, tv_new)
             t_out = tl.maximum(tl.minimum(tl.minimum(t_u, t_v), te), t)
             # the bins of the depths at the cell's entry and exit: the ray spans all between
-            b_out = tl.floor(_div(z0 - t_out * wz - nb, bs))
+            b_out = tl.floor(tc.div(z0 - t_out * wz - nb, bs))
             lo = tl.minimum(b_in, b_out)
             hi = tl.maximum(b_in, b_out)
             inside = alive & (i >= 0) & (i < Hl) & (j >= 0) & (j < Wl) & (hi >= 0) & (lo <= lo_max)
@@ -297,9 +209,7 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
             occupied = zero_i != 0
             for w in range(w_first, w_last + 1):
                 use = inside & (w >= w0) & (w <= w1)
-                a_bit = tl.minimum(tl.maximum(lo_i - 32 * w, 0), 31).to(tl.int64)
-                b_bit = tl.minimum(tl.maximum(hi_i - 32 * w + 1, 0), 32).to(tl.int64)
-                mask = ((one << b_bit) - 1) - ((one << a_bit) - 1)  # bits a_bit .. b_bit - 1
+                mask = tc.word_bits(lo_i, hi_i, w, one)  # the interval's bits in word w
                 word = tl.load(wp, mask=use, other=0).to(tl.int64)
                 occupied = occupied | (use & ((word & mask) != 0))
                 wp += w_stride  # pointer arithmetic: no int32 product w * H * W
@@ -336,32 +246,11 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
             t = tl.where(down, t, t_out)
             b_in = tl.where(down, b_in, b_out)
         visible += tl.where(blocked, 0, 1)
-    ao = visible.to(tl.float64) / M  # k / M in float64, as the oracle: equal counts give equal bits
-    tl.store(out_ptr + b64 * HW + pix, tl.where(fg, ao, float("nan")), mask=in_img)
+    tc.store_ao(out_ptr, b64, HW, pix, fg, in_img, visible, M)  # k / M
 
 
-@functools.cache
-def _kernel():
-    """The jitted kernel; imports triton (first call only)."""
-    global tl
-    import triton
-    import triton.language
-
-    tl = triton.language
-    for name in _JIT:
-        globals()[name] = triton.jit(globals()[name])
-    return _traverse_kernel
-
-
-@functools.lru_cache(maxsize=32)
-def _tables(directions: int, dtype: torch.dtype, device: str):
-    """Direction disk (16, M, 3) and Bayer ranks (16,) on ``device``: built on
-    the CPU in float64 with torch's ops (bitwise the oracle's values), then
-    rounded to ``dtype``; cached, so a repeated call copies nothing."""
-    from .march_cpu import direction_table
-
-    dtab = direction_table(directions, torch.float64).to(device=device, dtype=dtype).contiguous()
-    return dtab, torch.tensor(_BAYER4, dtype=torch.int32, device=device)
+#: The jitted kernel; imports triton (first call only).
+_kernel = tc.kernel_loader(globals(), "_traverse_kernel")
 
 
 def traverse_triton(voxels, near, far, depth, normals, K, radius, directions, traversal="dda", pyramid=None,
@@ -393,17 +282,8 @@ def traverse_triton(voxels, near, far, depth, normals, K, radius, directions, tr
         raise TypeError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")
     if traversal not in _TRAVERSALS:
         raise ValueError(f"`traversal` must be 'dda' or 'pyramid', got {traversal!r}")
-    if not isinstance(voxels, torch.Tensor) or voxels.dim() != 4 or voxels.dtype != torch.int32:
-        raise ValueError("`voxels` must be a (B, NW, H, W) int32 tensor"
-                         + (f", got {tuple(voxels.shape)} {voxels.dtype}" if isinstance(voxels, torch.Tensor) else ""))
-    B, NW, H, W = voxels.shape
+    B, NW, H, W = tc.check_march_inputs(voxels, depth, normals)
     dev = depth.device
-    if voxels.device != dev or normals.device != dev:
-        raise ValueError(f"`voxels` and `normals` must be on depth's device {dev}, got {voxels.device} and "
-                         f"{normals.device}")
-    if tuple(depth.shape) != (B, 1, H, W) or tuple(normals.shape) != (B, 3, H, W):
-        raise ValueError(f"`depth` must be (B, 1, H, W) = {(B, 1, H, W)} and `normals` (B, 3, H, W), got "
-                         f"{tuple(depth.shape)} and {tuple(normals.shape)}")
     if traversal == "pyramid":
         if pyramid is None:
             raise ValueError("traversal 'pyramid' needs `pyramid`: (table, offsets) of voxel.pyramid.flatten_pyramid")
@@ -415,23 +295,11 @@ def traverse_triton(voxels, near, far, depth, normals, K, radius, directions, tr
         L = offsets.numel() - 2  # levels 0 .. L, then the zero row's index
     else:
         table, offsets, L = voxels, voxels, 0  # unused by the DDA (PYRAMID off)
-    if dev.type != "cuda" and os.environ.get("TRITON_INTERPRET") != "1":
-        raise ValueError(f"traverse_triton needs CUDA tensors (or TRITON_INTERPRET=1 for CPU ones), got {dev}")
-    th, tw = tile
-    if th < 1 or tw < 1 or th & (th - 1) or tw & (tw - 1):
-        raise ValueError(f"`tile` must be two powers of two, got {tile}")
+    tc.check_device(dev, "traverse_triton")
+    th, tw = tc.check_tile(tile)
     kernel = _kernel()
-    K = K.detach().to(device=dev, dtype=torch.float64)
-    K = K.expand(B, 3, 3) if K.dim() == 2 else K
-    near_t = torch.as_tensor(near, device=dev)
-    far_t = torch.as_tensor(far, device=dev)
-    # As the oracle: near and (far - near) / bins in their own dtype (float64), then the compute dtype.
-    bin_size = ((far_t - near_t) / (NW * 32)).reshape(-1).expand(B).double()
-    par = torch.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], near_t.reshape(-1).expand(B).double(),
-                       bin_size] + [torch.full((B,), c, dtype=torch.float64, device=dev)
-                                    for c in (float(radius), IN_FRONT)], 1)
-    par = par.to(dtype).contiguous()
-    dtab, bayer = _tables(int(directions), dtype, str(dev))
+    par = tc.march_params(K, near, far, B, NW, dev, (float(radius), IN_FRONT), dtype)
+    dtab, bayer = tc.direction_tables(int(directions), dtype, str(dev))
     out = torch.empty(B, 1, H, W, dtype=torch.float64, device=dev)
     if B * H * W == 0:
         return out
