@@ -33,10 +33,12 @@ VARIANTS = {
     "fast": ("vsao", dict(preset="fast")),
     "balanced": ("vsao", dict(preset="balanced")),
     "accurate": ("vsao", dict(preset="accurate")),
+    "fitted": ("vsao", dict(preset="fitted")),
     "accurate, no blur": ("vsao", dict(preset="accurate", blur=False)),
     "accurate, camera near/far": ("vsao", dict(preset="accurate", near="znear", far="zfar")),
     "accurate, mesh layers": ("vsao mesh", dict(preset="accurate")),
     "fast, mesh layers": ("vsao mesh", dict(preset="fast")),
+    "fitted, mesh layers": ("vsao mesh", dict(preset="fitted")),
 }
 
 

@@ -107,6 +107,15 @@ PRESETS = {
     "fast": OrientedPreset(directions=6, steps=6, bins_per_radius=12),
     "balanced": OrientedPreset(directions=8, steps=16, bins_per_radius=48),
     "accurate": OrientedPreset(directions=24, steps=16, bins_per_radius=48),
+    # balanced's rays with the thickness and the tone curve fitted by gradient
+    # descent (straight-through) to 1024-spp Embree references on the tuning
+    # views, depth-only input (benchmarks/soft_fit.py, benchmarks/results/
+    # soft_fit.md). Held out: mean SSIM 0.9605 -> 0.9629, MAE 0.0132 -> 0.0126
+    # over the 16 scenes, but thin parts lose (thin_chair 0.967 -> 0.953):
+    # a thicker T closes gaps behind them. So it is its own name, and
+    # balanced keeps 0.5 R.
+    "fitted": OrientedPreset(directions=8, steps=16, bins_per_radius=48, thickness_per_radius=0.774,
+                             exponent=1.406, occlusion_gain=0.721),
 }
 
 #: The oriented presets' names.
