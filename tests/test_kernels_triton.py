@@ -35,7 +35,7 @@ import sys
 import pytest
 import torch
 
-from triton_harness import run_script
+from triton_harness import ptx_op_counts, run_script, script_main
 
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
@@ -291,12 +291,6 @@ def _interpret_main(path_in, path_out):
 
 
 def _ptx_main(path_out):
-    import re
-
-    import triton
-    from triton.backends.compiler import GPUTarget
-    from triton.compiler import ASTSource
-
     import vsao_torch.kernels.march_triton as mt
 
     kernel = mt._kernel()
@@ -308,20 +302,11 @@ def _ptx_main(path_out):
                "SPAN": "constexpr"}
         consts = {"DT": getattr(mt.tl, "float32" if dt == "fp32" else "float64"), "TILE_H": mt.TILE[0],
                   "TILE_W": mt.TILE[1], "SPAN": 64}
-        compiled = triton.compile(ASTSource(fn=kernel, signature=sig, constexprs=consts),
-                                  target=GPUTarget("cuda", 90, 32), options={"enable_fp_fusion": False})
-        counts = {}
-        for op in re.findall(r"^\s*([a-z][a-z0-9]*(?:\.[a-z0-9]+)*)", compiled.asm["ptx"], re.M):
-            counts[op] = counts.get(op, 0) + 1
+        counts = ptx_op_counts(kernel, sig, consts)
         ops[dt] = counts
     with open(path_out, "w") as f:
         json.dump(ops, f)
 
 
 if __name__ == "__main__":
-    if sys.argv[1] == "interpret":
-        _interpret_main(sys.argv[2], sys.argv[3])
-    elif sys.argv[1] == "ptx":
-        _ptx_main(sys.argv[2])
-    else:
-        sys.exit(f"unknown mode {sys.argv[1]!r}")
+    script_main(_interpret_main, _ptx_main)

@@ -30,7 +30,7 @@ import sys
 import pytest
 import torch
 
-from triton_harness import run_script
+from triton_harness import ptx_op_counts, run_script, script_main
 
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
@@ -453,12 +453,6 @@ def _interpret_main(path_in, path_out):
 
 
 def _ptx_main(path_out):
-    import re
-
-    import triton
-    from triton.backends.compiler import GPUTarget
-    from triton.compiler import ASTSource
-
     import vsao_torch.kernels.blur_triton as bl
     import vsao_torch.kernels.pack_triton as pk
     import vsao_torch.kernels.poster_triton as po
@@ -488,21 +482,11 @@ def _ptx_main(path_out):
     jobs["pack/solid"] = (jobs["pack"][0], jobs["pack"][1], {**jobs["pack"][2], "SOLID": True})
     ops = {}
     for name, (kernel, sig, consts) in jobs.items():
-        compiled = triton.compile(ASTSource(fn=kernel, signature=sig, constexprs=consts),
-                                  target=GPUTarget("cuda", 90, 32), options={"enable_fp_fusion": False})
-        assert compiled.asm.get("cubin"), name  # ptxas ran
-        counts = {}
-        for op in re.findall(r"^\s*([a-z][a-z0-9]*(?:\.[a-z0-9]+)*)", compiled.asm["ptx"], re.M):
-            counts[op] = counts.get(op, 0) + 1
+        counts = ptx_op_counts(kernel, sig, consts)
         ops[name] = counts
     with open(path_out, "w") as f:
         json.dump(ops, f)
 
 
 if __name__ == "__main__":
-    if sys.argv[1] == "interpret":
-        _interpret_main(sys.argv[2], sys.argv[3])
-    elif sys.argv[1] == "ptx":
-        _ptx_main(sys.argv[2])
-    else:
-        sys.exit(f"unknown mode {sys.argv[1]!r}")
+    script_main(_interpret_main, _ptx_main)

@@ -36,7 +36,7 @@ import sys
 import pytest
 import torch
 
-from triton_harness import run_script
+from triton_harness import ptx_op_counts, run_script, script_main
 
 # The step march's cases and its float32 tolerance, shared (pytest puts tests/ on sys.path).
 from test_kernels_triton import F32_MAX_FRACTION, F32_MAX_RAYS, assert_float32_close, cover, ray_changes, \
@@ -327,12 +327,6 @@ def _interpret_main(path_in, path_out):
 
 
 def _ptx_main(path_out):
-    import re
-
-    import triton
-    from triton.backends.compiler import GPUTarget
-    from triton.compiler import ASTSource
-
     import vsao_torch.kernels.traverse_triton as tt
 
     kernel = tt._kernel()
@@ -345,20 +339,11 @@ def _ptx_main(path_out):
                    "TILE_W": "constexpr", "PYRAMID": "constexpr", "CLAMP": "constexpr"}
             consts = {"DT": getattr(tt.tl, "float32" if dt == "fp32" else "float64"), "TILE_H": tt.TILE[0],
                       "TILE_W": tt.TILE[1], "PYRAMID": trav == "pyramid", "CLAMP": tt._INDEX_CLAMP}
-            compiled = triton.compile(ASTSource(fn=kernel, signature=sig, constexprs=consts),
-                                      target=GPUTarget("cuda", 90, 32), options={"enable_fp_fusion": False})
-            counts = {}
-            for op in re.findall(r"^\s*([a-z][a-z0-9]*(?:\.[a-z0-9]+)*)", compiled.asm["ptx"], re.M):
-                counts[op] = counts.get(op, 0) + 1
+            counts = ptx_op_counts(kernel, sig, consts)
             ops[f"{trav}/{dt}"] = counts
     with open(path_out, "w") as f:
         json.dump(ops, f)
 
 
 if __name__ == "__main__":
-    if sys.argv[1] == "interpret":
-        _interpret_main(sys.argv[2], sys.argv[3])
-    elif sys.argv[1] == "ptx":
-        _ptx_main(sys.argv[2])
-    else:
-        sys.exit(f"unknown mode {sys.argv[1]!r}")
+    script_main(_interpret_main, _ptx_main)

@@ -18,3 +18,33 @@ def run_script(script, args, env_extra, timeout=300):
                        text=True, timeout=timeout)
     assert r.returncode == 0, f"subprocess failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-6000:]}"
     return r
+
+
+def ptx_op_counts(kernel, signature, constexprs, predicated=False):
+    """{PTX instruction: count} of a Triton ``kernel`` compiled for sm_90
+    without a GPU, FMA contraction off as at launch; ptxas must have run.
+    ``predicated``: also count instructions under a guard (``@%p1 op``)."""
+    import re
+
+    import triton
+    from triton.backends.compiler import GPUTarget
+    from triton.compiler import ASTSource
+
+    compiled = triton.compile(ASTSource(fn=kernel, signature=signature, constexprs=constexprs),
+                              target=GPUTarget("cuda", 90, 32), options={"enable_fp_fusion": False})
+    assert compiled.asm.get("cubin"), "ptxas did not run"
+    guard = r"(?:@!?%p\d+\s+)?" if predicated else ""
+    counts = {}
+    for op in re.findall(r"^\s*" + guard + r"([a-z][a-z0-9]*(?:\.[a-z0-9]+)*)", compiled.asm["ptx"], re.M):
+        counts[op] = counts.get(op, 0) + 1
+    return counts
+
+
+def script_main(interpret_main, ptx_main):
+    """The subprocess side of a Triton test file: ``interpret IN OUT`` or ``ptx OUT``."""
+    if sys.argv[1] == "interpret":
+        interpret_main(sys.argv[2], sys.argv[3])
+    elif sys.argv[1] == "ptx":
+        ptx_main(sys.argv[2])
+    else:
+        sys.exit(f"unknown mode {sys.argv[1]!r}")
