@@ -241,7 +241,7 @@ def test_kept_graph_does_not_grow_with_rays_and_steps(render):
 
 
 @pytest.mark.skipif(os.environ.get("VSAO_COMPILE_TESTS") != "1",
-                    reason="compiling the soft march took 290 s on 2 CPU cores; VSAO_COMPILE_TESTS=1 runs it")
+                    reason="compiling the soft march with inductor took 202 s on 2 CPU cores; VSAO_COMPILE_TESTS=1 runs it")
 def test_soft_path_under_torch_compile(render):
     def ao(d, n):
         return voxel_ao(d, n, render.K, radius=1.0, preset="fast", near=1.0, far=20.0, bins=256, differentiable=True)
