@@ -4,7 +4,10 @@ CUDA results checked against the CPU's in the same run.
 Workloads, `balanced` settings, the built-in scene, R = 1:
 
 - 1920x1080, one frame (target: the whole frame <= 5 ms, synchronised);
-- a batch of 16 views at 512x512, one call (target <= 20 ms).
+- a batch of 16 views at 512x512, one call (target <= 20 ms);
+- for both, without a target: the mesh's layers voxelized on the device
+  (``meshvox_triton``, with the columns that differ from the CPU kernel),
+  ``mesh_voxel_ao`` whole, and the soft path's forward + backward.
 
 For each: every stage of a depth-only frame alone, in ``oriented_ao``'s
 order, on the previous stage's output (range fit, bin indices, packing with
@@ -40,18 +43,18 @@ BLUR_F32_ATOL = 2e-6
 
 
 def views():
-    """(label, GBuffer on CPU) of the two workloads."""
+    """(label, mesh, GBuffer on CPU) of the two workloads."""
     import vsao_torch as vs
 
     mesh, cam = vs.demo_scene(1920, 1080)
-    out = [("1920x1080", vs.render_gbuffer(mesh, cam))]
+    out = [("1920x1080", mesh, vs.render_gbuffer(mesh, cam))]
     target = (-0.6, 0.5, -0.8)
     cams = []
     for k in range(16):  # azimuths across the room's open quadrant, two heights
         az = math.radians(15 + 60 * (k % 8) / 7)
         eye = (target[0] + 6.3 * math.cos(az), 2.0 + 1.5 * (k // 8), target[2] + 6.3 * math.sin(az))
         cams.append(vs.Camera.from_fov(512, 512, 55.0, vs.look_at(eye, target), znear=0.1, zfar=30.0))
-    out.append(("16 x 512x512", vs.render_gbuffer(mesh, cams)))
+    out.append(("16 x 512x512", mesh, vs.render_gbuffer(mesh, cams)))
     return out
 
 
@@ -177,7 +180,7 @@ def main():
     dev = torch.device("cuda")
     p = vs.PRESETS["balanced"]
     rows = []
-    for label, gb in views():
+    for label, mesh, gb in views():
         g = gb.to(dev)
         frame = Frame(g, p)
 
@@ -210,6 +213,22 @@ def main():
         cpu_out = cpu_frame.run()
         row["cpu_frame_s"] = time.perf_counter() - t  # one run, numba compile included on a cold cache
         row["agreement"] = agreement(out, cpu_out, cpu_frame, p.directions)
+        # Mesh layers on the device (meshvox_triton) and the soft path's forward + backward: no target,
+        # measured so that the README can say what they cost.
+        fit_near, fit_far, fit_bins = vs.fit_voxel_range(g.depth, R, p.bins_per_radius)
+        vox_cuda = kernels.voxelize_mesh(mesh, g.cameras, fit_near, fit_far, fit_bins, solid=True)
+        vox_cpu = kernels.voxelize_mesh(mesh, gb.cameras, fit_near.cpu(), fit_far.cpu(), fit_bins, solid=True)
+        row["voxelize_mesh_columns_differing"] = float((vox_cuda.cpu() != vox_cpu).any(1).float().mean())
+        _, row["voxelize_mesh_ms"], _ = measure(
+            lambda: kernels.voxelize_mesh(mesh, g.cameras, fit_near, fit_far, fit_bins, solid=True), dev, a.repeats,
+            budget_s=None)
+        _, row["mesh_voxel_ao_ms"], _ = measure(
+            lambda: vs.mesh_voxel_ao(mesh, g.cameras, g.depth, g.normals, g.K, R, "balanced"), dev, a.repeats,
+            budget_s=None)
+        d = g.depth.clone().requires_grad_(True)
+        _, row["soft_forward_backward_ms"], _ = measure(
+            lambda: vs.voxel_ao(d, g.normals, g.K, radius=R, preset="balanced", differentiable=True).sum().backward(),
+            dev, max(3, a.repeats // 4), budget_s=None)
         row["target_ms"] = TARGET_MS[label]
         row["met"] = row["voxel_ao_ms"] <= row["target_ms"]
         rows.append(row)
@@ -241,6 +260,12 @@ def main():
                   f"{100 * g['march_pixels_differing']:.4f} % ({g['march_max_rays']:.0f}) | {g['blur_max_abs']:.2g} | "
                   f"{g['frame_max_abs']:.3g} | {100 * g['frame_pixels_differing']:.3f} % | {', '.join(r['served'])} | "
                   f"{r['cpu_frame_s']:.1f} |")
+    md += ["", "Mesh layers and the soft path on the device (no target):", "",
+           "| workload | voxelize_mesh ms | its columns differing from the CPU kernel | mesh_voxel_ao ms | "
+           "soft forward + backward ms |", "|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['workload']} | {r['voxelize_mesh_ms']:.2f} | {100 * r['voxelize_mesh_columns_differing']:.3f} % "
+                  f"| {r['mesh_voxel_ao_ms']:.2f} | {r['soft_forward_backward_ms']:.1f} |")
     os.makedirs(a.out, exist_ok=True)
     atomic_write_text(os.path.join(a.out, "gpu_speed.json"), json.dumps(dict(machine=machine, rows=rows), indent=1))
     atomic_write_text(os.path.join(a.out, "gpu_speed.md"), "\n".join(md) + "\n")
