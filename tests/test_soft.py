@@ -121,9 +121,11 @@ def test_gradient_is_finite_and_zero_on_background():
     assert (ao.detach()[bg] == 1).all() and depth.grad[~bg].abs().sum() > 0
 
 
+@pytest.mark.parametrize("voxels", ["depth only", "mesh layers"])
 @pytest.mark.parametrize("case", ["all_background", "radius_0"])
-def test_degenerate_inputs_still_backward_with_zero_gradient(case):
+def test_degenerate_inputs_still_backward_with_zero_gradient(case, voxels):
     depth, normals, K = _bumpy()
+    layers = dict(voxels=_layered(depth), near=1.5, far=5.0) if voxels == "mesh layers" else {}
     radius = 1.0
     if case == "all_background":
         depth = torch.full_like(depth, float("nan"))
@@ -131,10 +133,11 @@ def test_degenerate_inputs_still_backward_with_zero_gradient(case):
         radius = 0.0
     depth.requires_grad_(True)
     normals.requires_grad_(True)
-    ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", differentiable=True)
-    assert (ao == 1).all() or case == "radius_0" and (ao[foreground(depth.detach())] == 1).all()
-    ao.sum().backward()
-    assert (depth.grad == 0).all() and (normals.grad == 0).all()
+    for mode in (True, "straight_through"):
+        ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", differentiable=mode, **layers)
+        assert (ao == 1).all()
+        ao.sum().backward()
+        assert (depth.grad == 0).all() and (normals.grad == 0).all()
 
 
 @pytest.mark.parametrize("radius", [1e-4, 1e3])
@@ -454,25 +457,6 @@ def test_mesh_layers_gradient_is_finite_and_zero_on_background(dtype):
     assert depth.grad.dtype == dtype and torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
     assert (depth.grad[bg] == 0).all() and (normals.grad.permute(1, 0, 2, 3)[:, bg[:, 0]] == 0).all()
     assert (ao.detach()[bg] == 1).all() and depth.grad[~bg].abs().sum() > 0
-
-
-@pytest.mark.parametrize("case", ["all_background", "radius_0"])
-def test_mesh_layers_degenerate_inputs_backward_with_zero_gradient(case):
-    depth, normals, K = _bumpy()
-    vox = _layered(depth)
-    radius = 1.0
-    if case == "all_background":
-        depth = torch.full_like(depth, float("nan"))
-    else:
-        radius = 0.0
-    depth.requires_grad_(True)
-    normals.requires_grad_(True)
-    for mode in (True, "straight_through"):
-        ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", voxels=vox, near=1.5, far=5.0,
-                      differentiable=mode)
-        assert (ao == 1).all()
-        ao.sum().backward()
-        assert (depth.grad == 0).all() and (normals.grad == 0).all()
 
 
 def test_kept_graph_with_mesh_layers_adds_the_runs_alone(mesh_render):
