@@ -115,8 +115,12 @@ def check_window(window) -> tuple:
     return tuple(window)
 
 
-def check_voxels(voxels, depth) -> int:
-    """Voxels matching ``depth`` (int32 (B, NW, H, W), same device); returns the bin count."""
+def check_voxels(voxels, depth, near, far) -> int:
+    """Voxels matching ``depth`` (int32 (B, NW, H, W), same device) and the
+    ``near`` and ``far`` they were made with (a fitted range would not be
+    theirs); returns the bin count."""
+    if near is None or far is None:
+        raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
     B, _, H, W = depth.shape
     if not isinstance(voxels, torch.Tensor) or voxels.dtype != torch.int32 or voxels.dim() != 4 \
             or voxels.shape[0] != B or voxels.shape[2:] != (H, W):

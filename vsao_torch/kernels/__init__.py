@@ -104,11 +104,14 @@ def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
     :func:`vsao_torch.voxel.mesh.voxelize_mesh`), on ``near``'s device: CUDA
     tensors take the Triton rasterizer (float32 coverage test, float64
     depths: bitwise the CPU kernel on the cases tested, <= 0.1 % of columns
-    allowed; tests/test_kernels_triton_meshvox.py), anything else the CPU kernel."""
-    if getattr(near, "is_cuda", False) and TRITON:  # a CUDA tensor (numbers have no is_cuda)
-        from .meshvox_triton import voxelize_mesh_raster as on_device  # triton loads on first use
+    allowed; tests/test_kernels_triton_meshvox.py), anything else the CPU
+    kernel (CUDA ranges without triton are read to the host, the voxels come back on the CPU)."""
+    if getattr(near, "is_cuda", False):  # a CUDA tensor (numbers have no is_cuda)
+        if TRITON:
+            from .meshvox_triton import voxelize_mesh_raster as on_device  # triton loads on first use
 
-        return on_device(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
+            return on_device(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
+        near, far = near.cpu(), far.cpu()
     from .meshvox_cpu import voxelize_mesh_raster
 
     return voxelize_mesh_raster(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)

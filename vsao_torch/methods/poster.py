@@ -129,9 +129,9 @@ def poster_ao(depth: torch.Tensor, *, near=None, far=None, bins: int = 128, wind
     window = check_window(window)
     check_bins(bins)
     thickness = check_thickness(thickness)
+    if voxels is not None:
+        bins = check_voxels(voxels, depth, near, far)
     if near is None or far is None:
-        if voxels is not None:
-            raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
         fit_near, fit_far = fit_depth_range(depth)
         near = fit_near if near is None else near
         far = fit_far if far is None else far
@@ -139,8 +139,6 @@ def poster_ao(depth: torch.Tensor, *, near=None, far=None, bins: int = 128, wind
         far = torch.as_tensor(far, dtype=torch.float64, device=depth.device)
         near = torch.as_tensor(near, dtype=torch.float64, device=depth.device)
         far = torch.where(far > near, far, near * (1 + 1e-6) + 1e-12)
-    if voxels is not None:
-        bins = check_voxels(voxels, depth)
     k = depth_bins(depth, near, far, bins)
     if voxels is None:
         B = depth.shape[0]

@@ -198,9 +198,7 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
     check_count(config.steps, "steps")
     runs = None
     if voxels is not None:
-        if near is None or far is None:
-            raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
-        bins = check_voxels(voxels, depth)
+        bins = check_voxels(voxels, depth, near, far)
         if torch.is_tensor(thickness):
             raise ValueError("`thickness` as a tensor (fitting T) needs depth-only voxels: mesh-layer `voxels` "
                              "hold their thickness already")

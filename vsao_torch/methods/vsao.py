@@ -165,9 +165,7 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
         check_thickness(thickness)
     B = depth.shape[0]
     if voxels is not None:
-        if near is None or far is None:
-            raise ValueError("`voxels` given: pass the `near` and `far` they were made with")
-        bins = check_voxels(voxels, depth)
+        bins = check_voxels(voxels, depth, near, far)
     elif near is None or far is None:
         # All images at once, each with its own range and bin count (the one host read).
         fit_near, fit_far, fit_bins = fit_voxel_range(depth, radius, config.bins_per_radius, by_image=True)
@@ -361,10 +359,8 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
             mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius, preset, **soft))
     bins = fit_bins[0]
     t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
-    if depth.device.type == "cuda" and kernels.TRITON:  # rasterized once per view, on the device
+    if kernels.BACKEND == "numba":  # rasterized once per view (on the depth's device); Embree is its oracle
         vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
-    elif kernels.BACKEND == "numba":  # on the CPU (then moved to the device); the Embree voxelizer is its oracle
-        vox = kernels.voxelize_mesh(mesh, cameras, near.cpu(), far.cpu(), bins, solid=True, thickness=t_bins)
     else:
         from ..voxel import voxelize_mesh  # Embree loads only when mesh layers are asked for
 
