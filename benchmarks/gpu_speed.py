@@ -227,7 +227,7 @@ def main():
             budget_s=None)
         d = g.depth.clone().requires_grad_(True)
         _, row["soft_forward_backward_ms"], _ = measure(
-            lambda: vs.voxel_ao(d, g.normals, g.K, radius=R, preset="balanced", differentiable=True).sum().backward(),
+            lambda: vs.voxel_ao(d, g.normals, g.K, radius=R, preset="balanced", differentiable="soft").sum().backward(),
             dev, max(3, a.repeats // 4), budget_s=None)
         row["target_ms"] = TARGET_MS[label]
         row["met"] = row["voxel_ao_ms"] <= row["target_ms"]

@@ -26,7 +26,7 @@ from vsao_torch.bench import machine_info, measure
 from vsao_torch.embree import EmbreeScene
 from vsao_torch.io import atomic_write_text
 from vsao_torch.methods.vsao import march_voxels_torch
-from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh_embree
 
 FIRST_CALL = ("import time, torch, vsao_torch as vs; m, c = vs.demo_scene(64, 48); g = vs.render_gbuffer(m, c); "
               "t = time.perf_counter(); vs.voxel_ao(g.depth, g.normals, g.K, radius=1.0, preset='fast'); "
@@ -76,7 +76,7 @@ def main():
         near, far, bins = fit_voxel_range(gb.depth, radius, vs.PRESETS["balanced"].bins_per_radius)
         t = thickness_bins(0.5 * radius, near, far, bins)
         scene = EmbreeScene(mesh)
-        want, t_embree, _ = measure(lambda: voxelize_mesh(scene, cam, near, far, bins, True, thickness=t),
+        want, t_embree, _ = measure(lambda: voxelize_mesh_embree(scene, cam, near, far, bins, True, thickness_bins=t),
                                     repeats=a.repeats, budget_s=None)
         got, t_raster, _ = measure(lambda: kernels.voxelize_mesh(mesh, cam, near, far, bins, True, t),
                                    repeats=a.repeats, budget_s=None)

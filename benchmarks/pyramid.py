@@ -45,7 +45,7 @@ from vsao_torch.methods.pyramid import pyramid_rays
 from vsao_torch.methods.screen import edge_aware_blur, finish
 from vsao_torch.methods.vsao import march_voxels, march_voxels_torch
 from vsao_torch.scenes import scene_suite
-from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh_embree
 
 SCENES = ("room_corner", "box_on_plane", "thin_chair", "kiva_shelf")
 RADII = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -61,7 +61,7 @@ def make_voxels(mode, mesh, cam, gb, radius):
         return pack_bins(depth_bins(gb.depth, near, far, bins), bins, t), near, far
     if kernels.BACKEND == "numba":
         return kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness=t), near, far
-    return voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness=t), near, far
+    return voxelize_mesh_embree(mesh, [cam], near, far, bins, solid=True, thickness_bins=t), near, far
 
 
 def run_case(mode, mesh, cam, gb, radius, ref):

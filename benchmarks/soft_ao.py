@@ -60,7 +60,7 @@ def main():
         hard = vs.voxel_ao(gb.depth, gb.normals, gb.K, **kw)
         for s in SOFTNESS:
             d = gb.depth.clone().requires_grad_(True)
-            soft = vs.voxel_ao(d, gb.normals, gb.K, differentiable=True, softness=s, **kw)
+            soft = vs.voxel_ao(d, gb.normals, gb.K, differentiable="soft", softness=s, **kw)
             soft.sum().backward()
             g = d.grad.abs()[fg]
             e = (soft - hard).detach()[fg]
@@ -71,9 +71,9 @@ def main():
             d = gb.depth.clone().requires_grad_(True)
             n = gb.normals.clone().requires_grad_(True)
             runs = {"hard forward": lambda: vs.voxel_ao(gb.depth, gb.normals, gb.K, **kw),
-                    "soft forward": lambda: vs.voxel_ao(d, n, gb.K, differentiable=True, **kw),
+                    "soft forward": lambda: vs.voxel_ao(d, n, gb.K, differentiable="soft", **kw),
                     "soft forward + backward":
-                        lambda: vs.voxel_ao(d, n, gb.K, differentiable=True, **kw).sum().backward(),
+                        lambda: vs.voxel_ao(d, n, gb.K, differentiable="soft", **kw).sum().backward(),
                     "straight-through forward + backward":
                         lambda: vs.voxel_ao(d, n, gb.K, differentiable="straight_through", **kw).sum().backward()}
             timing.append(dict(mode=mode, threads=threads, **{k: median_ms(f, a.repeats) for k, f in runs.items()}))

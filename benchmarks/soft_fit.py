@@ -44,6 +44,7 @@ suite (computed there if missing). Writes soft_fit.json, soft_fit.md and
 soft_fit.png (loss curves and the grid) to OUT. 12 minutes on 2 cores.
 """
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -223,7 +224,7 @@ def march(views, preset, log_tau, mode):
     cfg = get_preset(preset)
     out = []
     for _, _, R, _, _, d, n, K in views.items:
-        soft = soft_oriented_ao(d, n, K, radius=R, config=cfg, thickness=log_tau.exp() * R).double()
+        soft = soft_oriented_ao(d, n, K, radius=R, config=dataclasses.replace(cfg, thickness=log_tau.exp() * R)).double()
         if mode == "straight_through":
             soft = straight_through(vs.voxel_ao(d, n, K, radius=R, preset=preset,
                                                 thickness=log_tau.detach().exp().item() * R).double(), soft)

@@ -25,7 +25,7 @@ grazing view, view 0 each; 160x120, fixed seeds):
    --iters steps; each step's depth gives its normals through the
    differentiable ``vs.normals_from_depth`` (one-sided differences; autograd
    passes through its choice of side) and its AO through
-   ``vs.voxel_ao(..., preset="balanced", differentiable=True,
+   ``vs.voxel_ao(..., preset="balanced", differentiable="soft",
    softness=SOFTNESS)``, the voxel range fitted once on the filled depth and
    held fixed (the hard target is made with it too). Three objectives, the
    ablation:
@@ -173,7 +173,7 @@ def refine(objective, obs, z0, truth, fg, holes, K, targets, fit, ao_kw, iters):
         t = time.perf_counter()
         z = torch.where(fg, z0 + offset * sigma, torch.zeros_like(z0))
         with torch.set_grad_enabled(use_ao and it < iters):
-            ao = vs.voxel_ao(z, vs.normals_from_depth(z, K), K, differentiable=True, **ao_kw)
+            ao = vs.voxel_ao(z, vs.normals_from_depth(z, K), K, differentiable="soft", **ao_kw)
         losses = {name: ((ao - target)[fg] ** 2).mean() for name, target in targets.items()}
         err = (z - truth)[fg].detach()
         for name, loss_ao in losses.items():
@@ -258,7 +258,7 @@ def main():
         targets = {"hard balanced": vs.voxel_ao(truth, vs.normals_from_depth(truth, K), K, **hard_kw),
                    "Embree": vs.reference_ao(mesh, cam, radius, spp=a.spp, seed=seed).ao.double()}
         with torch.no_grad():
-            truth_ao = vs.voxel_ao(truth, vs.normals_from_depth(truth, K), K, differentiable=True, **ao_kw)
+            truth_ao = vs.voxel_ao(truth, vs.normals_from_depth(truth, K), K, differentiable="soft", **ao_kw)
         # The regulariser ignores the target: one run, its AO loss measured against both.
         runs = {(obj, fit): refine(obj, obs, z0, truth, fg, holes, K, targets, fit, ao_kw, a.iters)
                 for obj in OBJECTIVES for fit in (targets if obj != "regulariser" else [None])}

@@ -12,6 +12,7 @@ every view; the demo at 320x240.
 """
 import argparse
 import sys
+import warnings
 
 import numpy as np
 import torch
@@ -32,9 +33,14 @@ def _methods(gb, mesh, cam, radius):
         "reference 16 spp": lambda: vs.reference_ao(mesh, cam, radius, spp=16, seed=3).ao,
         "hbao, estimated normals": lambda: vs.hbao(d, None, K, radius=radius),
     }
-    for p in ("fast", "balanced", "accurate"):
+    for p in ("fast", "balanced", "accurate", "fitted"):
         out[p] = lambda p=p: vs.voxel_ao(d, n, K, radius=radius, preset=p)
         out[f"{p}, mesh layers"] = lambda p=p: vs.mesh_voxel_ao(mesh, cam, d, n, K, radius, p)
+    # The soft march's forward (spelled as both sides of a refactor take it:
+    # True is deprecated for "soft" since 0.2, still accepted).
+    out["balanced, soft"] = lambda: vs.voxel_ao(d, n, K, radius=radius, preset="balanced", differentiable=True)
+    out["balanced, mesh layers, soft"] = lambda: vs.mesh_voxel_ao(mesh, cam, d, n, K, radius, "balanced",
+                                                                  differentiable=True)
     for name in ("ssao", "hbao", "gtao", "vbao"):
         out[name] = lambda name=name: getattr(vs, name)(d, n, K, radius=radius)
     return out
@@ -42,6 +48,7 @@ def _methods(gb, mesh, cam, radius):
 
 def save(path, width, height):
     torch.set_num_threads(2)
+    warnings.simplefilter("ignore", DeprecationWarning)  # the old spellings, on purpose
     cases = []
     mesh, cam = vs.demo_scene(320, 240)
     cases.append(("demo", mesh, cam, 1.0))

@@ -11,7 +11,7 @@ import torch
 import trimesh
 
 from vsao_torch import Camera, look_at, render_gbuffer
-from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh_embree
 
 
 # ---- grazing planes ------------------------------------------------------------------------------
@@ -42,7 +42,7 @@ def depth_and_mesh_voxels(mesh, cam, gb, radius, bins_per_radius=24):
     near, far, bins = fit_voxel_range(gb.depth, radius, bins_per_radius)
     return near, far, bins, [
         pack_bins(depth_bins(gb.depth, near, far, bins), bins, thickness_bins(0.5 * radius, near, far, bins)),
-        voxelize_mesh(mesh, cam, near, far, bins, solid=True)]
+        voxelize_mesh_embree(mesh, cam, near, far, bins, solid=True)]
 
 
 # ---- the dataset commands ------------------------------------------------------------------------

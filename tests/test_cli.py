@@ -141,9 +141,10 @@ def test_writers_are_atomic_and_follow_formats(tmp_path):
 
 def test_cost_study_measures_time_and_memory(tmp_path):
     from vsao_torch.bench import cost_figure, cost_tables, run_cost
+    from vsao_torch.bench.timing import Timing
 
     rows, meta = run_cost(str(tmp_path), sizes=[(48, 36), (96, 72)], bins=(32, 64), radii=(0.5, 1.0),
-                          base_size=(48, 36), repeats=1, progress=False)
+                          base_size=(48, 36), timing=Timing(repeats=1), progress=False)
     assert {r["axis"] for r in rows} == {"resolution", "bins", "radius"}
     assert all(r["ms"] > 0 and r["peak_mib"] >= 0 for r in rows)
     big = [r for r in rows if r["axis"] == "resolution" and r["family"] == "vsao" and r["size"] == "96x72"]

@@ -10,7 +10,7 @@ import torch
 import vsao_torch as vs
 from vsao_torch import kernels
 from vsao_torch.methods.vsao import march_voxels_torch
-from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, unpack_voxels, voxelize_mesh
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, unpack_voxels, voxelize_mesh_embree
 from vsao_torch.testing import assert_same_ao, random_march_case
 
 pytestmark = pytest.mark.skipif(kernels.BACKEND != "numba", reason="numba kernels not installed")
@@ -133,7 +133,7 @@ def test_raster_voxelizer_matches_embree(scene):
     near, far, bins = fit_voxel_range(gb.depth, radius, 24)
     t = thickness_bins(0.5 * radius, near, far, bins)
     got = kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness=t)
-    want = voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness=t)
+    want = voxelize_mesh_embree(mesh, cams, near, far, bins, solid=True, thickness_bins=t)
     assert got.shape == want.shape and got.dtype == torch.int32
     assert _columns_differ(got, want) <= 0.005
 
@@ -150,7 +150,7 @@ def test_raster_voxelizer_past_64_crossings_per_pixel():
     near, far, bins = torch.tensor([1.5], dtype=torch.float64), torch.tensor([4.5], dtype=torch.float64), 1024
     for solid in (True, False):
         got = kernels.voxelize_mesh(slabs, [cam], near, far, bins, solid=solid, thickness=1)
-        want = voxelize_mesh(slabs, [cam], near, far, bins, solid=solid, thickness=1)
+        want = voxelize_mesh_embree(slabs, [cam], near, far, bins, solid=solid, thickness_bins=1)
         assert unpack_voxels(want).sum(1).max() >= 32  # 16 slabs kept, each resolved
         assert _columns_differ(got, want) <= 0.005
 
@@ -167,7 +167,7 @@ def test_mesh_layers_ao_with_raster_voxels_tracks_embree_voxels():
     args = dict(radius=1.0, preset="balanced", near=near, far=far)
     a = vs.voxel_ao(gb.depth, gb.normals, gb.K, voxels=kernels.voxelize_mesh(mesh, cam, near, far, bins, True, t),
                     **args)
-    b = vs.voxel_ao(gb.depth, gb.normals, gb.K, voxels=voxelize_mesh(mesh, cam, near, far, bins, True, t), **args)
+    b = vs.voxel_ao(gb.depth, gb.normals, gb.K, voxels=voxelize_mesh_embree(mesh, cam, near, far, bins, True, thickness_bins=t), **args)
     fg = gb.depth > 0
     assert (a - b).abs()[fg].mean() < 0.005 and vs.ssim(a, b, fg) > 0.99
     assert torch.equal(vs.mesh_voxel_ao(mesh, cam, gb.depth, gb.normals, gb.K, 1.0, "balanced"), a)

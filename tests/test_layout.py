@@ -90,13 +90,37 @@ def test_no_import_cycles_at_module_level():
         visit(m)
 
 
-def test_public_names_of_the_readme_work():
+def _doc_python_blocks():
+    """(file, code) of every ```python block of the README and docs/."""
+    import glob
+    import re
+
+    repo = os.path.dirname(ROOT)
+    for path in [os.path.join(repo, "README.md"), *sorted(glob.glob(os.path.join(repo, "docs", "*.md")))]:
+        for code in re.findall(r"```python\n(.*?)```", open(path).read(), re.S):
+            yield os.path.relpath(path, repo), code
+
+
+def test_every_public_name_the_docs_use_is_exported():
+    """``vs.NAME`` and ``from vsao_torch import NAME`` in the README's and
+    docs' Python blocks name members of ``vsao_torch.__all__``, and every
+    member of ``__all__`` exists."""
+    import re
+
     import vsao_torch as vs
 
-    for name in ("voxel_ao", "mesh_voxel_ao", "VoxelAO", "PRESETS", "fit_voxel_range", "voxelize_depth",
-                 "voxelize_mesh", "render_gbuffer", "normals_from_depth", "reference_ao", "ssao", "hbao", "gtao",
-                 "vbao", "ssim", "mae", "as_mesh", "load_camera", "demo_scene", "scene_suite"):
-        assert hasattr(vs, name), name
-        assert name in vs.__all__
+    assert all(hasattr(vs, name) for name in vs.__all__), [n for n in vs.__all__ if not hasattr(vs, n)]
+    used = {}
+    for path, code in _doc_python_blocks():
+        for name in re.findall(r"\bvs\.([A-Za-z_]\w*)", code):
+            used.setdefault(name, path)
+        for names in re.findall(r"^from vsao_torch import \(?([\w, ]+)", code, re.M):
+            for name in names.replace(" ", "").split(","):
+                used.setdefault(name, path)
+    assert used, "no python block names a public name: the docs' examples moved?"
+    missing = {n: p for n, p in used.items() if n not in vs.__all__ and n not in ("kernels", "methods", "voxel")}
+    assert not missing, f"used in the docs but not in vsao_torch.__all__: {missing}"
+    for name in ("poster_ao", "write_ao", "read_depth", "view_cameras", "AddAO", "WithAO", "bake"):
+        assert name in vs.__all__, name
     assert vs.PRESETS["fast"]["bins_per_radius"] == vs.PRESETS["fast"].bins_per_radius
     assert set(vs.PRESETS) >= {"fast", "balanced", "accurate", "poster"}

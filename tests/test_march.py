@@ -9,7 +9,7 @@ import trimesh
 
 from vsao_torch import Camera, kernels, look_at, render_gbuffer, voxel_ao
 from vsao_torch.methods.vsao import march_voxels_torch
-from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins, voxelize_mesh_embree
 from vsao_torch.testing import assert_same_ao, random_march_case
 
 from helpers import depth_and_mesh_voxels, plane_view, slab, world_up
@@ -21,7 +21,7 @@ def _mesh_voxel_ao(scene, cam, gb, preset, **kw):
     from vsao_torch import PRESETS
 
     near, far, bins = fit_voxel_range(gb.depth, R, PRESETS[preset].bins_per_radius)
-    vox = voxelize_mesh(scene, cam, near, far, bins, solid=True)
+    vox = voxelize_mesh_embree(scene, cam, near, far, bins, solid=True)
     return voxel_ao(gb.depth, gb.normals, gb.K, radius=R, preset=preset, voxels=vox, near=near, far=far, **kw)
 
 
@@ -105,7 +105,7 @@ def test_dda_kernel_is_bitwise_the_oracle_at_grazing_incidence():
     scene, cam = _floor_and_ceiling(0.05)
     gb = render_gbuffer(scene, cam)
     near, far, bins = fit_voxel_range(gb.depth, R, 24)
-    vox = voxelize_mesh(scene, cam, near, far, bins, solid=True)
+    vox = voxelize_mesh_embree(scene, cam, near, far, bins, solid=True)
     args = (vox, near, far, gb.depth, gb.normals, gb.K, R, 6, 1)
     assert_same_ao(oriented_ao_numba(*args, traversal="dda"), march_voxels_torch(*args, traversal="dda"))
 

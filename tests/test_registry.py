@@ -34,7 +34,8 @@ def test_registry_equals_the_functions(small_view):
     x, R = small_view, 0.8
     assert torch.equal(METHODS["vsao"](x, R, preset="balanced", directions=4),
                        vs.voxel_ao(x.depth, x.normals, x.K, radius=R, preset="balanced", directions=4))
-    assert torch.equal(METHODS["vsao"](x, R, preset="poster"), vs.voxel_ao(x.depth, preset="poster"))
+    assert torch.equal(METHODS["vsao"](x, R, preset="poster"), vs.poster_ao(x.depth))
+    assert torch.equal(METHODS["vsao mesh"](x, R), vs.mesh_voxel_ao(x.mesh, x.cameras[0], x.depth, x.normals, x.K, R))
     assert torch.equal(METHODS["gtao"](x, R, directions=3), vs.gtao(x.depth, x.normals, x.K, radius=R, directions=3))
     assert torch.equal(METHODS["vsao mesh"](x, R, preset="fast"),
                        vs.mesh_voxel_ao(x.mesh, x.cameras[0], x.depth, x.normals, x.K, R, "fast"))
@@ -77,10 +78,9 @@ def test_thickness_is_scene_units_for_every_preset():
         th = bins_wanted * bin_size * 0.999  # just under a whole number of bins: rounds up to it
         k = depth_bins(depth, near, far, 128)
         vox = pack_bins(k, 128, bins_wanted)
-        assert torch.equal(vs.voxel_ao(depth, preset="poster", thickness=th),
-                           vs.voxel_ao(depth, preset="poster", voxels=vox, near=near, far=far))
-    solid = vs.voxel_ao(depth, preset="poster")
-    assert torch.equal(solid, vs.voxel_ao(depth, preset="poster", thickness=math.inf))
+        assert torch.equal(vs.poster_ao(depth, thickness=th), vs.poster_ao(depth, voxels=vox, near=near, far=far))
+    solid = vs.poster_ao(depth)
+    assert torch.equal(solid, vs.poster_ao(depth, thickness=math.inf))
     K = torch.tensor([[14.0, 0, 7], [0, 14.0, 6], [0, 0, 1]])
     a = vs.voxel_ao(depth, None, K, radius=0.5, preset="fast")
     assert torch.equal(a, vs.voxel_ao(depth, None, K, radius=0.5, preset="fast", thickness=0.25))
@@ -93,9 +93,9 @@ def test_thickness_is_scene_units_for_every_preset():
 
 def test_settings_of_one_preset_family_are_refused_by_the_other():
     d = torch.ones(1, 1, 6, 6)
-    with pytest.raises(ValueError, match="`blur` is a setting of the oriented presets"):
-        vs.voxel_ao(d, preset="poster", blur=False)
-    with pytest.raises(ValueError, match="`window` is a setting of preset 'poster'"):
+    with pytest.raises(ValueError, match="preset 'poster' has no setting `blur`"):
+        vs.poster_ao(d, blur=False)
+    with pytest.raises(ValueError, match="preset 'fast' has no setting `window`"):
         vs.voxel_ao(d, None, torch.eye(3), radius=1.0, preset="fast", window=(3, 9))
 
 

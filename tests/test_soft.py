@@ -39,7 +39,7 @@ def _bumpy(H=6, W=7, dtype=torch.float64, seed=0):
 
 #: Few rays and steps, a fixed voxel range (the fitted one would move with
 #: the perturbed depth) and a softness well above the perturbation.
-SMALL = dict(radius=1.0, preset="fast", directions=3, steps=4, near=1.5, far=5.0, bins=32, differentiable=True)
+SMALL = dict(radius=1.0, preset="fast", directions=3, steps=4, near=1.5, far=5.0, bins=32, differentiable="soft")
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,7 @@ def test_soft_forward_tends_to_the_hard_march_as_softness_shrinks(render):
 
     def error(softness, bins):
         hard = voxel_ao(*args, radius=1.0, preset="balanced", blur=False, bins=bins)
-        soft = voxel_ao(*args, radius=1.0, preset="balanced", blur=False, bins=bins, differentiable=True,
+        soft = voxel_ao(*args, radius=1.0, preset="balanced", blur=False, bins=bins, differentiable="soft",
                         softness=softness)
         return float((soft - hard).abs()[fg].mean())
 
@@ -86,7 +86,7 @@ def test_an_open_plane_does_not_darken_itself():
     depth = torch.full((1, 1, 24, 32), 4.0)
     normals = torch.tensor([0.0, 0.0, 1.0]).view(1, 3, 1, 1).expand(1, 3, 24, 32)
     hard = voxel_ao(depth, normals, K, radius=1.0, preset="balanced")
-    soft = voxel_ao(depth, normals, K, radius=1.0, preset="balanced", differentiable=True)
+    soft = voxel_ao(depth, normals, K, radius=1.0, preset="balanced", differentiable="soft")
     assert (hard == 1).all() and soft.min() > 0.99
 
 
@@ -94,7 +94,7 @@ def test_straight_through_is_the_hard_forward_with_the_soft_gradient(render):
     args = dict(radius=1.0, preset="balanced", softness=0.05)
     hard = voxel_ao(render.depth, render.normals, render.K, radius=1.0, preset="balanced")
     grads = []
-    for mode in ("straight_through", True):
+    for mode in ("straight_through", "soft"):
         d = render.depth.clone().requires_grad_(True)
         n = render.normals.clone().requires_grad_(True)
         out = voxel_ao(d, n, render.K, differentiable=mode, **args)
@@ -113,7 +113,7 @@ def test_gradient_is_finite_and_zero_on_background():
     depth[0, 0, 6, :3] = float("inf")
     depth.requires_grad_(True)
     normals.requires_grad_(True)
-    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=True)
+    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable="soft")
     ao.sum().backward()
     bg = ~foreground(depth.detach())
     assert torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
@@ -133,7 +133,7 @@ def test_degenerate_inputs_still_backward_with_zero_gradient(case, voxels):
         radius = 0.0
     depth.requires_grad_(True)
     normals.requires_grad_(True)
-    for mode in (True, "straight_through"):
+    for mode in ("soft", "straight_through"):
         ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", differentiable=mode, **layers)
         assert (ao == 1).all()
         ao.sum().backward()
@@ -145,7 +145,7 @@ def test_tiny_and_huge_radii_give_finite_gradients(radius):
     depth, normals, K = _bumpy(dtype=torch.float32)
     depth.requires_grad_(True)
     normals.requires_grad_(True)
-    ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", differentiable=True)
+    ao = voxel_ao(depth, normals, K, radius=radius, preset="balanced", differentiable="soft")
     ao.sum().backward()
     assert torch.isfinite(ao).all() and torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
 
@@ -192,13 +192,13 @@ def test_ray_lift_has_a_finite_gradient_and_the_plain_formulas_values():
 def test_half_inputs_are_widened_and_get_gradients_in_their_dtype(dtype):
     depth64, normals64, K = _bumpy(dtype=torch.float64)
     depth, normals = depth64.to(dtype).requires_grad_(True), normals64.to(dtype).requires_grad_(True)
-    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=True)
+    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable="soft")
     assert ao.dtype == dtype
     ao.float().sum().backward()
     assert depth.grad.dtype == dtype and torch.isfinite(depth.grad).all() and torch.isfinite(normals.grad).all()
     # the same march as of the widened values
     wide = voxel_ao(depth.detach().double(), normals.detach().double(), K, radius=1.0, preset="fast",
-                    differentiable=True)
+                    differentiable="soft")
     assert torch.equal(ao, wide.to(dtype))
 
 
@@ -209,7 +209,7 @@ def test_a_real_render_end_to_end_and_its_gradient_descends(render):
     fg = foreground(render.depth)
 
     def loss(depth):
-        ao = vs.VoxelAO("balanced", radius=1.0, differentiable=True)(depth, None, render.K)
+        ao = vs.VoxelAO("balanced", radius=1.0, differentiable="soft")(depth, None, render.K)
         return ((ao - target)[fg] ** 2).mean()
 
     d = render.depth.clone().requires_grad_(True)
@@ -236,7 +236,7 @@ def test_kept_graph_does_not_grow_with_rays_and_steps(render):
         d = render.depth.clone().requires_grad_(True)
         with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
             voxel_ao(d, render.normals, render.K, radius=1.0, preset="balanced", directions=directions, steps=steps,
-                     differentiable=True)
+                     differentiable="soft")
         return sum(storages.values())
 
     small, large = saved_bytes(2, 2), saved_bytes(8, 32)
@@ -247,7 +247,7 @@ def test_kept_graph_does_not_grow_with_rays_and_steps(render):
                     reason="compiling the soft march with inductor took 202 s on 2 CPU cores; VSAO_COMPILE_TESTS=1 runs it")
 def test_soft_path_under_torch_compile(render):
     def ao(d, n):
-        return voxel_ao(d, n, render.K, radius=1.0, preset="fast", near=1.0, far=20.0, bins=256, differentiable=True)
+        return voxel_ao(d, n, render.K, radius=1.0, preset="fast", near=1.0, far=20.0, bins=256, differentiable="soft")
 
     d, n = render.depth[..., :18, :24].clone(), render.normals[..., :18, :24].clone()
     grads = []
@@ -262,14 +262,16 @@ def test_soft_path_under_torch_compile(render):
 
 def test_refusals():
     depth, normals, K = _bumpy()
-    with pytest.raises(ValueError, match="oriented preset"):
-        voxel_ao(depth, differentiable=True)
+    with pytest.raises(ValueError, match="oriented preset"), pytest.warns(DeprecationWarning, match="poster_ao"):
+        voxel_ao(depth, preset="poster", differentiable="soft")
+    with pytest.raises(ValueError, match="needs `K`"):
+        voxel_ao(depth, differentiable="soft")
     with pytest.raises(ValueError, match="softness"):
         voxel_ao(depth, normals, K, radius=1.0, preset="fast", softness=0.1)
     for bad in (0.0, -1.0, math.inf):
         with pytest.raises(ValueError, match="softness"):
-            voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=True, softness=bad)
-    for bad in ("soft", 1):
+            voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable="soft", softness=bad)
+    for bad in ("hard", 1):
         with pytest.raises(ValueError, match="differentiable"):
             voxel_ao(depth, normals, K, radius=1.0, preset="fast", differentiable=bad)
 
@@ -280,10 +282,11 @@ def test_gradcheck_thickness_tensor_float64():
     cfg = dataclasses.replace(get_preset("fast"), directions=3, steps=4, blur=False)
     T = torch.tensor(0.4, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(
-        lambda t: soft_oriented_ao(depth, normals, K, radius=1.0, config=cfg, near=1.5, far=5.0, bins=32,
-                                   thickness=t, softness=0.2), (T,), eps=1e-6, atol=1e-6, rtol=1e-4)
+        lambda t: soft_oriented_ao(depth, normals, K, radius=1.0, near=1.5, far=5.0,
+                                   config=dataclasses.replace(cfg, bins=32, thickness=t, softness=0.2)),
+        (T,), eps=1e-6, atol=1e-6, rtol=1e-4)
     with pytest.raises(ValueError, match="thickness"):
-        soft_oriented_ao(depth, normals, K, radius=1.0, config=cfg, thickness=torch.tensor(-0.1))
+        soft_oriented_ao(depth, normals, K, radius=1.0, config=dataclasses.replace(cfg, thickness=torch.tensor(-0.1)))
 
 
 # Mesh-layer voxels: the soft march over each column's runs of set bins.
@@ -412,7 +415,7 @@ def test_soft_mesh_layers_tend_to_the_hard_mesh_layer_march(mesh_render):
 
     def errors(depth, softness):
         hard = voxel_ao(depth, gb.normals, gb.K, **kw)
-        soft = [voxel_ao(depth, gb.normals, gb.K, differentiable=True, softness=s, **kw) for s in softness]
+        soft = [voxel_ao(depth, gb.normals, gb.K, differentiable="soft", softness=s, **kw) for s in softness]
         return [float((ao - hard).abs()[fg].mean()) for ao in soft]
 
     measured = errors(gb.depth, (0.01, 0.0003))
@@ -423,11 +426,11 @@ def test_soft_mesh_layers_tend_to_the_hard_mesh_layer_march(mesh_render):
 
 def test_mesh_voxel_ao_straight_through_is_the_hard_output(mesh_render):
     """mesh_voxel_ao(differentiable='straight_through'): the hard mesh-layer
-    output bit for bit, the soft march's gradient (= differentiable=True's)."""
+    output bit for bit, the soft march's gradient (= differentiable="soft"'s)."""
     mesh, cam, gb, _, _, _ = mesh_render
     hard = vs.methods.mesh_voxel_ao(mesh, [cam], gb.depth, gb.normals, gb.K, 1.0, "fast")
     grads = []
-    for mode in ("straight_through", True):
+    for mode in ("straight_through", "soft"):
         d, n = gb.depth.clone().requires_grad_(True), gb.normals.clone().requires_grad_(True)
         out = vs.methods.mesh_voxel_ao(mesh, [cam], d, n, gb.K, 1.0, "fast", differentiable=mode, softness=0.05)
         if mode == "straight_through":
@@ -450,7 +453,7 @@ def test_mesh_layers_gradient_is_finite_and_zero_on_background(dtype):
     depth[0, 0, 6, :3] = float("inf")
     vox = _layered(depth)
     depth, normals = depth.to(dtype).requires_grad_(True), normals.to(dtype).requires_grad_(True)
-    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", voxels=vox, near=1.5, far=5.0, differentiable=True)
+    ao = voxel_ao(depth, normals, K, radius=1.0, preset="fast", voxels=vox, near=1.5, far=5.0, differentiable="soft")
     assert ao.dtype == dtype
     ao.float().sum().backward()
     bg = ~foreground(depth.detach())
@@ -479,7 +482,7 @@ def test_kept_graph_with_mesh_layers_adds_the_runs_alone(mesh_render):
         grid = dict(voxels=voxels) if voxels is not None else dict(bins=vox.shape[1] * 32)
         with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
             voxel_ao(d, gb.normals, gb.K, radius=1.0, preset="balanced", directions=directions, steps=steps,
-                     near=near, far=far, differentiable=True, **grid)
+                     near=near, far=far, differentiable="soft", **grid)
         return sum(storages.values())
 
     small, large, plain = saved_bytes(2, 2, vox), saved_bytes(8, 32, vox), saved_bytes(2, 2, None)
@@ -491,7 +494,7 @@ def test_kept_graph_with_mesh_layers_adds_the_runs_alone(mesh_render):
 def test_mesh_layer_refusals():
     depth, normals, K = _bumpy()
     vox = _layered(depth)
-    kw = dict(radius=1.0, preset="fast", near=1.5, far=5.0, differentiable=True)
+    kw = dict(radius=1.0, preset="fast", near=1.5, far=5.0, differentiable="soft")
     for bad in (vox.long(), vox[..., :-1], vox[0], torch.cat([vox, vox])):
         with pytest.raises(ValueError, match=r"`voxels` must be int32 of shape \(B, NW, H, W\) = \(1, NW, 6, 7\)"):
             voxel_ao(depth, normals, K, voxels=bad, **kw)
@@ -500,7 +503,7 @@ def test_mesh_layer_refusals():
     with pytest.raises(ValueError, match="thickness"):
         voxel_ao(depth, normals, K, voxels=vox, thickness=torch.tensor(0.4, requires_grad=True), **kw)
     with pytest.raises(ValueError, match="oriented preset"):
-        voxel_ao(depth, voxels=vox, near=1.5, far=5.0, differentiable=True)
+        voxel_ao(depth, voxels=vox, near=1.5, far=5.0, differentiable="soft")
 
 
 def test_gradcheck_with_the_tone_curve_float64():
@@ -510,5 +513,6 @@ def test_gradcheck_with_the_tone_curve_float64():
                               exponent=0.8)
     depth.requires_grad_(True)
     assert torch.autograd.gradcheck(
-        lambda d: soft_oriented_ao(d, normals, K, radius=1.0, config=cfg, near=1.5, far=5.0, bins=32, softness=0.2),
+        lambda d: soft_oriented_ao(d, normals, K, radius=1.0, config=dataclasses.replace(cfg, bins=32, softness=0.2),
+                                   near=1.5, far=5.0),
         (depth,), eps=1e-6, atol=1e-6, rtol=1e-4)

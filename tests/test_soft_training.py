@@ -34,7 +34,7 @@ def crops(request):
     return crop(gb.depth), crop(gb.normals), gb.K.clone(), vox
 
 
-def ao_and_depth_grad(depth, normals, K, voxels=None, differentiable=True):
+def ao_and_depth_grad(depth, normals, K, voxels=None, differentiable="soft"):
     """AO of one batch and its gradients in depth and normals (float64 leaves, so that they compare tightly)."""
     d = depth.detach().double().requires_grad_(True)
     n = normals.detach().double().requires_grad_(True)
@@ -61,7 +61,7 @@ class SoftAODataset(Dataset):
                                  self.differentiable)
 
 
-@pytest.mark.parametrize("differentiable", [True, "straight_through"])
+@pytest.mark.parametrize("differentiable", ["soft", "straight_through"])
 def test_forward_and_backward_in_dataloader_workers_equal_the_main_process(crops, differentiable):
     depth, normals, K, vox = crops
     main = [ao_and_depth_grad(depth[i:i + 1], normals[i:i + 1], K, _item(vox, i), differentiable)
@@ -85,7 +85,7 @@ def test_soft_path_under_torch_compile_aot_eager(crops):
     n = normals[:1].double()
 
     def ao(dd, nn):
-        return voxel_ao(dd, nn, K, differentiable=True, voxels=_item(vox, 0), **FIXED)
+        return voxel_ao(dd, nn, K, differentiable="soft", voxels=_item(vox, 0), **FIXED)
 
     results = []
     for fn in (ao, torch.compile(ao, backend="aot_eager")):
@@ -100,7 +100,7 @@ def test_soft_path_under_torch_compile_aot_eager(crops):
 
 
 @pytest.mark.skipif(len(DEVICES) < 2, reason="needs a CUDA device")
-@pytest.mark.parametrize("differentiable", [True, "straight_through"])
+@pytest.mark.parametrize("differentiable", ["soft", "straight_through"])
 def test_cuda_forward_and_backward_equal_cpu(crops, differentiable):
     """The soft march is torch ops: on CUDA its forward and backward are the
     CPU's up to float64 rounding. Straight-through's forward is the hard
@@ -110,7 +110,7 @@ def test_cuda_forward_and_backward_equal_cpu(crops, differentiable):
     cpu = ao_and_depth_grad(depth, normals, K, vox, differentiable)
     gpu = ao_and_depth_grad(depth.cuda(), normals.cuda(), K.cuda(), None if vox is None else vox.cuda(), differentiable)
     a, b = cpu[0], gpu[0].cpu()
-    if differentiable is True:
+    if differentiable == "soft":
         assert torch.allclose(a, b, atol=1e-9, equal_nan=True)
     else:
         off = ((a - b).abs() > 1e-6) & a.isfinite()

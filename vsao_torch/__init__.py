@@ -16,19 +16,22 @@ they are (``OMP_WAIT_POLICY=PASSIVE``, which an earlier version set, halved
 torch's own speed on 2 cores: HBAO 414 -> 724 ms).
 """
 from .camera import Camera, load_camera, look_at, pixel_rays, save_camera
+from .dataset import AddAO, BakeSpec, Manifest, WithAO, bake, view_cameras
 from .geometry import normals_from_depth
-from .methods import (GTAO, HBAO, METHODS, PEERS, PRESETS, SSAO, VBAO, VoxelAO, box_counts, gtao, hbao,
-                      mesh_voxel_ao, ssao, vbao, voxel_ao)
+from .io import read_depth, write_ao
+from .methods import (DEFAULT_PRESET, GTAO, HBAO, METHODS, PEERS, PRESETS, SSAO, VBAO, OrientedPreset, PosterPreset,
+                      VoxelAO, box_counts, gtao, hbao, mesh_voxel_ao, poster_ao, ssao, vbao, voxel_ao)
 from .metrics import contact_mae, mae, score, ssim
 from .reference import ReferenceAO, reference_ao
 from .render import GBuffer, render_gbuffer
 from .scenes import as_mesh, demo_scene, scene_suite
 from .voxel import depth_bins, fit_voxel_range, popcount, unpack_voxels, voxelize_depth, voxelize_mesh
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
-    "voxel_ao", "mesh_voxel_ao", "VoxelAO", "PRESETS", "box_counts", "fit_voxel_range",
+    "voxel_ao", "mesh_voxel_ao", "poster_ao", "VoxelAO", "PRESETS", "DEFAULT_PRESET", "OrientedPreset",
+    "PosterPreset", "box_counts", "fit_voxel_range",
     "ssao", "hbao", "gtao", "vbao", "SSAO", "HBAO", "GTAO", "VBAO", "PEERS", "METHODS",
     "voxelize_depth", "voxelize_mesh", "depth_bins", "unpack_voxels", "popcount",
     "render_gbuffer", "normals_from_depth", "GBuffer",
@@ -36,4 +39,5 @@ __all__ = [
     "ssim", "mae", "contact_mae", "score",
     "Camera", "load_camera", "save_camera", "look_at", "pixel_rays",
     "as_mesh", "demo_scene", "scene_suite",
+    "read_depth", "write_ao", "view_cameras", "bake", "BakeSpec", "Manifest", "AddAO", "WithAO",
 ]

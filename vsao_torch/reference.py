@@ -129,15 +129,18 @@ class _Scratch:
 
     def __init__(self, n: int, m: int, tfar: np.float32):
         self.n, self.m = n, m
-        self.f64 = np.empty((6, n, m))
+        # u0, u1, the disk radius, cos, and two temporaries
+        for name in ("u0", "u1", "rad", "cos", "t1", "t2"):
+            setattr(self, name, np.empty((n, m)))
         self.dirs = np.empty((n, m, 3), np.float32)
         self.orgs = np.empty((n, m, 3), np.float32)
         self.tfar = np.full(n * m, tfar, np.float32)
 
 
-def _trace_chunk(scene, sets, shifts, org32, nrm, rep_means, a, b, n_rep, tfar32, scratch: _Scratch):
-    n, m = b - a, n_rep
-    U0, U1, R, C, T1, T2 = (x[:n] for x in scratch.f64)
+def _trace_chunk(scene, sets, shifts, org32, nrm, rep_means, a, b, scratch: _Scratch):
+    n, m = b - a, scratch.m
+    U0, U1, R, C = scratch.u0[:n], scratch.u1[:n], scratch.rad[:n], scratch.cos[:n]
+    T1, T2 = scratch.t1[:n], scratch.t2[:n]
     D = scratch.dirs[:n]
     O = scratch.orgs[:n]
     O[:] = org32[a:b, None, :]
@@ -235,7 +238,7 @@ def reference_ao(mesh, camera, radius: float, spp: int = 256, seed: int = 0, *, 
                 chunks = [(a, min(a + step, len(fg))) for a in range(0, len(fg), step)]
 
                 def work(ab):
-                    _trace_chunk(scene, sets, shifts, org32, n_fg, rep_means, *ab, n_rep, tfar32, scratch())
+                    _trace_chunk(scene, sets, shifts, org32, n_fg, rep_means, *ab, scratch())
                     return ab[1]
 
                 for b in (pool.map(work, chunks) if pool is not None else map(work, chunks)):

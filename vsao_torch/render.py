@@ -306,7 +306,17 @@ class GBuffer:
                        self.cam_to_world.to(device), self.cameras)
 
 
-def _as_cameras(cameras, K, poses, width, height, znear, zfar) -> list[Camera]:
+#: The keywords of :func:`render_gbuffer` that stand for ``cameras``.
+RAW_CAMERA_KEYS = ("K", "poses", "width", "height", "znear", "zfar")
+
+
+def _as_cameras(cameras, raw: dict) -> list[Camera]:
+    unknown = sorted(set(raw) - set(RAW_CAMERA_KEYS))
+    if unknown:
+        raise TypeError(f"render_gbuffer got an unexpected keyword argument {unknown[0]!r} (it takes `cameras`, "
+                        f"or {', '.join(f'`{k}`' for k in RAW_CAMERA_KEYS)}, and crease_angle, device, backend)")
+    K, poses, width, height = (raw.get(k) for k in ("K", "poses", "width", "height"))
+    znear, zfar = raw.get("znear", 0.05), raw.get("zfar", 100.0)
     if cameras is None:
         if K is None or poses is None or width is None or height is None:
             raise ValueError("render_gbuffer: give `cameras` (Camera objects or camera.json paths) "
@@ -328,17 +338,19 @@ def _as_cameras(cameras, K, poses, width, height, znear, zfar) -> list[Camera]:
     return cams
 
 
-def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, height=None, znear: float = 0.05,
-                   zfar: float = 100.0, crease_angle: float = 30.0, device=None, backend: str | None = None) -> GBuffer:
+def render_gbuffer(scene, cameras=None, *, crease_angle: float = 30.0, device=None, backend: str | None = None,
+                   **raw_cameras) -> GBuffer:
     """Render depth and normal buffers of a scene from one or many cameras.
 
     Args:
         scene: a mesh path (anything ``trimesh.load`` reads), ``trimesh.Trimesh``,
             ``trimesh.Scene`` or list of meshes.
         cameras: a :class:`Camera`, a camera.json path, or a list of them (same size).
-        K, poses, width, height: instead of ``cameras``: (3, 3) or (B, 3, 3)
-            intrinsics, (B, 4, 4) OpenGL cam_to_world poses, the image size and
-            the clip planes (they bound the 24-bit depth buffer's precision).
+        **raw_cameras: instead of ``cameras``, keywords ``K``, ``poses``,
+            ``width``, ``height`` and optionally ``znear`` (0.05), ``zfar``
+            (100): (3, 3) or (B, 3, 3) intrinsics, (B, 4, 4) OpenGL
+            cam_to_world poses, the image size and the clip planes (they bound
+            the 24-bit depth buffer's precision).
         crease_angle: normals are smoothed across edges whose faces differ by
             less than this (degrees) and kept sharp across others.
         device: where the returned tensors go (default CPU).
@@ -359,7 +371,7 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
     One offscreen renderer serves every view of the call; it is deleted on
     every path out, so a later call in the same process renders normally.
     """
-    cams = _as_cameras(cameras, K, poses, width, height, znear, zfar)
+    cams = _as_cameras(cameras, raw_cameras)
     backend = backend or os.environ.get("VSAO_GBUFFER") or "auto"
     if backend not in GBUFFER_BACKENDS:
         raise ValueError(f"`backend` (or VSAO_GBUFFER) must be one of {', '.join(GBUFFER_BACKENDS)}, got {backend!r}")
@@ -457,7 +469,7 @@ def render_gbuffer_embree(scene, cameras, *, crease_angle: float = 30.0, device=
     from .camera import world_rays
     from .embree import EmbreeScene
 
-    cams = _as_cameras(cameras, None, None, None, None, None, None)
+    cams = _as_cameras(cameras, {})
     es = EmbreeScene.of(scene)
     _, corner_n = crease_normals(es.mesh, crease_angle)  # corners in face order, as Embree's primID
     tri = np.asarray(es.mesh.triangles, np.float64)

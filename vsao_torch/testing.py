@@ -141,7 +141,8 @@ def random_march_case(seed, B=2, H=13, W=17, bins=128, directions=5, radius=0.6)
         normals[0, :, 3, 3] = float("nan")
     f = torch.tensor([14.0, 19.0], dtype=torch.float64)[:B]
     K = torch.zeros(B, 3, 3, dtype=torch.float64)
-    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = f, f * 1.1, W / 2, H / 2, 1
+    K[:, 0, 0], K[:, 1, 1] = f, f * 1.1
+    K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = W / 2, H / 2, 1
     near = torch.tensor([0.8, 0.6], dtype=torch.float64)[:B]
     far = torch.tensor([4.3, 4.9], dtype=torch.float64)[:B]
     vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.3, near, far, bins))

@@ -19,7 +19,7 @@ import torch
 from ..io import atomic_write_text
 from .cost import run_cost
 from .report import cost_figure, cost_tables, fastest_reaching, pareto_figure, trade_tables
-from .timing import machine_info, measure, peak_memory
+from .timing import Timing, machine_info, measure, peak_memory
 from .trade import LIGHT_SCENES, SIZES, cached_reference, run_trade, trade_settings
 
 __all__ = ["trade_settings", "run_trade", "run_cost", "cached_reference", "measure", "peak_memory", "machine_info",
@@ -76,16 +76,15 @@ def run(args) -> int:
         scales = args.radius_scales or ([0.5, 1.0, 2.0] if args.full else [1.0])
         if any(not v > 0 for v in scales):
             raise ValueError(f"--radius-scales must be positive, got {scales}")
-        rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp, device=args.device,
-                               repeats=args.repeats, radius_scales=scales)
+        rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp,
+                               timing=Timing(args.device, args.repeats), radius_scales=scales)
         md = trade_tables(rows, meta)
         atomic_write_text(os.path.join(args.out, "trade.md"), md)
         pareto_figure(rows, os.path.join(args.out, "trade_pareto.png"),
                       os.path.join(args.out, "trade_pareto_mean.png"))
         print(md)
     if not args.skip_cost:
-        rows, meta = run_cost(args.out, SIZES if args.full else SIZES[:3], device=args.device,
-                              repeats=args.repeats)
+        rows, meta = run_cost(args.out, SIZES if args.full else SIZES[:3], timing=Timing(args.device, args.repeats))
         md = cost_tables(rows, meta)
         atomic_write_text(os.path.join(args.out, "cost.md"), md)
         cost_figure(rows, os.path.join(args.out, "cost.png"))

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import NamedTuple
 
-from .timing import machine_info, measure, peak_memory
+from .timing import Timing, machine_info, peak_memory
 from .trade import EMBREE_SEED, SIZES, runner, write_json
 
 __all__ = ["cost_methods", "run_cost"]
@@ -19,8 +20,21 @@ def cost_methods():
             ("embree", "16 spp", dict(spp=16, seed=EMBREE_SEED))]
 
 
+class CostPoint(NamedTuple):
+    """One point of the cost study: which axis it varies and its value there,
+    the image size and radius, the method family, its label and settings."""
+
+    axis: str
+    x: str
+    size: tuple
+    radius: float
+    family: str
+    label: str
+    params: dict
+
+
 def run_cost(out_dir, sizes=SIZES[:3], bins=(32, 64, 128, 256, 512), radii=(0.25, 0.5, 1.0, 2.0, 4.0),
-             base_size=(320, 240), device="cpu", repeats=3, budget_s=3.0, progress=True):
+             base_size=(320, 240), timing: Timing = Timing(), progress=True):
     """Time and peak memory against resolution (R = 1), bins (VSAO balanced)
     and radius (at ``base_size``), on the built-in scene; writes ``cost.json``."""
     from tqdm import tqdm
@@ -29,20 +43,25 @@ def run_cost(out_dir, sizes=SIZES[:3], bins=(32, 64, 128, 256, 512), radii=(0.25
     from ..render import render_gbuffer
     from ..scenes import demo_scene
 
-    plan = [("resolution", f"{w}x{h}", (w, h), 1.0, fam, label, p) for w, h in sizes
+    device = timing.device
+    plan = [CostPoint("resolution", f"{w}x{h}", (w, h), 1.0, fam, label, p) for w, h in sizes
             for fam, label, p in cost_methods()]
-    plan += [("bins", str(b), base_size, 1.0, "vsao", "balanced", dict(preset="balanced", bins=b)) for b in bins]
-    plan += [("radius", str(r), base_size, r, fam, label, p) for r in radii for fam, label, p in cost_methods()]
+    plan += [CostPoint("bins", str(b), base_size, 1.0, "vsao", "balanced", dict(preset="balanced", bins=b))
+             for b in bins]
+    plan += [CostPoint("radius", str(r), base_size, r, fam, label, p) for r in radii for fam, label, p in cost_methods()]
     rows, gbs = [], {}
     bar = tqdm(total=len(plan), desc="cost", unit="pt", file=sys.stderr, disable=not progress)
-    for axis, x, (w, h), radius, fam, label, p in plan:
+    for point in plan:
+        axis, x, radius = point.axis, point.x, point.radius
+        fam, label, p = point.family, point.label, point.params
+        w, h = point.size
         if (w, h) not in gbs:
             mesh, cam = demo_scene(w, h)
             gbs[(w, h)] = (render_gbuffer(mesh, cam), EmbreeScene(mesh), cam)
         gb, escene, cam = gbs[(w, h)]
         bar.set_postfix_str(f"{axis} {x} {fam} {label}")
         fn = runner(fam, p, gb, escene, cam, radius, device)
-        _, ms, times = measure(fn, device, repeats, budget_s)
+        _, ms, times = timing.measure(fn)
         mib = peak_memory(fn, device)
         rows.append(dict(axis=axis, x=x, family=fam, setting=label, radius=radius, size=f"{w}x{h}",
                          fg_px=int((gb.depth > 0).sum()), ms=ms, times_ms=times, peak_mib=mib))

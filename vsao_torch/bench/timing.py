@@ -14,10 +14,11 @@ import platform
 import statistics
 import threading
 import time
+from typing import NamedTuple
 
 import torch
 
-__all__ = ["sync", "measure", "peak_memory", "machine_info"]
+__all__ = ["sync", "measure", "peak_memory", "machine_info", "Timing"]
 
 
 def sync(device):
@@ -41,6 +42,19 @@ def measure(fn, device="cpu", repeats: int = 3, budget_s: float | None = 3.0):
         sync(device)
         times.append((time.perf_counter() - t) * 1e3)
     return out, statistics.median(times), times
+
+
+class Timing(NamedTuple):
+    """How a study times each callable: where (``device``, synchronised),
+    at most ``repeats`` timed runs after the warm-up, about ``budget_s`` in all."""
+
+    device: object = "cpu"
+    repeats: int = 3
+    budget_s: float | None = 3.0
+
+    def measure(self, fn):
+        """:func:`measure` with these settings."""
+        return measure(fn, self.device, self.repeats, self.budget_s)
 
 
 def _rss_bytes():

@@ -22,7 +22,7 @@ import torch
 
 from ..io import atomic_path, atomic_write_text
 from ..methods.registry import METHODS, Inputs
-from .timing import machine_info, measure
+from .timing import Timing, machine_info
 
 __all__ = ["TARGETS", "SIZES", "LIGHT_SCENES", "FAMILIES", "trade_settings", "runner", "cached_reference",
            "run_trade", "write_json"]
@@ -81,7 +81,7 @@ def write_json(path, obj):
 
 
 def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref_spp=1024, view=2,
-              device="cpu", repeats=3, budget_s=3.0, progress=True, radius_scales=(1.0,)):
+              timing: Timing = Timing(), progress=True, radius_scales=(1.0,)):
     """Run the trade study (``scenes=None``: the whole suite); writes
     ``trade.json`` after every scene and size.
     ``radius_scales`` multiply each scene's radius (each scale is its own
@@ -96,8 +96,9 @@ def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref
     cache = os.path.join(out_dir, "cache")
     os.makedirs(cache, exist_ok=True)
     settings = trade_settings(full)
+    device = timing.device
     rows, meta = [], dict(machine=machine_info(device), ref_spp=ref_spp, view=view, device=str(device),
-                          repeats=repeats, budget_s=budget_s, full=full)
+                          repeats=timing.repeats, budget_s=timing.budget_s, full=full)
     bar = tqdm(desc="trade", unit="pt", file=sys.stderr, disable=not progress)
     for w, h in sizes:
         suite = {s[0]: s for s in scene_suite(w, h)}
@@ -110,7 +111,7 @@ def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref
             _, mesh, cams, base_radius = suite[name]
             cam = cams[view]
             escene = EmbreeScene(mesh)
-            gb, render_ms, _ = measure(lambda: render_gbuffer(mesh, cam), "cpu", repeats, budget_s)
+            gb, render_ms, _ = timing._replace(device="cpu").measure(lambda: render_gbuffer(mesh, cam))
             fg = gb.depth > 0
             for scale in radius_scales:
                 radius = base_radius * scale
@@ -119,7 +120,7 @@ def run_trade(out_dir, scenes=LIGHT_SCENES, sizes=((320, 240),), full=False, ref
                 for family, label, params in settings:
                     bar.set_postfix_str(f"{case} {name} {family} {label}")
                     fn = runner(family, params, gb, escene, cam, radius, device)
-                    ao, ms, times = measure(fn, device, repeats, budget_s)
+                    ao, ms, times = timing.measure(fn)
                     rows.append(dict(scene=name, size=f"{w}x{h}", case=case, family=family, setting=label, ms=ms,
                                      times_ms=times, radius=radius, fg_px=int(fg.sum()), render_ms=render_ms,
                                      **score(ao.cpu(), ref, fg)))

@@ -26,7 +26,8 @@ import math
 import torch
 
 from .. import kernels
-from ..checks import check_bins, check_thickness, check_voxels, check_window, per_image
+from ..checks import check_depth, check_voxels, check_window, per_image
+from .presets import PosterPreset, configure
 from ..voxel import bin_range_masks, depth_bins, fit_depth_range, pack_bins, popcount, thickness_bins
 
 __all__ = ["poster_ao", "box_counts", "box_counts_torch"]
@@ -102,33 +103,38 @@ def box_counts_torch(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33
     return set_n.view(B, 1, H, W), sampled.view(B, 1, H, W)
 
 
-def poster_ao(depth: torch.Tensor, *, near=None, far=None, bins: int = 128, window=(7, 33),
-              thickness: float = math.inf, voxels: torch.Tensor | None = None) -> torch.Tensor:
-    r"""The poster's box count (``voxel_ao(preset="poster")``).
+def poster_ao(depth: torch.Tensor, *, near=None, far=None, voxels: torch.Tensor | None = None, preset="poster",
+              **overrides) -> torch.Tensor:
+    r"""The poster's box count: unoriented VSAO of a batch of depth maps (no
+    radius, normals or intrinsics: the box is fixed in pixels and bins).
 
     Args:
         depth: (B, 1, H, W) view-space linear depth; <= 0, NaN, inf = background.
         near, far: the voxel range (numbers or (B,)); default each image's
             foreground min and max. The camera's znear/zfar give the poster's
             grid literally.
-        bins: depth bins per pixel, a multiple of 32.
-        window: (pixels, bins) box size, both odd.
-        thickness: filled behind each visible surface, scene units
-            (``math.inf``: solid, as the poster).
         voxels: (B, NW, H, W) int32 voxels made elsewhere (then ``near`` and
             ``far`` must be the ones they were made with).
+        preset: ``"poster"`` or a :class:`~vsao_torch.methods.presets.PosterPreset`.
+        **overrides: the preset's settings by name: ``bins`` (per pixel, a
+            multiple of 32; 128), ``window`` ((pixels, bins), both odd;
+            (7, 33)), ``thickness`` (scene units filled behind each visible
+            surface; ``math.inf``: solid, as the poster).
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
+
+    Shape:
+        depth (B, 1, H, W) -> (B, 1, H, W).
 
     Math:
         :math:`A(p) = 1 - N_{set}(p) / N_{sampled}(p)` over the box around p's
         voxel, p's own voxel excluded (7 x 7 x 33: 1616 samples). Counts are
         exact integers: the output is piecewise constant, with no useful gradient.
     """
-    window = check_window(window)
-    check_bins(bins)
-    thickness = check_thickness(thickness)
+    cfg = configure(preset, overrides, PosterPreset)
+    bins, window, thickness = cfg.bins, tuple(cfg.window), float(cfg.thickness)
+    check_depth(depth)
     if voxels is not None:
         bins = check_voxels(voxels, depth, near, far)
     if near is None or far is None:

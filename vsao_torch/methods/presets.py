@@ -10,9 +10,26 @@ behind a name may move when the estimator does.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
-__all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "TRAVERSALS", "get_preset"]
+import torch
+
+from ..checks import check_bins, check_count, check_thickness, check_window
+
+__all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "TRAVERSALS", "DEFAULT_PRESET", "get_preset",
+           "configure"]
+
+#: The preset every VSAO entry point uses when none is named (function,
+#: Module, mesh layers, DataLoader transform, every command): the oriented
+#: estimator at the Pareto knee of SSIM against time. ``poster`` is the
+#: baseline, by name only (:func:`~vsao_torch.methods.poster.poster_ao`).
+DEFAULT_PRESET = "balanced"
+
+#: The soft march's logistic width s / R (``differentiable=``): on the demo
+#: scene (balanced, 160 x 120, R = 1) mean |soft - hard| over the foreground
+#: is 0.007 and 66 % of its pixels get a depth gradient above 1e-3 of the
+#: largest; at 0.1 R: 0.059 and 91 %, at 0.005 R: 0.003 and 25 %.
+DEFAULT_SOFTNESS = 0.02
 
 
 class _Mapping:
@@ -45,6 +62,11 @@ class PosterPreset(_Mapping):
     #: units: the poster voxelizes solidly (Eisemann and Decoret 2008), so
     #: everything behind is filled (inf).
     thickness: float = math.inf
+
+    def __post_init__(self):
+        check_bins(self.bins)
+        check_window(self.window)
+        check_thickness(self.thickness)
 
 
 #: The ray traversals of :class:`OrientedPreset`.
@@ -85,6 +107,16 @@ class OrientedPreset(_Mapping):
     #: (``benchmarks/soft_fit.py``).
     occlusion_gain: float = 1.0
     exponent: float = 1.0
+    #: Depth bins per pixel, a multiple of 32; None: enough for bins of
+    #: R / bins_per_radius over the range (:func:`~vsao_torch.voxel.grid.bins_for_span`).
+    bins: int | None = None
+    #: Thickness filled behind each depth-only surface in scene units
+    #: (``math.inf``: solid to the far end); None: ``thickness_per_radius`` R.
+    #: The soft march also takes a one-element tensor here, to fit it.
+    thickness: object = None
+    #: The soft march's logistic width in units of R (``differentiable=``
+    #: "soft" or "straight_through"; :mod:`vsao_torch.methods.soft`).
+    softness: float = DEFAULT_SOFTNESS
 
     def __post_init__(self):
         if self.traversal not in TRAVERSALS:
@@ -93,6 +125,20 @@ class OrientedPreset(_Mapping):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
                 raise ValueError(f"`{name}` must be a positive finite number, got {v!r}")
+        check_count(self.directions, "directions")
+        check_count(self.steps, "steps")
+        if self.bins is not None:
+            check_bins(self.bins)
+        if self.thickness is not None and not torch.is_tensor(self.thickness):
+            check_thickness(self.thickness)
+        v = self.softness
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
+            raise ValueError(f"`softness` must be a finite logistic width in units of R, > 0, got {v!r} "
+                             "(differentiable='straight_through' keeps the hard forward)")
+
+    def thickness_at(self, radius: float):
+        """The thickness in scene units at radius R: ``thickness``, or ``thickness_per_radius`` R."""
+        return radius * self.thickness_per_radius if self.thickness is None else self.thickness
 
 
 #: The oriented settings sit on the Pareto front of SSIM against time over
@@ -123,8 +169,26 @@ ORIENTED = tuple(k for k, v in PRESETS.items() if isinstance(v, OrientedPreset))
 
 
 def get_preset(name, kind=None):
-    """PRESETS[name], checked; ``kind`` restricts it to one config type."""
-    if name not in PRESETS or (kind is not None and not isinstance(PRESETS[name], kind)):
-        allowed = sorted(PRESETS) if kind is None else [k for k, v in PRESETS.items() if isinstance(v, kind)]
-        raise ValueError(f"`preset` must be one of {allowed}, got {name!r}")
+    """PRESETS[name], checked, or a config given as it is; ``kind``
+    restricts it to one config type."""
+    kinds = (PosterPreset, OrientedPreset) if kind is None else (kind,)
+    if isinstance(name, kinds):
+        return name
+    if not isinstance(name, str) or name not in PRESETS or not isinstance(PRESETS[name], kinds):
+        allowed = [k for k, v in PRESETS.items() if isinstance(v, kinds)]
+        raise ValueError(f"`preset` must be one of {allowed} or a {' or '.join(k.__name__ for k in kinds)}, "
+                         f"got {name!r}")
     return PRESETS[name]
+
+
+def configure(preset, overrides: dict, kind=None):
+    """The preset's config with ``overrides`` (its field names) replaced:
+    ``configure("accurate", {"blur": False})``. A name that is not a field
+    of that config is refused, naming the fields it has."""
+    cfg = get_preset(preset, kind)
+    unknown = sorted(set(overrides) - set(cfg.keys()))
+    if unknown:
+        label = preset if isinstance(preset, str) else type(cfg).__name__
+        raise ValueError(f"preset {label!r} has no setting {', '.join(f'`{k}`' for k in unknown)}; "
+                         f"it has {', '.join(f'`{k}`' for k in cfg.keys())}")
+    return replace(cfg, **overrides) if overrides else cfg

@@ -36,9 +36,21 @@ import torch
 
 from ..voxel import bin_range_masks
 from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
-from .screen import CHUNK, column_rays, foreground_indices, pixel_frame
+from .screen import CHUNK, ColumnRay, column_rays, cross_u, cross_v, foreground_indices, pixel_frame
 
 __all__ = ["PyramidMarch", "march_voxels_pyramid_torch", "pyramid_rays"]
+
+
+class CellStep(NamedTuple):
+    """Where a ray of the pyramid walk is, one float64 column each: t, the
+    cell's column and row at its level, the level, and whether the last cell
+    tested was empty (1.0)."""
+
+    t: torch.Tensor
+    j: torch.Tensor
+    i: torch.Tensor
+    level: torch.Tensor
+    was_empty: torch.Tensor
 
 
 class PyramidMarch(NamedTuple):
@@ -127,24 +139,25 @@ def pyramid_rays(voxels, near, far, depth, normals, K, radius, directions, *, ma
         for _ in range(max_tests):
             if ray.numel() == 0:
                 break
-            ox, oy, z0, wx, wy, wz, fx, fy, cx, cy, nb, bs, img, t_end, su, sv, j0, i0 = fixed.unbind(1)
-            t, j, i, lv, was_empty = pos.unbind(1)
-            up = (was_empty > 0) & (lv < L)  # one level up after an empty cell: the parent of the one entered
+            r, j0, i0 = ColumnRay(*fixed[:, :16].unbind(1)), fixed[:, 16], fixed[:, 17]
+            p = CellStep(*pos.unbind(1))
+            t, j, i, lv = p.t, p.j, p.i, p.level
+            up = (p.was_empty > 0) & (lv < L)  # one level up after an empty cell: the parent of the one entered
             j, i, lv = torch.where(up, torch.floor(j / 2), j), torch.where(up, torch.floor(i / 2), i), lv + up.double()
             lvl = lv.long()
-            S, Hl, Wl = size[lvl], h_l[lvl], w_l[lvl]
+            cell, Hl, Wl = size[lvl], h_l[lvl], w_l[lvl]
             cells[ray] += 1
             # the t where the ray leaves the cell through its next vertical / horizontal boundary
-            t_u = _cross_u((j + (su > 0).double()) * S, su, fx, cx, z0, ox, wx, wz, inf)
-            t_v = _cross_v((i + (sv > 0).double()) * S, sv, fy, cy, z0, oy, wy, wz, inf)
-            t_out = torch.maximum(torch.minimum(torch.minimum(t_u, t_v), t_end), t)
+            t_u = cross_u((j + (r.su > 0).double()) * cell, r, inf)
+            t_v = cross_v((i + (r.sv > 0).double()) * cell, r, inf)
+            t_out = torch.maximum(torch.minimum(torch.minimum(t_u, t_v), r.t_end), t)
             # the bins of the depths at the cell's entry and exit: the ray spans all between
-            b_in = torch.floor((z0 - t * wz - nb) / bs)
-            b_out = torch.floor((z0 - t_out * wz - nb) / bs)
+            b_in = torch.floor((r.z0 - t * r.wz - r.near) / r.bin_size)
+            b_out = torch.floor((r.z0 - t_out * r.wz - r.near) / r.bin_size)
             lo, hi = torch.minimum(b_in, b_out), torch.maximum(b_in, b_out)
             inside = (i >= 0) & (i < Hl) & (j >= 0) & (j < Wl) & (hi >= 0) & (lo <= bins - 1)
-            row = torch.where(inside, offsets[lvl] + (img * (Hl * Wl) + i.clamp(min=0) * Wl + j.clamp(min=0)).long(),
-                              empty)
+            row = torch.where(inside, offsets[lvl] + (r.image * (Hl * Wl) + i.clamp(min=0) * Wl
+                                                      + j.clamp(min=0)).long(), empty)
             masks = bin_range_masks(torch.where(inside, lo.clamp(min=0), torch.zeros_like(lo)).long(),
                                     torch.where(inside, hi, -torch.ones_like(hi)).long(), bins)  # (rays, NW)
             occupied = inside & ((table[row[:, None] * NW + words] & masks) != 0).any(1)
@@ -152,13 +165,14 @@ def pyramid_rays(voxels, near, far, depth, normals, K, radius, directions, *, ma
             blocked = occupied & ~down
             hit[ray[blocked]] = True
             # empty: into the next cell (both at a corner); occupied above level 0: into the child the ray is in at t
-            mid = S / 2
-            right = _past(j0 >= j * S + mid, _cross_u(j * S + mid, su, fx, cx, z0, ox, wx, wz, inf) <= t, su)
-            below = _past(i0 >= i * S + mid, _cross_v(i * S + mid, sv, fy, cy, z0, oy, wy, wz, inf) <= t, sv)
-            j = torch.where(down, 2 * j + right.double(), j + torch.where(t_u <= t_v, su, torch.zeros_like(su)))
-            i = torch.where(down, 2 * i + below.double(), i + torch.where(t_v <= t_u, sv, torch.zeros_like(sv)))
-            gone = ((j < 0) & (su <= 0)) | ((j >= Wl) & (su >= 0)) | ((i < 0) & (sv <= 0)) | ((i >= Hl) & (sv >= 0))
-            keep = down | (~occupied & (t_out < t_end) & ~gone)
+            mid = cell / 2
+            right = _past(j0 >= j * cell + mid, cross_u(j * cell + mid, r, inf) <= t, r.su)
+            below = _past(i0 >= i * cell + mid, cross_v(i * cell + mid, r, inf) <= t, r.sv)
+            j = torch.where(down, 2 * j + right.double(), j + torch.where(t_u <= t_v, r.su, torch.zeros_like(r.su)))
+            i = torch.where(down, 2 * i + below.double(), i + torch.where(t_v <= t_u, r.sv, torch.zeros_like(r.sv)))
+            gone = (((j < 0) & (r.su <= 0)) | ((j >= Wl) & (r.su >= 0)) | ((i < 0) & (r.sv <= 0))
+                    | ((i >= Hl) & (r.sv >= 0)))
+            keep = down | (~occupied & (t_out < r.t_end) & ~gone)
             pos = torch.stack([torch.where(down, t, t_out), j, i, lv - down.double(), (~occupied).double()], 1)
             fixed, pos, ray = fixed[keep], pos[keep], ray[keep]
         ao[idx] = (~hit).double().view(N, M).sum(1) / directions
@@ -168,19 +182,6 @@ def pyramid_rays(voxels, near, far, depth, normals, K, radius, directions, *, ma
         return a.view(B, H, W, M).permute(0, 3, 1, 2)
 
     return PyramidMarch(ao.view(B, 1, H, W), image(hit_all), image(cells_all))
-
-
-def _cross_u(U, su, fx, cx, z0, ox, wx, wz, inf):
-    """The t where the ray crosses the vertical line u = U moving as su says
-    (inf: never), as the DDA's t_u: fx x(t) = (U - cx) z(t)."""
-    slope = fx * wx + (U - cx) * wz
-    return torch.where(su * slope > 0, ((U - cx) * z0 - fx * ox) / slope, inf)
-
-
-def _cross_v(V, sv, fy, cy, z0, oy, wy, wz, inf):
-    """The t where the ray crosses the horizontal line v = V, as the DDA's t_v."""
-    slope = fy * wy + (cy - V) * wz
-    return torch.where(sv * slope < 0, ((cy - V) * z0 - fy * oy) / slope, inf)
 
 
 def _past(origin_past, crossed, sign):

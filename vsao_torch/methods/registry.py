@@ -14,7 +14,8 @@ import torch
 
 from .gtao import gtao
 from .hbao import hbao
-from .presets import ORIENTED, PRESETS
+from .poster import poster_ao
+from .presets import DEFAULT_PRESET, ORIENTED, PRESETS, PosterPreset, get_preset
 from .ssao import ssao
 from .vbao import vbao
 from .vsao import mesh_voxel_ao, voxel_ao
@@ -96,10 +97,10 @@ class Method:
         return self.run(inputs, radius, **kwargs)
 
 
-def _vsao(x, radius, preset="balanced", **kw):
-    if preset != "poster":
-        kw["radius"] = radius  # the poster's box is fixed in pixels and bins
-    return voxel_ao(x.depth, x.normals, x.K, preset=preset, **kw)
+def _vsao(x, radius, preset=DEFAULT_PRESET, **kw):
+    if isinstance(get_preset(preset), PosterPreset):  # the box is fixed in pixels and bins: no radius
+        return poster_ao(x.depth, preset=preset, **kw)
+    return voxel_ao(x.depth, x.normals, x.K, radius=radius, preset=preset, **kw)
 
 
 def _slice_counts(directions, steps, what):
@@ -113,10 +114,10 @@ METHODS = {m.name: m for m in (
                    Count("steps", None, help="steps per ray (oriented presets)")),
            settings=dict(preset=tuple(PRESETS), bins=None, blur=None, near=None, far=None, thickness=None,
                          window=None),
-           takes=lambda s: () if s.get("preset", "balanced") == "poster" else ("directions", "steps")),
+           takes=lambda s: () if s.get("preset", DEFAULT_PRESET) == "poster" else ("directions", "steps")),
     Method("vsao mesh", "vsao mesh", "voxel-space AO over every surface layer of the mesh",
            ("depth", "normals", "K", "mesh", "cameras"),
-           lambda x, radius, preset="accurate": mesh_voxel_ao(x.mesh, x.cameras, x.depth, x.normals, x.K, radius,
+           lambda x, radius, preset=DEFAULT_PRESET: mesh_voxel_ao(x.mesh, x.cameras, x.depth, x.normals, x.K, radius,
                                                               preset),
            settings=dict(preset=ORIENTED)),
     Method("ssao", "ssao", "screen-space AO, hemisphere kernel (Mittring 2007)", ("depth", "K"),

@@ -340,6 +340,76 @@ def ray_lift(f, bin_size, radius, directions, steps=None):
     return lift
 
 
+class StepRays(NamedTuple):
+    """The step march's rays of N pixels, shared by the hard torch march, the
+    soft march and so the kernels' oracle: q_s = o + t_s w_m."""
+
+    #: (N, 3) origins, lifted along the normal.
+    origin: torch.Tensor
+    #: (N, M, 3) cosine-distributed directions, rotated per pixel.
+    dirs: torch.Tensor
+    #: (N, S) jittered distances t_s = R (s + jitter) / S.
+    ts: torch.Tensor
+
+
+def step_rays(f, lift, radius, directions, steps) -> StepRays:
+    """The rays of the step march from the pixels ``f`` lifted by ``lift`` (N,)
+    along their normals: M directions rotated by the pixel's Bayer rank
+    (:func:`pixel_noise`), S steps jittered by it."""
+    o = f.x + lift[:, None] * f.n
+    rot, jitter = pixel_noise(f.i, f.j)
+    dirs = cosine_directions(directions, 2 * math.pi * rot, f.n)
+    ts = radius * (torch.arange(steps, device=f.x.device, dtype=torch.float64)[None] + jitter[:, None]) / steps
+    return StepRays(o, dirs, ts)
+
+
+def half_back_depths(origin, qz):
+    """Depth halfway back to each step's previous point (the origin for the
+    first): a step covers the depths from there to its own, ``qz`` (..., S)
+    with the pixel first."""
+    lead = (-origin[:, 2]).reshape((-1,) + (1,) * (qz.dim() - 1)).expand(qz.shape[:-1] + (1,))
+    return 0.5 * (torch.cat([lead, qz[..., :-1]], -1) + qz)
+
+
+class ColumnRay(NamedTuple):
+    """The fixed part of the exact traversals' rays, one (rays,) float64
+    tensor a field: the columns of :func:`column_rays`'s ``fixed``, in order."""
+
+    ox: torch.Tensor
+    oy: torch.Tensor
+    #: the origin's depth
+    z0: torch.Tensor
+    wx: torch.Tensor
+    wy: torch.Tensor
+    wz: torch.Tensor
+    fx: torch.Tensor
+    fy: torch.Tensor
+    cx: torch.Tensor
+    cy: torch.Tensor
+    #: the voxel range's near end and bin depth of the ray's image
+    near: torch.Tensor
+    bin_size: torch.Tensor
+    image: torch.Tensor
+    #: where the ray stops: R, or in front of the camera
+    t_end: torch.Tensor
+    #: +1 where u grows along the ray, and v
+    su: torch.Tensor
+    sv: torch.Tensor
+
+
+def cross_u(U, r: ColumnRay, inf):
+    """The t where the ray crosses the vertical line u = U moving as ``r.su``
+    says (inf: never): fx x(t) = (U - cx) z(t), linear in t."""
+    slope = r.fx * r.wx + (U - r.cx) * r.wz
+    return torch.where(r.su * slope > 0, ((U - r.cx) * r.z0 - r.fx * r.ox) / slope, inf)
+
+
+def cross_v(V, r: ColumnRay, inf):
+    """The t where the ray crosses the horizontal line v = V, as :func:`cross_u`."""
+    slope = r.fy * r.wy + (r.cy - V) * r.wz
+    return torch.where(r.sv * slope < 0, ((r.cy - V) * r.z0 - r.fy * r.oy) / slope, inf)
+
+
 def column_rays(f, near, far, bins, radius, directions):
     """The rays of the exact traversals (DDA and pyramid), one row per ray
     (ray m of pixel n at n * M + m): what stays fixed along each, where it
@@ -349,11 +419,9 @@ def column_rays(f, near, far, bins, radius, directions):
         f: the :class:`PixelFrame` of N pixels; near, far: (B,) the voxel
             range; bins: bins per column; radius: R; directions: M.
     Returns:
-        ``(fixed, j, i, live)``: fixed (N M, 16) float64 columns ox, oy, z0,
-        wx, wy, wz, fx, fy, cx, cy, near, bin size, image, t_end (where the
-        ray stops: R, or in front of the camera), su, sv (+1: u grows, v
-        grows along the ray); j, i (N M,) the origin's column and row, as
-        geometry.project; live (N M,) bool.
+        ``(fixed, j, i, live)``: fixed (N M, 16) float64, the columns of a
+        :class:`ColumnRay` (``ColumnRay(*fixed.unbind(1))``); j, i (N M,) the
+        origin's column and row, as geometry.project; live (N M,) bool.
     """
     N, M = f.z.shape[0], directions
     near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]

@@ -116,29 +116,30 @@ larger than the depth-only one's.
 """
 from __future__ import annotations
 
-import math
+import warnings
+from typing import NamedTuple
 
 import torch
 from torch.utils.checkpoint import checkpoint
 
-from ..checks import check_bins, check_count, check_thickness, check_voxels, foreground, per_image
+from ..checks import check_count, check_thickness, check_voxels, foreground, per_image
 from ..geometry import project
-from ..voxel import bins_for_span, depth_bins, fit_voxel_range
-from .presets import OrientedPreset
-from .screen import cosine_directions, edge_aware_blur_torch, finish, foreground_indices, pixel_frame, pixel_noise, \
-    prepare, ray_lift, tone
+from ..voxel import depth_bins
+from ..voxel.grid import resolve_grid
+from .presets import DEFAULT_SOFTNESS, OrientedPreset
+from .screen import edge_aware_blur_torch, finish, foreground_indices, half_back_depths, pixel_frame, prepare, \
+    ray_lift, step_rays, tone
 
-__all__ = ["soft_oriented_ao", "soft_march", "column_runs", "straight_through", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
+__all__ = ["soft_oriented_ao", "soft_march", "column_runs", "straight_through", "gradient_mode", "GRADIENT_MODES",
+           "SoftGrid", "SoftRays", "MeshRuns", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
            "SOFT_LIFT", "KEPT_BYTES_PER_PIXEL", "KEPT_BYTES_PER_RUN", "MAX_RUNS", "RUN_PIECE"]
 
-#: Default logistic width s / R: on the demo scene (balanced, 160 x 120,
-#: R = 1) mean |soft - hard| over the foreground is 0.007 and 66 % of its
-#: pixels get a depth gradient above 1e-3 of the largest; at 0.1 R: 0.059 and
-#: 91 %, at 0.005 R: 0.003 and 25 % (README table).
-DEFAULT_SOFTNESS = 0.02
 #: Extra origin lift in units of s: a sample level with its origin leaks
 #: sigmoid(-SOFT_LIFT) = 1.8 % occupancy into its own surface's column.
 SOFT_LIFT = 4.0
+#: The values of ``differentiable=``: no gradient, the soft march, or the
+#: hard forward with the soft march's gradient.
+GRADIENT_MODES = (None, "soft", "straight_through")
 #: Foreground pixels per checkpointed chunk: backward rebuilds one chunk's
 #: graph (88 bytes per ray step: 11.5 MB at balanced's 8 x 16); 256 and
 #: 4096 ran no faster at 160 x 120.
@@ -161,58 +162,72 @@ KEPT_BYTES_PER_RUN = 4
 RUN_PIECE = 1 << 15
 
 
-def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None, far=None, bins=None,
-                     thickness=None, softness=None, voxels=None, who: str = "soft_oriented_ao") -> torch.Tensor:
+def gradient_mode(differentiable, overrides=()) -> str | None:
+    """The one spelling of the gradient mode: None, "soft" or
+    "straight_through". ``True`` and ``False`` (this argument's values before
+    0.2) still mean "soft" and None, with a DeprecationWarning. ``softness``
+    among the ``overrides`` needs a mode."""
+    if isinstance(differentiable, bool):
+        warnings.warn(f"differentiable={differentiable} is deprecated: pass "
+                      f"{repr('soft') if differentiable else 'None'}", DeprecationWarning, stacklevel=3)
+        differentiable = "soft" if differentiable else None
+    if differentiable not in GRADIENT_MODES:
+        raise ValueError(f"`differentiable` must be one of {list(GRADIENT_MODES)}, got {differentiable!r}")
+    if differentiable is None and "softness" in overrides:
+        raise ValueError("`softness` is a setting of differentiable='soft' or 'straight_through'")
+    return differentiable
+
+
+def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None, far=None, voxels=None,
+                     who: str = "soft_oriented_ao") -> torch.Tensor:
     """The soft oriented VSAO of depth-only or mesh-layer voxels,
     differentiable with respect to ``depth`` and ``normals`` (arguments as
     :func:`~vsao_torch.methods.vsao.oriented_ao`; the voxel range and bins
-    are resolved as there and set the bin-sized lift, and for depth-only
-    voxels which columns hold voxels).
+    are resolved as there, by :func:`~vsao_torch.voxel.grid.resolve_grid`,
+    and set the bin-sized lift, and for depth-only voxels which columns hold
+    voxels).
 
-    Args:
-        softness: logistic width s / R, > 0 (default :data:`DEFAULT_SOFTNESS`).
-        thickness: depth-only voxels: T in scene units (default
-            ``config.thickness_per_radius * R``); a one-element tensor gets a
-            gradient too (fitting T to a reference). Mesh-layer voxels hold
-            their thickness already (a number is checked and unused, as the
-            hard path does; a tensor is refused: it would get no gradient).
-        voxels: (B, NW, H, W) int32 mesh-layer voxels and the ``near``, ``far``
-            they were made with (module docstring: their runs; no gradient).
+    ``config.softness``: the logistic width s / R, > 0. ``config.thickness``:
+    depth-only voxels: T in scene units (None: ``thickness_per_radius`` R);
+    a one-element tensor gets a gradient too (fitting T to a reference).
+    Mesh-layer voxels hold their thickness already (a number is unused, as
+    the hard path does; a tensor is refused: it would get no gradient).
+    ``voxels``: (B, NW, H, W) int32 mesh-layer voxels and the ``near``,
+    ``far`` they were made with (module docstring: their runs; no gradient).
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``, background
         1; it carries a ``grad_fn`` whenever an input requires grad (background
         pixels and radius 0 get gradient 0).
     """
-    softness = DEFAULT_SOFTNESS if softness is None else softness
-    if isinstance(softness, bool) or not isinstance(softness, (int, float)) or not 0 < softness < math.inf:
-        raise ValueError(f"`softness` must be a finite logistic width in units of R, > 0, got {softness!r} "
-                         "(differentiable='straight_through' keeps the hard forward)")
     if config.traversal != "steps":
         raise ValueError(f"the soft march relaxes traversal 'steps', got {config.traversal!r}")
     given = normals
     normals, K, radius = prepare(depth, normals, K, radius, who)
     if radius == 0:  # nothing lies within distance 0
         return _zero_gradient(torch.ones_like(depth), depth, given)
-    check_count(config.directions, "directions")
-    check_count(config.steps, "steps")
+    thickness = config.thickness
     runs = None
     if voxels is not None:
         bins = check_voxels(voxels, depth, near, far)
         if torch.is_tensor(thickness):
             raise ValueError("`thickness` as a tensor (fitting T) needs depth-only voxels: mesh-layer `voxels` "
                              "hold their thickness already")
-        if thickness is not None:
-            check_thickness(thickness)
-    near_t, far_t, bins_t = _grid(depth, radius, config, near, far, bins)
+        per = [bins] * depth.shape[0]
+    else:
+        near, far, per = resolve_grid(depth, radius, config.bins_per_radius, near, far, config.bins)
+    B = depth.shape[0]
+    near_t, far_t = per_image(near, B, depth.device, "near"), per_image(far, B, depth.device, "far")
+    bins_t = per_image(per, B, depth.device, "bins")
     if voxels is not None:
         # Each pixel's own bin, as the hard path bins depth: its run (if one
         # starts there) takes the pixel's depth as its start.
-        runs = column_runs(voxels), depth_bins(depth, near_t, far_t, bins).reshape(-1).to(torch.int16)
+        runs = MeshRuns(column_runs(voxels), depth_bins(depth, near_t, far_t, per[0]).reshape(-1).to(torch.int16))
     th = radius * config.thickness_per_radius if thickness is None or runs is not None \
         else _soft_thickness(thickness)
-    ao = soft_march(depth, normals, K, near_t, far_t, (far_t - near_t) / bins_t, radius, th,
-                    softness * radius, config.directions, config.steps, runs)
+    grid = SoftGrid(near_t, far_t, (far_t - near_t) / bins_t)
+    rays = SoftRays(radius, config.directions, config.steps, th, config.softness * radius)
+    ao = soft_march(depth, normals, K, grid, rays, runs)
     if config.blur:
         # Weights from finite stand-ins on background: a NaN there makes a NaN
         # weight, and its 0 gradient times NaN reaches the neighbours' AO. The
@@ -224,18 +239,42 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
     return _zero_gradient(finish(tone(ao, config.occlusion_gain, config.exponent), depth), depth, given)
 
 
-def soft_march(depth, normals, K, near, far, bin_size, radius, thickness, width, directions, steps, runs=None):
-    """Soft visible fraction of ``directions`` rays per foreground pixel.
+class SoftGrid(NamedTuple):
+    """Each image's voxel range and bin depth, (B,) float64."""
+
+    near: torch.Tensor
+    far: torch.Tensor
+    bin_size: torch.Tensor
+
+
+class SoftRays(NamedTuple):
+    """What the soft march's rays are: R, M directions, S steps, the
+    depth-only thickness T in scene units (``math.inf``: to ``far``; a
+    float64 scalar tensor to fit it) and the logistic width s in scene units."""
+
+    radius: float
+    directions: int
+    steps: int
+    thickness: object
+    width: float
+
+
+class MeshRuns(NamedTuple):
+    """Mesh-layer voxels as the soft march reads them: :func:`column_runs`
+    (B H W, R, 2) and each pixel's own bin (B H W,) int16, -1 for none."""
+
+    runs: torch.Tensor
+    own: torch.Tensor
+
+
+def soft_march(depth, normals, K, grid: SoftGrid, rays: SoftRays, runs: MeshRuns | None = None):
+    """Soft visible fraction of ``rays.directions`` rays per foreground pixel.
 
     Args:
         depth: (B, 1, H, W); normals: (B, 3, H, W); K: (B, 3, 3).
-        near, far, bin_size: (B,) float64 voxel range and bin depth.
-        radius: R; thickness: T in scene units (``math.inf``: to ``far``);
-        width: the logistic width s in scene units; directions, steps: M, S.
+        grid: each image's voxel range and bin depth; rays: R, M, S, T, s.
         runs: None for depth-only voxels (each column [d_c, min(d_c + T, far)]),
-            or mesh-layer voxels as (runs, own): :func:`column_runs` (B H W, R, 2)
-            and each pixel's own bin (B H W,) int16, -1 for none (``thickness``
-            is then unused).
+            or the mesh-layer voxels' runs (``rays.thickness`` is then unused).
 
     Returns:
         (B, 1, H, W) float64, NaN on background; differentiable in depth and normals.
@@ -248,38 +287,32 @@ def soft_march(depth, normals, K, near, far, bin_size, radius, thickness, width,
     n_last = normals.double().permute(0, 2, 3, 1).contiguous()
     n_view = n_last.permute(0, 3, 1, 2)
     zd = z_flat.detach()
-    holds = own = None
     chunk = SOFT_CHUNK
     if runs is None:
         b_of = torch.arange(B, device=depth.device).repeat_interleave(H * W)
         # Which columns hold voxels, as depth_bins decides: foreground in [near, far].
-        holds = foreground(zd) & (zd >= near[b_of]) & (zd <= far[b_of])
+        columns = foreground(zd) & (zd >= grid.near[b_of]) & (zd <= grid.far[b_of])
     else:
-        runs, own = runs
-        chunk = max(1, SOFT_CHUNK // runs.shape[1])  # a chunk's graph no larger than R = 1's
+        columns = runs
+        chunk = max(1, SOFT_CHUNK // runs.runs.shape[1])  # a chunk's graph no larger than R = 1's
     out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=depth.device)
     for idx in foreground_indices(zd.view(B, 1, H, W)).split(chunk):
-        # every tensor a top-level argument, so that what checkpoint keeps is what autograd's hooks see
-        out[idx] = checkpoint(_chunk_visibility, z, n_view, K, idx, holds, runs, own, near, far, bin_size, radius,
-                              thickness, width, directions, steps, use_reentrant=False)
+        out[idx] = checkpoint(_chunk_visibility, z, n_view, K, idx, columns, grid, rays, use_reentrant=False)
     return out.view(B, 1, H, W)
 
 
-def _chunk_visibility(z, n_view, K, idx, holds, runs, own, near, far, bin_size, radius, thickness, width, directions,
-                      steps):
+def _chunk_visibility(z, n_view, K, idx, columns, grid: SoftGrid, rays: SoftRays):
     """(N,) soft visible fraction of the pixels ``idx``: the hard march's
     ``per_chunk`` with the soft occupancy (see the module docstring).
-    Depth-only voxels: ``holds`` (B H W,) bool, ``runs`` and ``own`` None;
-    mesh layers: ``runs`` and ``own`` as :func:`soft_march` takes them."""
+    ``columns``: depth-only voxels, (B H W,) bool, which columns hold voxels;
+    mesh layers, their :class:`MeshRuns`."""
     B, _, H, W = z.shape
     f = pixel_frame(idx, H, W, z, n_view, K)
-    bs = bin_size[f.b]
-    lift = ray_lift(f, bs, radius, directions, steps) + SOFT_LIFT * width
-    o = f.x + lift[:, None] * f.n
-    rot, jitter = pixel_noise(f.i, f.j)
-    dirs = cosine_directions(directions, 2 * math.pi * rot, f.n)
-    ts = radius * (torch.arange(steps, device=z.device, dtype=torch.float64)[None] + jitter[:, None]) / steps
-    N, M, S = idx.numel(), directions, steps
+    bs = grid.bin_size[f.b]
+    radius, M, S, width = rays.radius, rays.directions, rays.steps, rays.width
+    lift = ray_lift(f, bs, radius, M, S) + SOFT_LIFT * width
+    o, dirs, ts = step_rays(f, lift, radius, M, S)
+    N = idx.numel()
     q = o[:, None, None, :] + ts[:, None, :, None] * dirs[:, :, None, :]  # (N, M, S, 3)
     u, v, qz, in_front = (t.view(N, M, S) for t in project(q.view(N, M * S, 3), f.fx, f.fy, f.cx, f.cy, f.z))
     jj, ii = torch.floor(u).detach(), torch.floor(v).detach()
@@ -287,22 +320,21 @@ def _chunk_visibility(z, n_view, K, idx, holds, runs, own, near, far, bin_size, 
     row = f.b[:, None, None] * (H * W) + ii.long().clamp(0, H - 1) * W + jj.long().clamp(0, W - 1)
     # A step covers the depths from halfway back to the previous point (the
     # origin for the first) to its own, as in the hard march.
-    prev_z = torch.cat([(-o[:, 2])[:, None, None].expand(N, M, 1), qz[..., :-1]], 2)
-    z_half = 0.5 * (prev_z + qz)
+    z_half = half_back_depths(o, qz)
     z_lo, z_hi = torch.minimum(z_half, qz)[..., None], torch.maximum(z_half, qz)[..., None]
     # Each column's layers as depth intervals [start, end], (N, M, S, R), and
     # which of them are there. Where there is no layer, or the start is a
     # background depth, where() passes exactly 0 gradient (a NaN depth times
     # 0 would be NaN).
-    if runs is None:  # depth-only: one layer, [d_c, d_c + T] clipped at far
-        present = (inside & holds[row])[..., None]
+    if not isinstance(columns, MeshRuns):  # depth-only: one layer, [d_c, d_c + T] clipped at far
+        present = (inside & columns[row])[..., None]
         start = torch.where(present, z.reshape(-1)[row][..., None], torch.ones_like(z_lo))
-        end = torch.minimum(start + thickness, far[f.b][:, None, None, None])
+        end = torch.minimum(start + rays.thickness, grid.far[f.b][:, None, None, None])
     else:
-        first, last = runs[row].long().unbind(-1)  # bins, -1 for no run
+        first, last = columns.runs[row].long().unbind(-1)  # bins, -1 for no run
         present = inside[..., None] & (first >= 0)
-        base, size = near[f.b][:, None, None, None], bs[:, None, None, None]
-        visible = present & (first == own[row].long()[..., None])  # the run at the column's own depth bin
+        base, size = grid.near[f.b][:, None, None, None], bs[:, None, None, None]
+        visible = present & (first == columns.own[row].long()[..., None])  # the run at the column's own depth bin
         start = torch.where(visible, z.reshape(-1)[row][..., None], base + first * size)
         end = base + (last + 1) * size
     occ = torch.sigmoid((z_hi - start) / width) * torch.sigmoid((end - z_lo) / width)
@@ -310,7 +342,7 @@ def _chunk_visibility(z, n_view, K, idx, holds, runs, own, near, far, bin_size, 
     # One layer: the product over it is the layer itself (skipping it keeps
     # the backward's saved tensors to the depth-only march's).
     free = free[..., 0] if free.shape[-1] == 1 else free.prod(-1)
-    return torch.prod(free, dim=2).sum(1) / directions
+    return torch.prod(free, dim=2).sum(1) / M
 
 
 def column_runs(voxels: torch.Tensor, cap: int = MAX_RUNS) -> torch.Tensor:
@@ -369,26 +401,6 @@ def straight_through(hard: torch.Tensor, soft: torch.Tensor) -> torch.Tensor:
     """``hard`` in the forward (bit for bit: soft - soft is +0 for finite soft),
     ``soft``'s gradient in the backward."""
     return hard + (soft - soft.detach())
-
-
-def _grid(depth, radius, config, near, far, bins):
-    """Per image (near, far, bins) as float64 (B,), resolved as
-    :func:`~vsao_torch.methods.vsao.oriented_ao` resolves them (each image
-    its own fitted bin count when nothing is given)."""
-    B = depth.shape[0]
-    if near is None or far is None:
-        fit_near, fit_far, fit_bins = fit_voxel_range(depth.detach(), radius, config.bins_per_radius, by_image=True)
-        if bins is None:
-            bins = fit_bins if near is None and far is None else max(fit_bins)
-        near = fit_near if near is None else near
-        far = fit_far if far is None else far
-    elif bins is None:
-        span = float(torch.as_tensor(far, dtype=torch.float64).max() - torch.as_tensor(near, dtype=torch.float64).min())
-        bins = bins_for_span(span, radius, config.bins_per_radius)
-    for n in (bins if isinstance(bins, list) else [bins]):
-        check_bins(n)
-    bins_t = per_image(bins, B, depth.device, "bins")
-    return per_image(near, B, depth.device, "near"), per_image(far, B, depth.device, "far"), bins_t
 
 
 def _soft_thickness(thickness):

@@ -19,22 +19,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import torch
 from torch import nn
 
 from .. import kernels
-from ..checks import (check_bins, check_count, check_depth, check_K, check_normals, check_radius, check_thickness,
-                      check_voxels, per_image)
+from ..checks import check_depth, check_K, check_normals, check_radius, check_voxels, per_image
 from ..geometry import project
-from ..voxel import bin_range_masks, bins_for_span, depth_bins, fit_voxel_range, pack_bins, popcount, thickness_bins
+from ..voxel import bin_range_masks, depth_bins, pack_bins, popcount, thickness_bins
+from ..voxel.grid import resolve_grid
 from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .poster import poster_ao
-from .presets import OrientedPreset, PosterPreset, get_preset
+from .presets import OrientedPreset, PosterPreset, configure, get_preset
 from .pyramid import march_voxels_pyramid_torch
-from .screen import column_rays, cosine_directions, edge_aware_blur, finish, pixel_noise, prepare, ray_lift, \
-    run_per_pixel, tone
-from .soft import soft_oriented_ao, straight_through
+from .screen import ColumnRay, column_rays, cross_u, cross_v, edge_aware_blur, finish, half_back_depths, prepare, ray_lift, run_per_pixel, \
+    step_rays, tone
+from .soft import gradient_mode, soft_oriented_ao, straight_through
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
 
@@ -43,47 +44,37 @@ STEP_SPAN = 64
 
 
 def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.Tensor | None = None, *,
-             radius: float | None = None, preset: str = "poster", near=None, far=None, bins: int | None = None,
-             window=None, thickness: float | None = None, voxels: torch.Tensor | None = None,
-             directions: int | None = None, steps: int | None = None, blur: bool | None = None,
-             differentiable=False, softness: float | None = None) -> torch.Tensor:
-    r"""Voxel-space ambient occlusion of a batch of depth maps.
+             radius: float | None = None, preset="balanced", near=None, far=None, voxels: torch.Tensor | None = None,
+             differentiable: str | None = None, **overrides) -> torch.Tensor:
+    r"""Oriented voxel-space ambient occlusion of a batch of depth maps.
 
     Args:
         depth: (B, 1, H, W) view-space linear depth; <= 0, NaN, inf = background.
-        normals: (B, 3, H, W) view-space normals. The oriented presets need
-            them (estimated from depth with kornia when None); ``poster``
-            ignores them.
-        K: (3, 3) or (B, 3, 3) intrinsics; needed by the oriented presets.
-        radius: AO radius R in scene units; needed by the oriented presets
-            (``poster``'s box is fixed in pixels and bins).
-        preset: a name in :data:`~vsao_torch.methods.presets.PRESETS`.
-        near, far: the voxel range (numbers or (B,) tensors). Default for
-            ``poster``: each image's foreground min and max; for the
-            oriented presets: :func:`~vsao_torch.voxel.grid.fit_voxel_range`.
-            Pass the camera's znear/zfar for the poster's grid literally.
-        bins: depth bins per pixel, a multiple of 32 (default: the preset's,
-            or for oriented presets from R and the range).
-        window: ``poster`` only: (pixels, bins) box size, both odd.
-        thickness: filled behind each visible surface of depth-only input,
-            in scene units (``math.inf``: solid to the far end). Default: the
-            preset's (solid for ``poster``, 0.5 R for the oriented ones).
+        normals: (B, 3, H, W) view-space normals (estimated from depth with
+            kornia when None).
+        K: (3, 3) or (B, 3, 3) intrinsics.
+        radius: AO radius R in scene units.
+        preset: a name in :data:`~vsao_torch.methods.presets.PRESETS`
+            (default ``"balanced"``) or an
+            :class:`~vsao_torch.methods.presets.OrientedPreset`.
+        near, far: the voxel range (numbers or (B,) tensors); default
+            :func:`~vsao_torch.voxel.grid.fit_voxel_range` per image.
         voxels: (B, NW, H, W) int32 voxels made elsewhere, e.g. by
             :func:`~vsao_torch.voxel.mesh.voxelize_mesh` (all layers of a
             mesh); then ``near`` and ``far`` must be the ones they were made with.
-        directions, steps: oriented presets: override the ray count and steps per ray.
-        blur: oriented presets: override the edge-aware blur (False shows the
-            raw rotated-pattern estimate).
-        differentiable: oriented presets, depth-only or mesh-layer
-            ``voxels``: ``True`` for the soft march
-            (:mod:`~vsao_torch.methods.soft`), a forward with its exact
-            gradient in ``depth`` and ``normals``; ``"straight_through"`` for
-            this function's hard output, bit for bit, with the soft march's
-            gradient; ``False``: no gradient. Given ``voxels`` are constants
-            but for each column's visible run, which starts at that pixel's
-            depth (so occluders' depths get a gradient as without voxels).
-        softness: the soft march's logistic width in units of R (default
-            :data:`~vsao_torch.methods.soft.DEFAULT_SOFTNESS`).
+        differentiable: None (no gradient: integer counts), ``"soft"`` (the
+            soft march, :mod:`~vsao_torch.methods.soft`: a smooth forward with
+            its exact gradient in ``depth``, ``normals`` and a tensor
+            ``thickness``) or ``"straight_through"`` (this function's hard
+            output bit for bit with the soft march's gradient). Given
+            ``voxels`` are constants but for each column's visible run, which
+            starts at that pixel's depth.
+        **overrides: any setting of the preset, by its field name, e.g.
+            ``directions``, ``steps``, ``blur=False`` (the raw rotated-pattern
+            estimate), ``bins`` (depth bins per pixel, a multiple of 32),
+            ``thickness`` (scene units behind each depth-only surface;
+            ``math.inf``: solid), ``softness`` (the soft march's logistic
+            width in units of R), ``traversal``.
 
     Returns:
         (B, 1, H, W) accessibility in [0, 1], dtype of ``depth``; background 1.
@@ -92,48 +83,51 @@ def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.
         depth (B, 1, H, W), normals (B, 3, H, W), K (3, 3) or (B, 3, 3) -> (B, 1, H, W).
 
     Math:
-        ``poster``: :math:`A(p) = 1 - N_{set}(p) / N_{sampled}(p)` over the
-        7 x 7 x 33 box around p's voxel (:func:`~vsao_torch.methods.poster.poster_ao`).
+        :math:`A \approx \frac{1}{M}\sum_m (1 - V_m)` with M cosine-distributed
+        rays marched through the voxels (:func:`oriented_ao`). Counts are
+        integers, so there is no useful gradient; ``differentiable`` relaxes
+        each step's test to a logistic overlap of the step's depth interval
+        with the column's voxel runs.
 
-        Oriented presets: :math:`A \approx \frac{1}{M}\sum_m (1 - V_m)` with M
-        cosine-distributed rays marched through the voxels
-        (:func:`oriented_ao`). Counts are integers, so there is no useful
-        gradient; ``differentiable`` relaxes each step's test to a logistic
-        overlap of the step's depth interval with the column's voxel runs.
+    The poster's box count is :func:`~vsao_torch.methods.poster.poster_ao`;
+    ``preset="poster"`` here still runs it (deprecated: it takes no radius,
+    normals or K).
     """
-    cfg = get_preset(preset)
-    if not (isinstance(differentiable, bool) or differentiable == "straight_through"):
-        raise ValueError(f"`differentiable` must be False, True or 'straight_through', got {differentiable!r}")
-    if differentiable is not False and isinstance(cfg, PosterPreset):
-        raise ValueError(f"`differentiable` needs an oriented preset, got preset {preset!r}")
-    if softness is not None and differentiable is False:
-        raise ValueError("`softness` is a setting of `differentiable=True` or 'straight_through'")
+    mode = gradient_mode(differentiable, overrides)
+    if isinstance(get_preset(preset), PosterPreset):
+        return _poster_by_name(depth, radius, mode, near=near, far=far, voxels=voxels, **overrides)
+    cfg = configure(preset, overrides, OrientedPreset)
     check_depth(depth)
     if normals is not None:
         check_normals(normals, depth)
     if K is not None:
         K = check_K(K, depth)
-    if isinstance(cfg, PosterPreset):
-        for name, v in (("directions", directions), ("steps", steps), ("blur", blur)):
-            if v is not None:
-                raise ValueError(f"`{name}` is a setting of the oriented presets, not of preset 'poster'")
-        return poster_ao(depth, near=near, far=far, bins=cfg.bins if bins is None else bins,
-                         window=cfg.window if window is None else window,
-                         thickness=cfg.thickness if thickness is None else thickness, voxels=voxels)
-    if window is not None:
-        raise ValueError(f"`window` is a setting of preset 'poster', not of preset {preset!r}")
-    changes = {k: v for k, v in (("directions", directions), ("steps", steps)) if v is not None}
-    if blur is not None:
-        changes["blur"] = bool(blur)
-    cfg = dataclasses.replace(cfg, **changes)
-    grid = dict(radius=radius, config=cfg, near=near, far=far, bins=bins, thickness=thickness, who=f"preset {preset!r}")
-    if differentiable is False:
-        return oriented_ao(depth, normals, K, voxels=voxels, **grid)
-    soft = soft_oriented_ao(depth, normals, K, softness=softness, voxels=voxels, **grid)
-    if differentiable is True:
+    who = f"preset {preset!r}" if isinstance(preset, str) else "voxel_ao"
+    grid = dict(radius=radius, config=cfg, near=near, far=far, voxels=voxels, who=who)
+    if mode is None:
+        return oriented_ao(depth, normals, K, **grid)
+    soft = soft_oriented_ao(depth, normals, K, **grid)
+    if mode == "soft":
         return soft
     plain = None if normals is None else normals.detach()
-    return straight_through(oriented_ao(depth.detach(), plain, K, voxels=voxels, **grid), soft)
+    return straight_through(oriented_ao(depth.detach(), plain, K, **grid), soft)
+
+
+def _poster_by_name(depth, radius, mode, **kwargs):
+    """``voxel_ao(preset="poster")``: kept for scripts written before
+    :func:`poster_ao` was public. The box is fixed in pixels and bins, so a
+    radius would be ignored: warned, not refused, as such scripts pass one
+    for every preset."""
+    warnings.warn("voxel_ao(preset='poster') is deprecated: call poster_ao(depth, ...), the poster's box count",
+                  DeprecationWarning, stacklevel=3)
+    if radius is not None:
+        warnings.warn(f"the poster's box count has no radius: radius={radius!r} is ignored (its box is "
+                      "fixed in pixels and bins; an oriented preset such as 'balanced' takes R)", stacklevel=3)
+    if mode is not None:
+        raise ValueError("`differentiable` needs an oriented preset, got preset 'poster'")
+    settings = {k: kwargs.pop(k) for k in list(kwargs) if k not in ("near", "far", "voxels")}
+    configure("poster", settings)  # names the settings the box count has, if one is not
+    return poster_ao(depth, **kwargs, **settings)
 
 
 def by_bin_count(depth, bins_by_image, run):
@@ -151,39 +145,29 @@ def by_bin_count(depth, bins_by_image, run):
     return out
 
 
-def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None, far=None, bins=None,
-                thickness=None, voxels=None, who: str = "oriented_ao") -> torch.Tensor:
+def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None, far=None, voxels=None,
+                who: str = "oriented_ao") -> torch.Tensor:
     """Oriented VSAO with an explicit :class:`~vsao_torch.methods.presets.OrientedPreset`
-    (the arguments as :func:`voxel_ao`'s). Voxels are made from ``depth``
+    (the arguments as :func:`voxel_ao`'s; ``config.bins`` and
+    ``config.thickness`` as its overrides). Voxels are made from ``depth``
     unless given; the range is fitted per image unless given."""
     normals, K, radius = prepare(depth, normals, K, radius, who)
     if radius == 0:  # nothing lies within distance 0
         return torch.ones_like(depth)
-    check_count(config.directions, "directions")
-    check_count(config.steps, "steps")
-    if thickness is not None:
-        check_thickness(thickness)
     B = depth.shape[0]
     if voxels is not None:
         bins = check_voxels(voxels, depth, near, far)
-    elif near is None or far is None:
-        # All images at once, each with its own range and bin count (the one host read).
-        fit_near, fit_far, fit_bins = fit_voxel_range(depth, radius, config.bins_per_radius, by_image=True)
-        if near is None and far is None and bins is None and len(set(fit_bins)) > 1:
-            return by_bin_count(depth, fit_bins, lambda sel, n_bins: oriented_ao(
-                depth[sel], normals[sel], K[sel], radius=radius, config=config, near=fit_near[sel],
-                far=fit_far[sel], bins=n_bins, thickness=thickness, who=who))
-        near = fit_near if near is None else near
-        far = fit_far if far is None else far
-        bins = max(fit_bins) if bins is None else bins
-    elif bins is None:
-        span = float(torch.as_tensor(far, dtype=torch.float64).max() - torch.as_tensor(near, dtype=torch.float64).min())
-        bins = bins_for_span(span, radius, config.bins_per_radius)
-    check_bins(bins)
+    else:
+        near, far, per = resolve_grid(depth, radius, config.bins_per_radius, near, far, config.bins)
+        if len(set(per)) > 1:  # each image's own fitted bin count: one march per count
+            return by_bin_count(depth, per, lambda sel, n_bins: oriented_ao(
+                depth[sel], normals[sel], K[sel], radius=radius, config=dataclasses.replace(config, bins=n_bins),
+                near=near[sel], far=far[sel], who=who))
+        bins = per[0]
     near_t = per_image(near, B, depth.device, "near")
     far_t = per_image(far, B, depth.device, "far")
     if voxels is None:
-        th = radius * config.thickness_per_radius if thickness is None else thickness
+        th = float(config.thickness_at(radius))
         # Each image's thickness in its own bins (as one by one), in one pass.
         t = None if math.isinf(th) else thickness_bins(th, near_t, far_t, bins, by_image=True)
         voxels = pack_bins(depth_bins(depth, near_t, far_t, bins), bins, t)  # the bin indices die here
@@ -230,21 +214,17 @@ def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions,
 
     def per_chunk(idx, f):
         near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
-        o = f.x + ray_lift(f, bin_size, radius, directions, steps)[:, None] * f.n
-        rot, jitter = pixel_noise(f.i, f.j)
-        dirs = cosine_directions(directions, 2 * math.pi * rot, f.n)
-        ts = radius * (torch.arange(steps, device=dev, dtype=torch.float64)[None] + jitter[:, None]) / steps  # (N, S)
+        rays = step_rays(f, ray_lift(f, bin_size, radius, directions, steps), radius, directions, steps)
         visible = torch.zeros(idx.numel(), dtype=torch.float64, device=dev)
         for m in range(directions):
-            q = o[:, None, :] + ts[..., None] * dirs[:, m, None, :]  # (N, S, 3)
+            q = rays.origin[:, None, :] + rays.ts[..., None] * rays.dirs[:, m, None, :]  # (N, S, 3)
             u, v, qz, in_front = project(q, f.fx, f.fy, f.cx, f.cy, f.z)
             jj, ii = torch.floor(u), torch.floor(v)
             inside = in_front & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
             bq = torch.floor((qz - near_b[:, None]) / bin_size[:, None])
             # A step covers the depths from halfway back to the previous point
             # (the ray origin for the first) to this point, in this point's column.
-            prev_z = torch.cat([-o[:, 2:3], qz[:, :-1]], 1)
-            b_half = torch.floor((0.5 * (prev_z + qz) - near_b[:, None]) / bin_size[:, None])
+            b_half = torch.floor((half_back_depths(rays.origin, qz) - near_b[:, None]) / bin_size[:, None])
             lo = torch.minimum(b_half, bq)
             hi = torch.maximum(b_half, bq)
             lo = torch.maximum(lo, hi - (STEP_SPAN - 1)).clamp(min=0)
@@ -300,40 +280,36 @@ def march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directi
         for _ in range(max_cells):
             if ray.numel() == 0:
                 break
-            ox, oy, z0, wx, wy, wz, fx, fy, cx, cy, nb, bs, img, t_end, su, sv = fixed.unbind(1)
+            r = ColumnRay(*fixed.unbind(1))
             t, j, i = pos.unbind(1)
             # the t where the ray leaves the column through its next vertical / horizontal boundary
-            U = j + (su > 0).double()
-            slope_u = fx * wx + (U - cx) * wz
-            t_u = torch.where(su * slope_u > 0, ((U - cx) * z0 - fx * ox) / slope_u, inf)
-            V = i + (sv > 0).double()
-            slope_v = fy * wy + (cy - V) * wz
-            t_v = torch.where(sv * slope_v < 0, ((cy - V) * z0 - fy * oy) / slope_v, inf)
-            t_out = torch.maximum(torch.minimum(torch.minimum(t_u, t_v), t_end), t)
+            t_u = cross_u(j + (r.su > 0).double(), r, inf)
+            t_v = cross_v(i + (r.sv > 0).double(), r, inf)
+            t_out = torch.maximum(torch.minimum(torch.minimum(t_u, t_v), r.t_end), t)
             # the bins of the depths at the column's entry and exit: the ray spans all between
-            b_in = torch.floor((z0 - t * wz - nb) / bs)
-            b_out = torch.floor((z0 - t_out * wz - nb) / bs)
+            b_in = torch.floor((r.z0 - t * r.wz - r.near) / r.bin_size)
+            b_out = torch.floor((r.z0 - t_out * r.wz - r.near) / r.bin_size)
             lo, hi = torch.minimum(b_in, b_out), torch.maximum(b_in, b_out)
             inside = (i >= 0) & (i < H) & (j >= 0) & (j < W) & (hi >= 0) & (lo <= bins - 1)
-            row = torch.where(inside, (img * (H * W) + i.clamp(0, H - 1) * W + j.clamp(0, W - 1)).long(),
+            row = torch.where(inside, (r.image * (H * W) + i.clamp(0, H - 1) * W + j.clamp(0, W - 1)).long(),
                               torch.full_like(ray, empty))
             masks = bin_range_masks(torch.where(inside, lo.clamp(min=0), torch.zeros_like(lo)).long(),
                                     torch.where(inside, hi, -torch.ones_like(hi)).long(), bins)  # (rays, NW)
             blocked = inside & ((table[row[:, None] * NW + words] & masks) != 0).any(1)
             hit[ray[blocked]] = True
             # into the next column (both at a corner)
-            j = j + torch.where(t_u <= t_v, su, torch.zeros_like(su))
-            i = i + torch.where(t_v <= t_u, sv, torch.zeros_like(sv))
-            gone = ((j < 0) & (su <= 0)) | ((j >= W) & (su >= 0)) | ((i < 0) & (sv <= 0)) | ((i >= H) & (sv >= 0))
-            keep = ~blocked & (t_out < t_end) & ~gone
+            j = j + torch.where(t_u <= t_v, r.su, torch.zeros_like(r.su))
+            i = i + torch.where(t_v <= t_u, r.sv, torch.zeros_like(r.sv))
+            gone = ((j < 0) & (r.su <= 0)) | ((j >= W) & (r.su >= 0)) | ((i < 0) & (r.sv <= 0)) | ((i >= H) & (r.sv >= 0))
+            keep = ~blocked & (t_out < r.t_end) & ~gone
             fixed, pos, ray = fixed[keep], torch.stack([t_out, j, i], 1)[keep], ray[keep]
         return (~hit).double().view(N, M).sum(1) / directions
 
     return run_per_pixel(depth, normals, K, per_chunk)
 
 
-def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str = "accurate", *,
-                  differentiable=False, softness: float | None = None) -> torch.Tensor:
+def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset="balanced", *,
+                  differentiable: str | None = None, **overrides) -> torch.Tensor:
     """:func:`voxel_ao` over every surface layer of a mesh: the range fitted
     to ``depth``, :func:`~vsao_torch.voxel.mesh.voxelize_mesh` with interiors
     filled from entry to exit and the preset's thickness behind open surfaces
@@ -342,45 +318,43 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
     Args:
         mesh: a path, trimesh mesh/scene or EmbreeScene; cameras: the views of
             ``depth`` (B of them); depth, normals, K: their G-buffer.
-        radius: AO radius R in scene units; preset: an oriented preset.
-        differentiable, softness: as :func:`voxel_ao`'s: the gradient reaches
-            ``depth`` and ``normals``; the voxelization itself has none (the
-            mesh is not an input).
+        radius: AO radius R in scene units; preset: an oriented preset
+            (default ``"balanced"``) or its config.
+        differentiable, **overrides: as :func:`voxel_ao`'s: the gradient
+            reaches ``depth`` and ``normals``; the voxelization itself has none
+            (the mesh is not an input).
     """
-    cfg = get_preset(preset, OrientedPreset)
+    differentiable = gradient_mode(differentiable, overrides)
+    cfg = configure(preset, overrides, OrientedPreset)
     radius = check_radius(radius, "mesh_voxel_ao")
-    soft = dict(differentiable=differentiable, softness=softness)
     if radius == 0:
-        return voxel_ao(depth, normals, K, radius=0.0, preset=preset, **soft)
-    near, far, fit_bins = fit_voxel_range(depth, radius, cfg.bins_per_radius, by_image=True)
+        return voxel_ao(depth, normals, K, radius=0.0, preset=cfg, differentiable=differentiable)
+    near, far, fit_bins = resolve_grid(depth, radius, cfg.bins_per_radius, bins=cfg.bins)
     if len(set(fit_bins)) > 1:  # each view as it is alone: see by_bin_count
         K = check_K(K, depth)
         return by_bin_count(depth, fit_bins, lambda sel, n: mesh_voxel_ao(
-            mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius, preset, **soft))
+            mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius,
+            dataclasses.replace(cfg, bins=n), differentiable=differentiable))
     bins = fit_bins[0]
-    t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
-    if kernels.BACKEND == "numba":  # rasterized once per view (on the depth's device); Embree is its oracle
-        vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
-    else:
-        from ..voxel import voxelize_mesh  # Embree loads only when mesh layers are asked for
-
-        vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
-    vox = vox.to(depth.device)
-    return voxel_ao(depth, normals, K, radius=radius, preset=preset, voxels=vox, near=near, far=far, **soft)
+    t_bins = thickness_bins(float(cfg.thickness_at(radius)), near, far, bins)
+    # rasterized once per view (on the depth's device); Embree is its oracle
+    vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins).to(depth.device)
+    return voxel_ao(depth, normals, K, radius=radius, preset=cfg, voxels=vox, near=near, far=far,
+                    differentiable=differentiable)
 
 
 class VoxelAO(nn.Module):
-    """Module form of :func:`voxel_ao`; the keyword arguments are fixed at construction
-    (``differentiable=True`` or ``"straight_through"`` and ``softness`` among
-    them). Mesh-layer voxels are made per batch: pass them to :func:`voxel_ao`
-    or use :func:`mesh_voxel_ao`, whose ``differentiable`` means the same.
+    """Module form of :func:`voxel_ao`; the keyword arguments (radius, preset,
+    default ``"balanced"``, ``differentiable``, the preset's overrides) are
+    fixed at construction. Mesh-layer voxels are made per batch: pass them to
+    :func:`voxel_ao` or use :func:`mesh_voxel_ao`.
 
     Shape:
         depth (B, 1, H, W), normals (B, 3, H, W) or None, K (3, 3)/(B, 3, 3) or None
         -> (B, 1, H, W).
     """
 
-    def __init__(self, preset: str = "poster", **kwargs):
+    def __init__(self, preset="balanced", **kwargs):
         super().__init__()
         get_preset(preset)
         self.preset, self.kwargs = preset, kwargs

@@ -9,7 +9,7 @@ import torch
 
 from ..checks import check_bins, check_depth, foreground, per_image
 
-__all__ = ["fit_depth_range", "fit_voxel_range", "foreground_quantiles", "depth_bins", "bins_for_span",
+__all__ = ["fit_depth_range", "fit_voxel_range", "resolve_grid", "foreground_quantiles", "depth_bins", "bins_for_span",
            "thickness_bins", "MAX_BINS", "RANGE_QUANTILES"]
 
 #: Bins per pixel at most: 32 words, 4 KiB per pixel column. Past it bins
@@ -173,6 +173,41 @@ def bins_for_span(span, radius: float, bins_per_radius: float, max_bins: int = M
     # far above any bin count) so that its int64 conversion cannot overflow.
     need = torch.ceil(span.double() / (radius / bins_per_radius)).clamp(max=2.0 ** 40)
     return (torch.ceil(need / 32) * 32).clamp(32, max_bins).long()
+
+
+def resolve_grid(depth: torch.Tensor, radius: float, bins_per_radius: float, near=None, far=None,
+                 bins: int | None = None) -> tuple:
+    """The voxel range and bin counts of an oriented march, decided once for
+    the hard march, the soft march and mesh layers alike.
+
+    - ``near`` and ``far`` not both given: each image's fitted range
+      (:func:`fit_voxel_range`) where one is missing; with nothing given
+      each image keeps its own fitted bin count (a batch then gives what its
+      images give one by one), else all take ``bins`` or the widest's count.
+    - both given and no ``bins``: the bins for the batch's widest span
+      (:func:`bins_for_span`).
+
+    Returns:
+        (near, far, bins): near and far as given or fitted ((B,) float64
+        tensors where fitted), bins a list of B checked ints.
+    """
+    B = depth.shape[0]
+    if near is None or far is None:
+        fit_near, fit_far, fit_bins = fit_voxel_range(depth.detach(), radius, bins_per_radius, by_image=True)
+        if bins is None:
+            per = fit_bins if near is None and far is None else [max(fit_bins)] * B
+        else:
+            per = [bins] * B
+        near = fit_near if near is None else near
+        far = fit_far if far is None else far
+    elif bins is None:
+        span = float(torch.as_tensor(far, dtype=torch.float64).max() - torch.as_tensor(near, dtype=torch.float64).min())
+        per = [bins_for_span(span, radius, bins_per_radius)] * B
+    else:
+        per = [bins] * B
+    for n in set(per):
+        check_bins(n)
+    return near, far, per
 
 
 def thickness_bins(thickness: float, near, far, bins: int, *, by_image: bool = False):

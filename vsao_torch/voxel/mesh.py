@@ -1,4 +1,7 @@
-"""Every surface layer of a mesh in the screen-space voxels, found with Embree."""
+"""Every surface layer of a mesh in the screen-space voxels: :func:`voxelize_mesh`
+rasterizes the triangles once per view (the fused kernel,
+:func:`vsao_torch.kernels.voxelize_mesh`); :func:`voxelize_mesh_embree`, the
+same found with Embree by re-tracing past each hit, is its slow, readable oracle."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,16 +10,48 @@ import torch
 from ..camera import Camera, world_rays
 from ..checks import check_bins, check_count, per_image
 from ..embree import EmbreeScene
-from .pack import bin_range_masks
+from .pack import bin_range_masks, renamed_thickness
 
-__all__ = ["voxelize_mesh"]
+__all__ = ["voxelize_mesh", "voxelize_mesh_embree"]
 
 
-def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False, max_layers: int = 32,
-                  thickness: int = 1):
+def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False, thickness_bins: int = 1,
+                  **deprecated) -> torch.Tensor:
     """Multi-layer voxelization of a mesh: every surface crossing along each
     pixel's ray sets its bin (what the poster's single-pass GPU voxelization
-    does), found with Embree by re-tracing past each hit.
+    does), by rasterizing the triangles once per view (Eisemann and Decoret's
+    single pass; :func:`vsao_torch.kernels.voxelize_mesh`, bitwise
+    :func:`voxelize_mesh_embree` on the cases tested).
+
+    Args:
+        mesh: a path, trimesh mesh/scene, or :class:`~vsao_torch.embree.EmbreeScene`.
+        cameras: a :class:`~vsao_torch.camera.Camera` or a list (one size).
+        near, far: the voxel range (numbers or one per camera; CUDA tensors
+            voxelize on the GPU).
+        bins: a multiple of 32.
+        solid: also fill the bins from each entry crossing (a face turned to
+            the camera) to the next exit behind it, as Eisemann and Decoret's
+            solid voxelization fills interiors; needs outward normals. Open
+            surfaces, with no exit behind them, keep ``thickness_bins``.
+        thickness_bins: bins set from each crossing away from the camera: 1
+            marks the crossing only; more gives thin surfaces a depth that
+            stepped rays cannot skip.
+
+    Returns:
+        (B, bins // 32, H, W) int32 voxels (bin 0 nearest the camera).
+    """
+    thickness_bins = renamed_thickness(thickness_bins, deprecated, 1)
+    check_bins(bins)
+    check_count(thickness_bins, "thickness_bins")
+    from .. import kernels  # the kernels import the voxel layer's oracles
+
+    return kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=solid, thickness=thickness_bins)
+
+
+def voxelize_mesh_embree(mesh, cameras, near, far, bins: int = 128, solid: bool = False, max_layers: int = 32,
+                         thickness_bins: int = 1):
+    """:func:`voxelize_mesh` found with Embree by re-tracing past each hit:
+    the rasterizing kernel's oracle (arguments as there).
 
     Args:
         mesh: a path, trimesh mesh/scene, or :class:`~vsao_torch.embree.EmbreeScene`.
@@ -28,15 +63,13 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
             solid voxelization fills interiors; needs outward normals. Open
             surfaces, with no exit behind them, keep ``thickness``.
         max_layers: crossings followed per ray.
-        thickness: bins (the voxel layer counts in bins) set from each
-            crossing away from the camera: 1 marks the crossing only; more
-            gives thin surfaces a depth that stepped rays cannot skip.
+        thickness_bins: bins set from each crossing away from the camera.
 
     Returns:
         (B, bins // 32, H, W) int32 voxels (bin 0 nearest the camera).
     """
     check_bins(bins)
-    check_count(thickness, "thickness", " of bins")
+    check_count(thickness_bins, "thickness_bins")
     scene = EmbreeScene.of(mesh)
     cams = [cameras] if isinstance(cameras, Camera) else list(cameras)
     B = len(cams)
@@ -69,10 +102,10 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
         k = torch.floor((z - near_t[b]) / (far_t[b] - near_t[b]) * bins)
         hit = torch.isfinite(z)
         kk = torch.where(hit, k, torch.full_like(k, -1)).long()
-        hi = kk + thickness - 1
+        hi = kk + thickness_bins - 1
         if solid:
             # From each entry to the next exit behind it (outward normals);
-            # an entry with no exit behind it (an open surface) keeps `thickness`.
+            # an entry with no exit behind it (an open surface) keeps `thickness_bins`.
             next_exit = torch.full_like(kk[0], -1)
             for layer in range(kk.shape[0] - 1, -1, -1):
                 is_exit = hit[layer] & ~entry[layer]

@@ -4,6 +4,8 @@ words). Bit 31 is the sign bit, so every shift here either works in int64 or
 masks after shifting (torch ``>>`` on int32 is arithmetic)."""
 from __future__ import annotations
 
+import warnings
+
 import torch
 
 from .. import kernels
@@ -65,13 +67,29 @@ def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int, words: torch.
     return as_int32_bits(torch.where(b > a, m, torch.zeros_like(m)))
 
 
-def pack_bins(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
+def renamed_thickness(thickness_bins, deprecated: dict, default):
+    """``thickness_bins``, or the value passed by its name before 0.2,
+    ``thickness`` (a count of bins then; ``thickness`` now means scene units
+    everywhere), with a DeprecationWarning. Any other keyword is refused."""
+    extra = sorted(set(deprecated) - {"thickness"})
+    if extra:
+        raise TypeError(f"unexpected keyword argument {extra[0]!r}")
+    if "thickness" in deprecated:
+        if thickness_bins is not default:
+            raise TypeError("pass `thickness_bins` only (`thickness` is its old name)")
+        warnings.warn("`thickness` (a count of bins) is now `thickness_bins`; `thickness` means scene units",
+                      DeprecationWarning, stacklevel=3)
+        return deprecated["thickness"]
+    return thickness_bins
+
+
+def pack_bins(k: torch.Tensor, bins: int, thickness_bins=1) -> torch.Tensor:
     """Bin indices packed into voxel words.
 
     Args:
         k: (B, 1, H, W) int64 bin indices, -1 = none (see :func:`depth_bins`).
         bins: bins per pixel, a multiple of 32.
-        thickness: bins set from each pixel's own away from the camera: a
+        thickness_bins: bins set from each pixel's own away from the camera: a
             positive int, a (B,) int64 tensor of one per image (each image's
             thickness in its own grid, as :func:`thickness_bins` gives with
             ``by_image``; its values, >= 1, are not read back from the
@@ -79,28 +97,29 @@ def pack_bins(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
 
     Returns:
         (B, bins // 32, H, W) int32: bit ``b % 32`` of word ``b // 32`` set for
-        the bins ``k .. k + thickness - 1`` (clipped to the column).
+        the bins ``k .. k + thickness_bins - 1`` (clipped to the column).
     """
+    thickness = thickness_bins
     if isinstance(thickness, torch.Tensor):
         B = k.shape[0]
         if thickness.dtype != torch.int64 or thickness.numel() not in (1, B):
-            raise ValueError(f"`thickness` as a tensor must be int64 with one value per image (B = {B}), got "
+            raise ValueError(f"`thickness_bins` as a tensor must be int64 with one value per image (B = {B}), got "
                              f"{thickness.dtype} of {thickness.numel()} values")
         thickness = thickness.to(k.device).reshape(-1).expand(B)
     elif thickness is not None:
-        check_count(thickness, "thickness", " of bins (or None, solid)")
+        check_count(thickness, "thickness_bins", " (or None, solid)")
     if kernels.available(k.device, "pack_bins"):
         return kernels.pack_bins(k, bins, thickness)
     return pack_bins_torch(k, bins, thickness)
 
 
-def pack_bins_torch(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
+def pack_bins_torch(k: torch.Tensor, bins: int, thickness_bins=1) -> torch.Tensor:
     """The readable spec of :func:`pack_bins` and its kernel's oracle."""
     k = k[:, 0]
-    if thickness is None:
+    if thickness_bins is None:
         hi = torch.full_like(k, bins - 1)
     else:
-        hi = k + torch.as_tensor(thickness, dtype=torch.int64, device=k.device).reshape(-1, 1, 1) - 1
+        hi = k + torch.as_tensor(thickness_bins, dtype=torch.int64, device=k.device).reshape(-1, 1, 1) - 1
     hi = torch.where(k >= 0, hi, torch.full_like(k, -1))  # empty range for background
     # One word at a time: the int64 temporaries of bin_range_masks then take
     # 8 bytes per pixel each, not 8 per pixel per word (a 128-bin column of
@@ -111,23 +130,26 @@ def pack_bins_torch(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
     return out
 
 
-def voxelize_depth(depth: torch.Tensor, near, far, bins: int = 128, thickness: int | None = 1) -> torch.Tensor:
+def voxelize_depth(depth: torch.Tensor, near, far, bins: int = 128, thickness_bins: int | None = 1,
+                   **deprecated) -> torch.Tensor:
     """Pack depth into the screen-space voxel bitmask buffer.
 
     Args:
         depth: (B, 1, H, W) view-space linear depth; 0, negative, NaN or inf = background.
         near, far: the voxel range: numbers, or one value per image (B,).
         bins: depth bins per pixel, a multiple of 32 (poster: 128).
-        thickness: bins set per pixel (the voxel layer counts in bins), from
-            its surface bin away from the camera: 1 = the visible surface
-            only; ``None`` = solid from the surface to the far end (a height
-            field: what lies behind a depth map is taken as filled).
+        thickness_bins: bins set per pixel from its surface bin away from the
+            camera: 1 = the visible surface only; ``None`` = solid from the
+            surface to the far end (a height field: what lies behind a depth
+            map is taken as filled). (Thickness in scene units, as the AO
+            methods take it, is :func:`~vsao_torch.voxel.grid.thickness_bins` away.)
 
     Returns:
         (B, bins // 32, H, W) int32: bit ``k % 32`` of word ``k // 32`` is set
         for the bins ``k`` the pixel fills (see :func:`~vsao_torch.voxel.grid.depth_bins`).
     """
-    return pack_bins(depth_bins(depth, near, far, bins), bins, thickness)
+    thickness_bins = renamed_thickness(thickness_bins, deprecated, 1)
+    return pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins)
 
 
 def unpack_voxels(voxels: torch.Tensor) -> torch.Tensor:
@@ -137,5 +159,4 @@ def unpack_voxels(voxels: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"`voxels` must be int32 (B, NW, H, W), got {got}")
     shifts = torch.arange(32, device=voxels.device, dtype=torch.int32).view(1, 1, 32, 1, 1)
     bits = ((voxels.unsqueeze(2) >> shifts) & 1).bool()  # (B, NW, 32, H, W); & 1 undoes the sign fill
-    B, NW, _, H, W = bits.shape
-    return bits.reshape(B, NW * 32, H, W)
+    return bits.flatten(1, 2)
