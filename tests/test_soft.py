@@ -502,8 +502,8 @@ def test_mesh_layer_refusals():
         voxel_ao(depth, normals, K, radius=1.0, preset="fast", voxels=vox, differentiable="straight_through")
     with pytest.raises(ValueError, match="thickness"):
         voxel_ao(depth, normals, K, voxels=vox, thickness=torch.tensor(0.4, requires_grad=True), **kw)
-    with pytest.raises(ValueError, match="oriented preset"):
-        voxel_ao(depth, voxels=vox, near=1.5, far=5.0, differentiable="soft")
+    with pytest.raises(ValueError, match="oriented preset"), pytest.warns(DeprecationWarning, match="poster_ao"):
+        voxel_ao(depth, preset="poster", voxels=vox, near=1.5, far=5.0, differentiable="soft")
 
 
 def test_gradcheck_with_the_tone_curve_float64():

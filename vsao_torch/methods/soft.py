@@ -287,28 +287,30 @@ def soft_march(depth, normals, K, grid: SoftGrid, rays: SoftRays, runs: MeshRuns
     n_last = normals.double().permute(0, 2, 3, 1).contiguous()
     n_view = n_last.permute(0, 3, 1, 2)
     zd = z_flat.detach()
-    chunk = SOFT_CHUNK
+    chunk, own = SOFT_CHUNK, None
     if runs is None:
         b_of = torch.arange(B, device=depth.device).repeat_interleave(H * W)
         # Which columns hold voxels, as depth_bins decides: foreground in [near, far].
         columns = foreground(zd) & (zd >= grid.near[b_of]) & (zd <= grid.far[b_of])
     else:
-        columns = runs
-        chunk = max(1, SOFT_CHUNK // runs.runs.shape[1])  # a chunk's graph no larger than R = 1's
+        columns, own = runs
+        chunk = max(1, SOFT_CHUNK // columns.shape[1])  # a chunk's graph no larger than R = 1's
     out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=depth.device)
     for idx in foreground_indices(zd.view(B, 1, H, W)).split(chunk):
-        out[idx] = checkpoint(_chunk_visibility, z, n_view, K, idx, columns, grid, rays, use_reentrant=False)
+        # every tensor a top-level argument, so that what checkpoint keeps is what autograd's hooks see
+        out[idx] = checkpoint(_chunk_visibility, z, n_view, K, idx, columns, own, *grid, rays, use_reentrant=False)
     return out.view(B, 1, H, W)
 
 
-def _chunk_visibility(z, n_view, K, idx, columns, grid: SoftGrid, rays: SoftRays):
+def _chunk_visibility(z, n_view, K, idx, columns, own, near, far, bin_size, rays: SoftRays):
     """(N,) soft visible fraction of the pixels ``idx``: the hard march's
     ``per_chunk`` with the soft occupancy (see the module docstring).
-    ``columns``: depth-only voxels, (B H W,) bool, which columns hold voxels;
-    mesh layers, their :class:`MeshRuns`."""
+    Depth-only voxels: ``columns`` (B H W,) bool, which columns hold voxels,
+    and ``own`` None; mesh layers: ``columns`` and ``own`` the
+    :class:`MeshRuns`' runs and own bins. near, far, bin_size: a :class:`SoftGrid`."""
     B, _, H, W = z.shape
     f = pixel_frame(idx, H, W, z, n_view, K)
-    bs = grid.bin_size[f.b]
+    bs = bin_size[f.b]
     radius, M, S, width = rays.radius, rays.directions, rays.steps, rays.width
     lift = ray_lift(f, bs, radius, M, S) + SOFT_LIFT * width
     o, dirs, ts = step_rays(f, lift, radius, M, S)
@@ -326,15 +328,15 @@ def _chunk_visibility(z, n_view, K, idx, columns, grid: SoftGrid, rays: SoftRays
     # which of them are there. Where there is no layer, or the start is a
     # background depth, where() passes exactly 0 gradient (a NaN depth times
     # 0 would be NaN).
-    if not isinstance(columns, MeshRuns):  # depth-only: one layer, [d_c, d_c + T] clipped at far
+    if own is None:  # depth-only: one layer, [d_c, d_c + T] clipped at far
         present = (inside & columns[row])[..., None]
         start = torch.where(present, z.reshape(-1)[row][..., None], torch.ones_like(z_lo))
-        end = torch.minimum(start + rays.thickness, grid.far[f.b][:, None, None, None])
+        end = torch.minimum(start + rays.thickness, far[f.b][:, None, None, None])
     else:
-        first, last = columns.runs[row].long().unbind(-1)  # bins, -1 for no run
+        first, last = columns[row].long().unbind(-1)  # bins, -1 for no run
         present = inside[..., None] & (first >= 0)
-        base, size = grid.near[f.b][:, None, None, None], bs[:, None, None, None]
-        visible = present & (first == columns.own[row].long()[..., None])  # the run at the column's own depth bin
+        base, size = near[f.b][:, None, None, None], bs[:, None, None, None]
+        visible = present & (first == own[row].long()[..., None])  # the run at the column's own depth bin
         start = torch.where(visible, z.reshape(-1)[row][..., None], base + first * size)
         end = base + (last + 1) * size
     occ = torch.sigmoid((z_hi - start) / width) * torch.sigmoid((end - z_lo) / width)
