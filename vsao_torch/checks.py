@@ -41,6 +41,9 @@ def check_depth(depth, name: str = "depth") -> None:
         raise TypeError(f"`{name}` must be a torch.Tensor of shape (B, 1, H, W), got {type(depth).__name__}")
     if depth.dim() != 4 or depth.shape[1] != 1:
         raise ValueError(f"`{name}` must have shape (B, 1, H, W), got {tuple(depth.shape)}")
+    if depth.numel() == 0:
+        raise ValueError(f"`{name}` must hold at least one image of at least 1 x 1 pixels, got shape "
+                         f"{tuple(depth.shape)}")
     if depth.dtype not in FLOATS:
         raise TypeError(f"`{name}` must be a float tensor (float16/bfloat16/float32/float64), got {depth.dtype}")
 
@@ -71,7 +74,36 @@ def check_K(K, depth, name: str = "K") -> torch.Tensor:
         raise TypeError(f"`{name}` must be a float tensor, got {K.dtype}")
     if K.device != depth.device:
         raise ValueError(f"`{name}` is on {K.device} but depth is on {depth.device}; put both on one device")
+    if K.device.type == "cpu":  # values on an accelerator are not read back (that would wait for it)
+        check_K_values(K, name)
     return K.expand(B, 3, 3)
+
+
+#: Focal lengths a pinhole K may have, in pixels. Below 1e-3 px a pixel spans
+#: nearly a hemisphere (every ray leaves the image at once: AO 1 everywhere);
+#: above 1e8 px the projection ``fx x / z`` overflows float32 for scene
+#: coordinates past ~1e30 and a 1000-pixel image sees 1e-5 degrees.
+FOCAL_RANGE = (1e-3, 1e8)
+
+
+def check_K_values(K: torch.Tensor, name: str = "K") -> None:
+    """A pinhole K per the conventions: finite, ``[[fx, 0, cx], [0, fy, cy],
+    [0, 0, 1]]`` with fx, fy in :data:`FOCAL_RANGE` and |cx|, |cy| at most its
+    top (no skew: the marches project without it, so it would be silently
+    ignored)."""
+    k = K.detach().double().reshape(-1, 3, 3)
+    lo, hi = FOCAL_RANGE
+    if not torch.isfinite(k).all():
+        raise ValueError(f"`{name}` must be finite, got {K.tolist()}")
+    if (k[:, 2] != torch.tensor([0.0, 0.0, 1.0], dtype=k.dtype)).any() or (k[:, 1, 0] != 0).any():
+        raise ValueError(f"`{name}` must be a pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
+    if (k[:, 0, 1] != 0).any():
+        raise ValueError(f"`{name}` has skew K[0, 1] = {k[:, 0, 1].tolist()}: not supported (resample the image "
+                         "to a skew-free camera)")
+    f = k[:, [0, 1], [0, 1]]
+    if ((f < lo) | (f > hi)).any() or (k[:, :2, 2].abs() > hi).any():
+        raise ValueError(f"`{name}`: focal lengths must lie in [{lo:g}, {hi:g}] pixels and the principal point "
+                         f"within {hi:g} of the origin, got fx, fy = {f.tolist()}, cx, cy = {k[:, :2, 2].tolist()}")
 
 
 def _is_number(v) -> bool:
