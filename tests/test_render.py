@@ -207,7 +207,8 @@ def test_renderer_deleted_after_a_failure_inside_its_framebuffer_setup():
     """A GL failure while pyrender makes its framebuffer (here: a size past the
     driver's limit, set behind render_gbuffer's check) leaves some framebuffer
     ids None; pyrender's own delete raised on them and leaked the context."""
-    from vsao_torch.render import _delete_renderer, _one_line
+    from vsao_torch.errors import one_line
+    from vsao_torch.render import _delete_renderer
 
     pyrender = import_pyrender()
     if os.environ.get("PYOPENGL_PLATFORM") != "egl":
@@ -219,7 +220,7 @@ def test_renderer_deleted_after_a_failure_inside_its_framebuffer_setup():
     renderer.viewport_width = 1 << 20
     with pytest.raises(Exception) as e:
         renderer.render(scene)
-    assert "\n" not in _one_line(e.value) and "glRenderbufferStorage" in _one_line(e.value)
+    assert "\n" not in one_line(e.value, typed=True) and "glRenderbufferStorage" in one_line(e.value, typed=True)
     assert renderer._renderer._main_cb is not None and renderer._renderer._main_cb_ms is None
     _delete_renderer(renderer)
     assert renderer._platform is None and renderer._renderer is None  # pyrender clears these last, after the context

@@ -15,6 +15,8 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from .errors import one_line
+
 __all__ = ["write_ao", "read_ao", "write_depth", "read_depth", "write_normals", "read_normals", "atomic_path",
            "atomic_write_text", "AO_FORMATS", "DEPTH_FORMATS", "NORMALS_FORMATS", "PNG_DEPTH_SCALE"]
 
@@ -113,11 +115,6 @@ def _write_png16_rgb(path, rgb):
         png.Writer(w, h, greyscale=False, alpha=False, bitdepth=16).write_packed(f, rows)
 
 
-def _one_line(e: BaseException) -> str:
-    text = " ".join(str(e).split())
-    return f"{type(e).__name__}: {text[:300]}" if text else type(e).__name__
-
-
 def _input(path, what: str, allowed) -> tuple[str, str]:
     """(path, lower-case extension) of an existing input file with a known extension."""
     path = os.fspath(path)
@@ -136,7 +133,7 @@ def _decode(path, what: str, fmt: str, load):
     try:
         return load(path)
     except Exception as e:
-        raise ValueError(f"{what} file {path}: not a readable {fmt} file ({_one_line(e)})") from e
+        raise ValueError(f"{what} file {path}: not a readable {fmt} file ({one_line(e, typed=True)})") from e
 
 
 def _load_npy(path):

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from .camera import Camera, load_camera
+from .errors import one_line
 from .scenes import as_mesh
 
 __all__ = ["GBuffer", "render_gbuffer", "render_gbuffer_embree", "GBUFFER_BACKENDS", "crease_normals", "select_gl_platform", "import_pyrender"]
@@ -249,20 +250,6 @@ def _gl_size_limits() -> tuple[str, int, int]:
     return name, min(rb, int(vp[0])), min(rb, int(vp[1]))
 
 
-# glGetError codes by name; PyOpenGL's GLError often carries no description
-_GL_ERRORS = {0x0500: "GL_INVALID_ENUM", 0x0501: "GL_INVALID_VALUE", 0x0502: "GL_INVALID_OPERATION",
-              0x0505: "GL_OUT_OF_MEMORY", 0x0506: "GL_INVALID_FRAMEBUFFER_OPERATION"}
-
-
-def _one_line(e: BaseException) -> str:
-    """An exception as one short line (PyOpenGL's GLError prints every argument of the call over many)."""
-    if hasattr(e, "baseOperation") and hasattr(e, "err"):  # OpenGL.error.GLError
-        op = getattr(e.baseOperation, "__name__", e.baseOperation)
-        return f"{op} failed with {_GL_ERRORS.get(e.err, f'GL error {e.err}')}"
-    text = " ".join(str(e).split())
-    return f"{type(e).__name__}: {text[:300]}"
-
-
 # pyrender's offscreen framebuffer objects, made in pairs (single- and multisampled)
 _MAIN_FB_IDS = ("_main_fb", "_main_fb_ms", "_main_cb", "_main_cb_ms", "_main_db", "_main_db_ms")
 
@@ -408,7 +395,8 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
                 rgba, depth = renderer.render(pscene, flags=flags, seg_node_map={node: (0, 0, 0)})
             except Exception as e:  # e.g. the driver could not allocate the framebuffer
                 raise RuntimeError(f"rendering a {w}x{h} view failed on PYOPENGL_PLATFORM="
-                                   f"{os.environ.get('PYOPENGL_PLATFORM')} ({gl_name}): {_one_line(e)}") from e
+                                   f"{os.environ.get('PYOPENGL_PLATFORM')} ({gl_name}): "
+                                   f"{one_line(e, typed=True)}") from e
             if rgba.shape[-1] == 3:
                 # OSMesa has no framebuffer objects and pyrender reads back RGB
                 # only; the RGBA bytes are in the context's own buffer (bottom row first).

@@ -23,6 +23,7 @@ import os
 import sys
 import time
 
+from ..errors import one_line  # noqa: F401 (a public name here before errors.py)
 from ..io import atomic_write_text
 
 __all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE", "package_version", "device_kind", "one_line"]
@@ -49,11 +50,6 @@ def package_version() -> str:
 def device_kind(device) -> str:
     """``"cuda"`` or ``"cpu"``: what of a run's ``--device`` changes its bytes (not which GPU)."""
     return "cuda" if device and str(device).startswith("cuda") else "cpu"
-
-
-def one_line(e: BaseException) -> str:
-    """An exception's message on one line (a manifest's ``error``), or its type when it has none."""
-    return " ".join(str(e).split()) or type(e).__name__
 
 
 def _key(record) -> tuple:
