@@ -5,7 +5,7 @@ A sample is one view: key ``<name>/<view>``, members ``<key>.ao.<ext>``,
 ``<key>.depth.<ext>``, ``<key>.normals.<ext>``, ``<key>.camera.json`` and
 ``<key>.meta.json`` (mesh, view, method, settings, radius). Shards are
 rebuilt from the manifest at the end of each run, with fixed member
-metadata (mtime 0, owner 0, mode 0644), so the same views give the same
+metadata (:data:`MEMBER_FIELDS`: mtime 0, owner 0, mode 0644), so the same views give the same
 bytes; each shard is written to a temporary name and renamed.
 """
 from __future__ import annotations
@@ -26,9 +26,15 @@ SHARD_DIR = "webdataset"
 SAMPLES_PER_SHARD = 256
 
 
+#: Every member's metadata, fixed, so the same views give the same bytes.
+MEMBER_FIELDS = {"mtime": 0, "mode": 0o644, "uid": 0, "gid": 0}
+
+
 def _member(tar, name, data: bytes):
     info = tarfile.TarInfo(name)
-    info.size, info.mtime, info.mode, info.uid, info.gid = len(data), 0, 0o644, 0, 0
+    info.size = len(data)
+    for k, v in MEMBER_FIELDS.items():
+        setattr(info, k, v)
     tar.addfile(info, io.BytesIO(data))
 
 
