@@ -268,7 +268,7 @@ def test_radius_is_in_scene_units_only():
     assert parse_ao_radius("0.25") == 0.25
     with pytest.raises(ValueError, match="not a fraction"):
         parse_ao_radius("0.05x")
-    with pytest.raises(ValueError, match="--radius"):
+    with pytest.raises(ValueError, match="^radius '-1'"):
         parse_ao_radius("-1")
 
 

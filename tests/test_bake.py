@@ -70,7 +70,7 @@ def test_radius_in_units_or_fraction_of_the_diagonal():
     assert parse_radius("0.05x") == (0.05, True)
     assert resolve_radius("0.5x", [[0, 0, 0], [3, 4, 0]]) == pytest.approx(2.5)
     for bad in ("", "x", "-1", "0", "nan", "1y"):
-        with pytest.raises(ValueError, match="--radius"):
+        with pytest.raises(ValueError, match="^radius "):  # the argument's name; the CLI says --radius
             parse_radius(bad)
 
 

@@ -178,6 +178,6 @@ def test_a_render_worker_killed_on_every_try_fails_its_views_and_resumes(cluster
 
 
 def test_workers_must_be_positive(tmp_path):
-    with pytest.raises(ValueError, match="--workers 0"):
+    with pytest.raises(ValueError, match="^workers 0: "):  # the argument's name; the CLI says --workers
         bake_ray(MESHES, tmp_path, SPEC, workers=0)
     assert not os.listdir(tmp_path)  # refused before anything is written

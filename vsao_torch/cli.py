@@ -6,6 +6,8 @@ import os
 import sys
 import time
 
+from .errors import ArgumentError
+
 __all__ = ["main"]
 
 
@@ -97,6 +99,7 @@ def _sample_counts(args, allowed):
 
 def cmd_render(args) -> int:
     from .camera import load_camera
+    from .dataset.core import method_name
     from .io import AO_FORMATS, write_ao
     from .methods.registry import METHODS, Inputs
     from .scenes import as_mesh
@@ -107,11 +110,8 @@ def cmd_render(args) -> int:
                          f"{', '.join(AO_FORMATS)}")
     cam = load_camera(args.camera)
     mesh = as_mesh(args.mesh)
-    settings = {}
-    name = args.method
-    if name == "vsao":
-        name = "vsao" if args.preset == "poster" or args.layers == "depth" else "vsao mesh"
-        settings["preset"] = args.preset
+    settings = {"preset": args.preset} if args.method == "vsao" else {}
+    name = method_name(args.method, args.preset, args.layers)
     method = METHODS[name]
     settings.update(_sample_counts(args, method.counts_taken(**settings)))
     x = Inputs(mesh=mesh, cameras=[cam])
@@ -324,12 +324,20 @@ def _add_ao_parser(sub):
     a.set_defaults(func=cmd_ao)
 
 
+def _message(e: BaseException) -> str:
+    """An error as the command says it: a library error naming an argument names its flag instead
+    (every dataset argument's flag is its name with dashes: ``depth_scale`` -> ``--depth-scale``)."""
+    if isinstance(e, ArgumentError):
+        return e.naming("--" + e.argument.replace("_", "-"))
+    return str(e)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except (FileNotFoundError, ValueError, RuntimeError, ModuleNotFoundError) as e:
-        print(f"vsao {args.command}: error: {e}", file=sys.stderr)
+        print(f"vsao {args.command}: error: {_message(e)}", file=sys.stderr)
         return 2
 
 

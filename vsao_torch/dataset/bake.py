@@ -28,15 +28,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera import camera_from_dict
+from ..errors import ArgumentError, one_line
+from .core import (FORMATS, Radius, check_choice, check_count, check_device, check_formats, check_method, method_name,
+                   parse_formats, record, registry_ao)
 from .inputs import expand_inputs, select_shard
-from .manifest import Manifest, RunLog, check_run_settings, device_kind, one_line, package_version, sweep_temporaries
-from .views import VIEW_MODES, load_cameras, parse_radius, resolve_radius, view_cameras
+from .manifest import Manifest, RunLog, check_run_settings, device_kind, sweep_temporaries
+from .views import VIEW_MODES, load_cameras, view_cameras
 
 __all__ = ["BakeSpec", "MeshTask", "bake", "plan_bake", "shard_meshes", "spec_from_args", "chunk_tasks", "view_files",
            "start_bake", "write_bake_shards", "default_workers", "render_mesh", "shade_and_write", "mesh_extensions",
            "FORMATS", "BAKE_METHODS"]
 
-FORMATS = ("npy", "png", "exr")
 #: Methods a bake can run: VSAO (any preset), the Embree reference and the screen-space peers.
 BAKE_METHODS = ("vsao", "reference", "ssao", "hbao", "gtao", "vbao")
 # trimesh's archive formats hold several files; a folder search skips them (name one to use it)
@@ -54,8 +56,10 @@ def mesh_extensions() -> set[str]:
 class BakeSpec:
     """What a bake computes per view; every field but ``device`` and ``batch`` goes into ``run.json``.
 
-    radius: a distance in scene units ("0.3") or a fraction of each mesh's
-    bounding-box diagonal ("0.05x"). method: one of :data:`BAKE_METHODS`;
+    radius: a distance in scene units ("0.3" or 0.3) or a fraction of each
+    mesh's bounding-box diagonal ("0.05x"), parsed into a
+    :class:`~vsao_torch.dataset.core.Radius` (``run.json`` keeps it as
+    given). method: one of :data:`BAKE_METHODS`;
     with ``vsao``, ``preset`` and ``layers`` ("mesh": every surface layer;
     "depth": the depth map only; ``poster`` always uses the depth map).
     formats: of "npy", "png", "exr", written for each channel that has the
@@ -63,7 +67,7 @@ class BakeSpec:
     instead of placed views.
     """
 
-    radius: str
+    radius: Radius
     views: int = 16
     width: int = 512
     height: int = 512
@@ -82,37 +86,24 @@ class BakeSpec:
     batch: int = 16
 
     def __post_init__(self):
-        from ..checks import check_device
-
-        parse_radius(self.radius)
-        check_device(self.device, "--device")
-        if self.method not in BAKE_METHODS:
-            raise ValueError(f"--method {self.method!r}: expected one of {', '.join(BAKE_METHODS)}")
-        from ..methods import PRESETS
-
-        if self.preset not in PRESETS:
-            raise ValueError(f"--preset {self.preset!r}: expected one of {', '.join(PRESETS)}")
-        if self.layers not in ("mesh", "depth"):
-            raise ValueError(f"--layers {self.layers!r}: expected mesh or depth")
-        bad = [f for f in self.formats if f not in FORMATS]
-        if bad or not self.formats:
-            raise ValueError(f"--formats {','.join(self.formats)}: expected a comma-separated list of {', '.join(FORMATS)}")
-        if self.view_mode not in VIEW_MODES:
-            raise ValueError(f"--view-mode {self.view_mode!r}: expected one of {', '.join(VIEW_MODES)}")
+        object.__setattr__(self, "radius", Radius.parse(self.radius))  # frozen: set once, here
+        check_device(self.device)
+        check_method(self.method, self.preset, BAKE_METHODS)
+        check_choice("layers", self.layers, ("mesh", "depth"), "mesh or depth")
+        check_formats(self.formats)
+        check_choice("view_mode", self.view_mode, VIEW_MODES)
         for k in ("views", "width", "height", "spp", "batch"):
-            if int(getattr(self, k)) < 1:
-                raise ValueError(f"--{k}: must be >= 1, got {getattr(self, k)}")
+            check_count(k, getattr(self, k))
 
     @property
     def method_name(self) -> str:
         """The registry's name of what runs (``vsao mesh`` for VSAO over mesh layers)."""
-        if self.method == "vsao" and self.layers == "mesh" and self.preset != "poster":
-            return "vsao mesh"
-        return self.method
+        return method_name(self.method, self.preset, self.layers)
 
     def settings(self) -> dict:
         """What must match for a folder to be resumed: everything that changes the bytes written."""
         s = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("device", "batch")}
+        s["radius"] = self.radius.given
         if self.method != "reference":
             s.pop("spp")
         if self.method != "vsao":
@@ -214,31 +205,25 @@ def render_mesh(task: MeshTask, spec: BakeSpec) -> dict:
 
 
 def _record(task, view, spec, status, error=None, files=None, radius=None, timings=None) -> dict:
-    return {"mesh": task.path, "view": view, "status": status, "error": error, "files": files or {},
-            "method": spec.method_name, "settings": spec.settings(), "radius": radius,
-            "version": package_version(), "timings_ms": timings or {}}
+    return record(spec, {"mesh": task.path, "view": view}, status, error, files, radius, timings)
 
 
-def _ao(spec: BakeSpec, depth, normals, K, mesh, cams, views, radius):
+def _ao(spec: BakeSpec, x, views, radius):
     """AO of one batch of views (B, 1, H, W), by the method the spec names, through the registry."""
-    import torch
+    if spec.method == "reference":
+        import torch
 
-    from ..methods.registry import METHODS, Inputs
+        from ..embree import EmbreeScene
+        from ..methods.registry import METHODS, Inputs
 
-    method = METHODS[spec.method_name]
-    x = Inputs(depth, normals, K, mesh, cams)
+        scene = EmbreeScene(x.mesh)  # one BVH for the chunk, not one per view
+        # one seed per view, so a view's AO does not depend on which views share its batch
+        with torch.no_grad():
+            return torch.cat([METHODS["reference"](Inputs(mesh=scene, cameras=[c]), radius, spp=spec.spp,
+                                                   seed=spec.seed + v) for v, c in zip(views, x.cameras)])
     if spec.device:
         x = x.to(spec.device)
-    with torch.no_grad():
-        if spec.method == "reference":
-            from ..embree import EmbreeScene
-
-            scene = EmbreeScene(mesh)  # one BVH for the chunk, not one per view
-            # one seed per view, so a view's AO does not depend on which views share its batch
-            return torch.cat([METHODS["reference"](Inputs(mesh=scene, cameras=[c]), radius, spp=spec.spp,
-                                                   seed=spec.seed + v) for v, c in zip(views, cams)])
-        kw = {"preset": spec.preset} if spec.method == "vsao" else {}
-        return method(x, radius, **kw).cpu()
+    return registry_ao(spec, x, radius).cpu()
 
 
 def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) -> list[dict]:
@@ -249,13 +234,14 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
     """
     import torch
 
-    from ..io import write_ao, write_depth, write_normals
     from ..camera import save_camera
+    from ..io import write_ao, write_depth, write_normals
+    from ..methods.registry import Inputs
     from ..scenes import trimesh
 
     if rendered["error"]:
         return [_record(task, v, spec, "failed", rendered["error"]) for v in task.views]
-    radius = resolve_radius(spec.radius, rendered["bounds"])
+    radius = spec.radius.resolve(rendered["bounds"])
     cams = [camera_from_dict(c) for c in rendered["cameras"]]
     depth = torch.from_numpy(rendered["depth"])
     normals = torch.from_numpy(rendered["normals"])
@@ -268,8 +254,8 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
         K = torch.stack([cams[i].K for i in keep])
         t0 = time.perf_counter()
         try:
-            ao = _ao(spec, depth[keep], normals[keep], K, mesh, [cams[i] for i in keep], [task.views[i] for i in keep],
-                     radius)
+            x = Inputs(depth[keep], normals[keep], K, mesh, [cams[i] for i in keep])
+            ao = _ao(spec, x, [task.views[i] for i in keep], radius)
             error = None
         except (ValueError, RuntimeError, MemoryError) as e:
             error = f"mesh file {task.path}: AO failed: {one_line(e)}"
@@ -372,7 +358,7 @@ def bake(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(0, 1
     out = os.fspath(out)
     workers = default_workers(spec) if workers is None else workers
     if workers < 0:
-        raise ValueError(f"--workers {workers}: expected >= 0")
+        raise ArgumentError("workers", "{arg} {workers}: expected >= 0", workers=workers)
     meshes, chunks, skipped = start_bake(inputs, out, spec, shard)
     log = RunLog("bake", sum(len(t.views) for t in chunks), skipped, progress)
     manifest = Manifest(out)
@@ -418,5 +404,5 @@ def spec_from_args(args) -> BakeSpec:
     up = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}[args.up]
     return BakeSpec(radius=args.radius, views=args.views, width=args.width, height=args.height, method=args.method,
                     preset=args.preset, layers=args.layers, spp=args.spp, seed=args.seed,
-                    formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()), view_mode=args.view_mode,
+                    formats=parse_formats(args.formats), view_mode=args.view_mode,
                     fov=args.fov, up=up, elevation=args.elevation, cameras=cams, device=args.device, batch=args.batch)

@@ -31,14 +31,16 @@ import math
 import os
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from ..errors import ArgumentError, ArgumentPathError, one_line
 from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals
-from .bake import FORMATS
+from .core import (Radius, check_choice, check_count, check_device, check_formats, check_method, method_kwargs,
+                   method_name, parse_formats, record, registry_ao)
 from .inputs import expand_inputs, select_shard
-from .manifest import Manifest, RunLog, check_run_settings, device_kind, one_line, package_version, sweep_temporaries
-from .views import parse_radius
+from .manifest import Manifest, RunLog, check_run_settings, device_kind, sweep_temporaries
 
 __all__ = ["AoSpec", "Intrinsics", "ao_depth_maps", "depth_inputs", "load_intrinsics", "intrinsics_from_args",
            "parse_ao_radius", "spec_from_args", "map_files", "read_map", "AO_METHODS", "CONVENTIONS"]
@@ -194,12 +196,12 @@ def intrinsics_from_args(args) -> tuple[Intrinsics, str]:
 
 def parse_ao_radius(text) -> float:
     """The radius in scene units; a fraction (``0.05x``) is refused, with the reason."""
-    v, relative = parse_radius(text)
-    if relative:
-        raise ValueError(f"--radius {text!r}: vsao ao takes a distance in the depth's units (metres for "
-                         f"millimetre PNGs), not a fraction: a radius relative to each map would change the AO's "
-                         f"scale from frame to frame of one sequence")
-    return v
+    radius = Radius.parse(text)
+    if radius.relative:
+        raise ArgumentError("radius", "{arg} {text!r}: vsao ao takes a distance in the depth's units (metres for "
+                            "millimetre PNGs), not a fraction: a radius relative to each map would change the AO's "
+                            "scale from frame to frame of one sequence", text=text)
+    return radius.value
 
 
 @dataclass(frozen=True)
@@ -228,29 +230,19 @@ class AoSpec:
     batch: int = 16
 
     def __post_init__(self):
-        from ..checks import check_device
-
-        check_device(self.device, "--device")
+        check_device(self.device)
         if not (isinstance(self.radius, (int, float)) and math.isfinite(self.radius) and self.radius > 0):
-            raise ValueError(f"--radius {self.radius!r}: must be a positive distance in scene units")
-        if self.method not in AO_METHODS:
-            raise ValueError(f"--method {self.method!r}: expected one of {', '.join(AO_METHODS)}")
-        from ..methods import PRESETS
-
-        if self.preset not in PRESETS:
-            raise ValueError(f"--preset {self.preset!r}: expected one of {', '.join(PRESETS)}")
-        if self.convention not in CONVENTIONS:
-            raise ValueError(f"--convention {self.convention!r}: expected one of {', '.join(CONVENTIONS)}")
-        bad = [f for f in self.formats if f not in FORMATS]
-        if bad or not self.formats:
-            raise ValueError(f"--formats {','.join(self.formats)}: expected a comma-separated list of "
-                             f"{', '.join(FORMATS)}")
+            raise ArgumentError("radius", "{arg} {radius!r}: must be a positive distance in scene units",
+                                radius=self.radius)
+        check_method(self.method, self.preset, AO_METHODS)
+        check_choice("convention", self.convention, CONVENTIONS)
+        check_formats(self.formats)
         if self.depth_scale is not None and not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
-            raise ValueError(f"--depth-scale {self.depth_scale!r}: must be > 0 (stored value / scale = depth)")
+            raise ArgumentError("depth_scale", "{arg} {scale!r}: must be > 0 (stored value / scale = depth)",
+                                scale=self.depth_scale)
         if self.normals is not None and not os.path.isdir(self.normals):
-            raise FileNotFoundError(f"--normals {self.normals}: no such folder")
-        if int(self.batch) < 1:
-            raise ValueError(f"--batch: must be >= 1, got {self.batch}")
+            raise ArgumentPathError("normals", "{arg} {folder}: no such folder", folder=self.normals)
+        check_count("batch", self.batch)
 
     def settings(self) -> dict:
         """What must match for a folder to be resumed: everything that changes the bytes written."""
@@ -264,8 +256,13 @@ class AoSpec:
         return s
 
     @property
+    def method_name(self) -> str:
+        """The registry's name of what runs (VSAO over the depth map: ``vsao``)."""
+        return method_name(self.method, self.preset, "depth")
+
+    @property
     def method_kwargs(self) -> dict:
-        return {"preset": self.preset} if self.method == "vsao" else {}
+        return method_kwargs(self.method, self.preset)
 
 
 def map_files(name: str, spec: AoSpec) -> dict:
@@ -334,9 +331,7 @@ def _back_facing_share(n, fg, intr: Intrinsics) -> float:
 
 
 def _record(path, spec, status, error=None, files=None, timings=None) -> dict:
-    return {"depth": path, "view": 0, "status": status, "error": error, "files": files or {},
-            "method": spec.method, "settings": spec.settings(), "radius": spec.radius,
-            "version": package_version(), "timings_ms": timings or {}}
+    return record(spec, {"depth": path, "view": 0}, status, error, files, spec.radius, timings)
 
 
 def _ao(spec: AoSpec, depth, normals):
@@ -344,33 +339,51 @@ def _ao(spec: AoSpec, depth, normals):
     import torch
 
     from ..geometry import normals_from_depth
-    from ..methods.registry import METHODS, Inputs
+    from ..methods.registry import Inputs
 
     dev = spec.device or "cpu"
     depth = depth.to(dev)
     K = spec.intrinsics.K().to(dev).expand(depth.shape[0], 3, 3)
     with torch.no_grad():
         normals = normals_from_depth(depth, K) if normals is None else normals.to(dev)
-        ao = METHODS[spec.method](Inputs(depth, normals, K), spec.radius, **spec.method_kwargs)
+    ao = registry_ao(spec, Inputs(depth, normals, K), spec.radius)
     return ao.cpu(), normals.cpu()
 
 
-def _shade(spec: AoSpec, maps: list) -> list:
-    """AO of maps of one size: ``[(ao (H, W), normals (3, H, W)) or an exception]``, one per map.
+class ReadMap(NamedTuple):
+    """A depth map read and checked, waiting for its batch."""
+
+    path: str
+    name: str
+    depth: np.ndarray  # (H, W) float32, holes 0
+    normals: np.ndarray | None  # (3, H, W) float32, or None to estimate them
+    read_ms: float
+
+
+class Shaded(NamedTuple):
+    """One map's AO (H, W) and normals (3, H, W), or the error the operator raised on it (then both None)."""
+
+    ao: object = None
+    normals: object = None
+    error: BaseException | None = None
+
+
+def _shade(spec: AoSpec, maps: list[ReadMap]) -> list[Shaded]:
+    """AO of maps of one size, one :class:`Shaded` per map.
 
     One batch; if it fails, the maps one by one (a map's AO does not depend
     on its batch), so one map the operator refuses fails alone.
     """
     import torch
 
-    depth = torch.from_numpy(np.stack([d for d, _ in maps]))[:, None]
-    normals = None if spec.normals is None else torch.from_numpy(np.stack([n for _, n in maps]))
+    depth = torch.from_numpy(np.stack([m.depth for m in maps]))[:, None]
+    normals = None if spec.normals is None else torch.from_numpy(np.stack([m.normals for m in maps]))
     try:
         ao, normals = _ao(spec, depth, normals)
-        return [(ao[i, 0], normals[i]) for i in range(len(maps))]
+        return [Shaded(ao[i, 0], normals[i]) for i in range(len(maps))]
     except (ValueError, RuntimeError, MemoryError) as e:
         if len(maps) == 1:
-            return [e]
+            return [Shaded(error=e)]
     return [_shade(spec, [m])[0] for m in maps]
 
 
@@ -383,28 +396,28 @@ def _write(out, files, ao, normals):
         write_normals(os.path.join(out, p), normals)
 
 
-def _finish_batch(batch, spec, out, manifest, log):
-    """AO of a batch of read maps ``[(path, name, depth, normals, read_ms)]``, their files, their records."""
+def _finish_batch(batch: list[ReadMap], spec, out, manifest, log):
+    """AO of a batch of read maps, their files, their records."""
     t0 = time.perf_counter()
-    results = _shade(spec, [(d, n) for _, _, d, n, _ in batch])
+    results = _shade(spec, batch)
     ao_ms = (time.perf_counter() - t0) * 1e3 / len(batch)
     log.add_time("ao", time.perf_counter() - t0)
-    for (path, name, _, _, read_ms), res in zip(batch, results):
-        if isinstance(res, BaseException):
-            record = _record(path, spec, "failed", f"depth map {path}: AO failed: {one_line(res)}")
+    for m, res in zip(batch, results):
+        if res.error is not None:
+            rec = _record(m.path, spec, "failed", f"depth map {m.path}: AO failed: {one_line(res.error)}")
         else:
             t1 = time.perf_counter()
-            files = map_files(name, spec)
+            files = map_files(m.name, spec)
             try:
-                _write(out, files, *res)
-                timings = {"read": round(read_ms, 2), "ao": round(ao_ms, 2),
+                _write(out, files, res.ao, res.normals)
+                timings = {"read": round(m.read_ms, 2), "ao": round(ao_ms, 2),
                            "write": round((time.perf_counter() - t1) * 1e3, 2)}
-                record = _record(path, spec, "ok", files=files, timings=timings)
+                rec = _record(m.path, spec, "ok", files=files, timings=timings)
             except OSError as e:  # a full disk, a read-only folder: this map fails, the run goes on
-                record = _record(path, spec, "failed", f"depth map {path}: writing under {out} failed: {e}")
+                rec = _record(m.path, spec, "failed", f"depth map {m.path}: writing under {out} failed: {e}")
             log.add_time("write", time.perf_counter() - t1)
-        manifest.append(record)
-        log.done(record)
+        manifest.append(rec)
+        log.done(rec)
 
 
 def _inside(path, folder) -> bool:
@@ -455,14 +468,14 @@ def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = T
         try:
             depth, normals = read_map(path, name, spec)
         except (ValueError, FileNotFoundError, OSError) as e:
-            record = _record(path, spec, "failed", one_line(e))
-            manifest.append(record)
-            log.done(record)
+            rec = _record(path, spec, "failed", one_line(e))
+            manifest.append(rec)
+            log.done(rec)
             continue
         finally:
             log.add_time("read", time.perf_counter() - t0)
         group = by_size.setdefault(depth.shape, [])
-        group.append((path, name, depth, normals, (time.perf_counter() - t0) * 1e3))
+        group.append(ReadMap(path, name, depth, normals, (time.perf_counter() - t0) * 1e3))
         if len(group) == spec.batch:
             _finish_batch(by_size.pop(depth.shape), spec, out, manifest, log)
     for group in by_size.values():
@@ -475,6 +488,6 @@ def spec_from_args(args) -> AoSpec:
     intrinsics, convention = intrinsics_from_args(args)
     return AoSpec(radius=parse_ao_radius(args.radius), intrinsics=intrinsics, convention=convention,
                   method=args.method, preset=args.preset,
-                  formats=tuple(f.strip() for f in args.formats.split(",") if f.strip()),
+                  formats=parse_formats(args.formats),
                   depth_scale=args.depth_scale, normals=args.normals, write_normals=args.write_normals,
                   device=args.device, batch=args.batch)

@@ -23,7 +23,7 @@ import os
 import sys
 import time
 
-from ..errors import one_line  # noqa: F401 (a public name here before errors.py)
+from ..errors import ArgumentError, one_line  # noqa: F401 (one_line: a public name here before errors.py)
 from ..io import atomic_write_text
 
 __all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE", "package_version", "device_kind", "one_line"]
@@ -121,8 +121,8 @@ def check_run_settings(folder, settings: dict) -> None:
         diff = sorted(k for k in set(before) | set(settings) if before.get(k) != settings.get(k))
         if diff:
             what = "; ".join(f"{k}: {before.get(k)!r} there, {settings.get(k)!r} now" for k in diff)
-            raise ValueError(f"--out {folder} holds a run with other settings ({what}); "
-                             f"use another --out folder, or the same settings to resume")
+            raise ArgumentError("out", "{arg} {folder} holds a run with other settings ({what}); use another {arg} "
+                                "folder, or the same settings to resume", folder=folder, what=what)
         return
     os.makedirs(folder, exist_ok=True)
     atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True) + "\n")

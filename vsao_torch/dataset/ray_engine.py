@@ -33,6 +33,7 @@ import pickle
 import time
 import warnings
 
+from ..errors import ArgumentError
 from .bake import BakeSpec, MeshTask, render_mesh, shade_and_write, start_bake, write_bake_shards
 from .manifest import Manifest, RunLog, device_kind
 
@@ -121,7 +122,8 @@ def _actor_args(spec: BakeSpec) -> dict:
     if device_kind(spec.device) == "cuda":
         gpus = int(ray.cluster_resources().get("GPU", 0))
         if gpus < 1:
-            raise ValueError(f"--device {spec.device}: the Ray cluster has no GPUs; use --device cpu")
+            raise ArgumentError("device", "{arg} {device}: the Ray cluster has no GPUs; use {arg} cpu",
+                                device=spec.device)
         return {"compute": ActorPoolStrategy(size=gpus), "num_gpus": 1, "num_cpus": SHADE_CPUS}
     # Ray Data spreads actors over nodes by default
     nodes = sum(1 for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) >= SHADE_CPUS)
@@ -159,7 +161,8 @@ def bake_ray(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(
     out = os.fspath(out)
     workers = 1 if workers is None else workers
     if workers < 1:
-        raise ValueError(f"--workers {workers}: --engine ray renders in Ray tasks; expected >= 1")
+        raise ArgumentError("workers", "{arg} {workers}: --engine ray renders in Ray tasks; expected >= 1",
+                            workers=workers)
     meshes, chunks, skipped = start_bake(inputs, out, spec, shard)
     log = RunLog("bake", sum(len(t.views) for t in chunks), skipped, progress)
     if chunks:

@@ -23,6 +23,7 @@ import os
 import numpy as np
 
 from ..camera import Camera, camera_from_dict, look_at
+from .core import parse_radius, resolve_radius  # noqa: F401 (public here before core.py)
 
 __all__ = ["view_cameras", "fibonacci_directions", "orbit_directions", "load_cameras", "parse_radius", "resolve_radius",
            "VIEW_MODES"]
@@ -114,25 +115,3 @@ def load_cameras(path) -> list[Camera]:
     if len({(c.width, c.height) for c in cams}) != 1:
         raise ValueError(f"--cameras {path}: every camera must have the same width and height")
     return cams
-
-
-def parse_radius(text) -> tuple[float, bool]:
-    """``"0.3"`` -> (0.3, False): scene units; ``"0.05x"`` -> (0.05, True): a fraction of the bounding-box diagonal."""
-    s = str(text).strip()
-    relative = s.lower().endswith("x")
-    try:
-        v = float(s[:-1] if relative else s)
-    except ValueError:
-        raise ValueError(f"--radius {text!r}: expected a distance in scene units (0.3) or a fraction of each "
-                         f"mesh's bounding-box diagonal (0.05x)") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"--radius {text!r}: must be > 0")
-    return v, relative
-
-
-def resolve_radius(text, bounds) -> float:
-    """The radius in scene units for a mesh with ``bounds`` ((2, 3) corners)."""
-    v, relative = parse_radius(text)
-    if not relative:
-        return v
-    return v * float(np.linalg.norm(np.asarray(bounds, float)[1] - np.asarray(bounds, float)[0]))
