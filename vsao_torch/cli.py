@@ -151,13 +151,7 @@ def cmd_bake(args) -> int:
     else:
         summary = bake(args.inputs, args.out, spec, workers=args.workers, shard=shard, webdataset=args.webdataset,
                        progress=not args.quiet)
-    if args.summary:
-        import json
-
-        from .io import atomic_write_text
-
-        atomic_write_text(args.summary, json.dumps(summary, indent=1) + "\n")
-    return 1 if summary["failed"] else 0
+    return _finish_run(args, summary)
 
 
 def cmd_ao(args) -> int:
@@ -166,6 +160,11 @@ def cmd_ao(args) -> int:
 
     spec = spec_from_args(args)
     summary = ao_depth_maps(args.depth, args.out, spec, shard=parse_shard(args.shard), progress=not args.quiet)
+    return _finish_run(args, summary)
+
+
+def _finish_run(args, summary: dict) -> int:
+    """A dataset run's end: its summary to ``--summary`` if given; exit 1 if any item failed."""
     if args.summary:
         import json
 
@@ -234,6 +233,42 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_BAKE_HELPS = {
+    "out": "output folder (manifest.jsonl, run.json, <mesh>/<view>_*.ext)",
+    "radius": "AO radius: scene units (0.3) or a fraction of each mesh's bounding-box diagonal (0.05x)",
+    "batch": "views of one mesh per AO batch (default 16)"}
+_AO_HELPS = {
+    "out": "output folder (manifest.jsonl, run.json, <path>_ao.<fmt>)",
+    "radius": "AO radius in the depth's units (metres for millimetre PNGs); no fraction form here",
+    "batch": "maps of one size per AO batch (default 16)",
+    "method": "vsao over the depth map (default) or a screen-space peer"}
+
+
+def _dataset_parent(presets, methods, item: str, items: str, helps: dict, out_metavar=None) -> argparse.ArgumentParser:
+    """The options ``vsao bake`` and ``vsao ao`` share, for a parser's ``parents``.
+
+    Args:
+        presets: the ``--preset`` choices; methods: the ``--method`` choices.
+        item, items: what one item of the run is ("view"), what the inputs are ("meshes"), in the help texts.
+        helps: the command's own help of ``out``, ``radius``, ``batch`` and (optionally) ``method``.
+        out_metavar: ``--out``'s metavar (None: argparse's, OUT).
+    """
+    s = argparse.ArgumentParser(add_help=False)
+    s.add_argument("--out", required=True, metavar=out_metavar, help=helps["out"])
+    s.add_argument("--radius", required=True, help=helps["radius"])
+    s.add_argument("--method", choices=methods, default="vsao", help=helps.get("method"))
+    s.add_argument("--preset", choices=list(presets), default="balanced")
+    s.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr (default npy)")
+    s.add_argument("--batch", type=_positive_int, default=16, help=helps["batch"])
+    s.add_argument("--shard", default="0/1",
+                   help=f"I/N: do {items} I, I+N, ... of the sorted inputs (default 0/1)")
+    s.add_argument("--device", default=None, help="where the AO runs: cpu (default) or cuda")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--summary", default=None, help=f"also write the run's summary (counts, {item}s/s, time per "
+                                                   f"stage) to this JSON file")
+    return s
+
+
 def _add_bake_parser(sub, presets):
     from .dataset.bake import BAKE_METHODS
     from .dataset.views import VIEW_MODES
@@ -241,11 +276,9 @@ def _add_bake_parser(sub, presets):
     k = sub.add_parser("bake", help="AO, depth, normals and cameras for N views of every mesh of a dataset "
                                     "(resumable; see README)",
                        description="Bake the AO channel of a mesh dataset into --out, with a manifest.jsonl line "
-                                   "per view. Run the same command again to resume.")
+                                   "per view. Run the same command again to resume.",
+                       parents=[_dataset_parent(presets, BAKE_METHODS, "view", "meshes", _BAKE_HELPS)])
     k.add_argument("inputs", nargs="+", metavar="INPUT", help="mesh files, folders (searched recursively) or globs")
-    k.add_argument("--out", required=True, help="output folder (manifest.jsonl, run.json, <mesh>/<view>_*.ext)")
-    k.add_argument("--radius", required=True,
-                   help="AO radius: scene units (0.3) or a fraction of each mesh's bounding-box diagonal (0.05x)")
     k.add_argument("--views", type=_positive_int, default=16, help="views per mesh (default 16)")
     k.add_argument("--view-mode", choices=VIEW_MODES, default="sphere",
                    help="sphere: a seeded Fibonacci sphere (default); orbit: around --up at --elevation")
@@ -256,25 +289,16 @@ def _add_bake_parser(sub, presets):
     k.add_argument("--fov", type=_positive_float, default=50.0, help="vertical field of view, degrees (default 50)")
     k.add_argument("--up", choices=["x", "y", "z"], default="y", help="the meshes' up axis (pybullet_data: z)")
     k.add_argument("--elevation", type=float, default=30.0, help="orbit elevation, degrees (default 30)")
-    k.add_argument("--method", choices=BAKE_METHODS, default="vsao")
-    k.add_argument("--preset", choices=list(presets), default="balanced")
     k.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
                    help="vsao over every surface layer of the mesh (default) or the depth map only")
     k.add_argument("--spp", type=_positive_int, default=64, help="reference rays per pixel (default 64)")
     k.add_argument("--seed", type=int, default=0, help="view placement and reference seed (default 0)")
-    k.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr (default npy)")
     k.add_argument("--workers", type=int, default=None,
                    help="render processes (0: render in the AO process; default: 0 on 2 cores or fewer, else 1; "
                         "--engine ray: render tasks at once, default 1)")
-    k.add_argument("--batch", type=_positive_int, default=16, help="views of one mesh per AO batch (default 16)")
-    k.add_argument("--shard", default="0/1", help="I/N: do meshes I, I+N, ... of the sorted inputs (default 0/1)")
-    k.add_argument("--device", default=None, help="where the AO runs: cpu (default) or cuda")
     k.add_argument("--webdataset", action="store_true", help="also write WebDataset tar shards (DIR/webdataset)")
     k.add_argument("--engine", choices=["local", "ray"], default="local",
                    help="local processes (default) or Ray Data (a local cluster, or RAY_ADDRESS)")
-    k.add_argument("--quiet", action="store_true", help="no progress bar")
-    k.add_argument("--summary", default=None, help="also write the run's summary (counts, views/s, time per stage) "
-                                                   "to this JSON file")
     k.set_defaults(func=cmd_bake)
 
 
@@ -285,12 +309,11 @@ def _add_ao_parser(sub):
     a = sub.add_parser("ao", help="AO for depth maps that already exist (RGB-D datasets; resumable; see README)",
                        description="AO of every depth map into --out, mirroring the input tree "
                                    "(<path>_ao.<fmt>), with a manifest.jsonl line per map. Run the same command "
-                                   "again to resume.")
+                                   "again to resume.",
+                       parents=[_dataset_parent(PRESETS, AO_METHODS, "map", "maps", _AO_HELPS, out_metavar="DIR")])
     a.add_argument("depth", nargs="+", metavar="DEPTH",
                    help="depth maps (.png 16-bit, .exr, .npy), folders (searched recursively) or globs; "
                         "0 (a hole) is background")
-    a.add_argument("--out", required=True, metavar="DIR",
-                   help="output folder (manifest.jsonl, run.json, <path>_ao.<fmt>)")
     a.add_argument("--intrinsics", default=None, metavar="FILE",
                    help="camera.json, a JSON with fx, fy, cx, cy (optionally width, height), or a text 3x3 K "
                         "(or 4x4, as ScanNet's intrinsic_depth.txt); or give --fx --fy --cx --cy")
@@ -302,8 +325,6 @@ def _add_ao_parser(sub):
                    help="of the intrinsics and --normals: opencv (pixel centres at integers, +Y down, +Z "
                         "forward; what TUM, ScanNet and Replica give; the default) or opengl (the "
                         "conventions'; the default for a camera.json)")
-    a.add_argument("--radius", required=True,
-                   help="AO radius in the depth's units (metres for millimetre PNGs); no fraction form here")
     a.add_argument("--depth-scale", type=_positive_float, default=None, metavar="S",
                    help="stored value / S = depth (default 1000 for PNG: millimetres; 1 for EXR and npy; "
                         "TUM RGB-D PNGs: 5000)")
@@ -311,16 +332,6 @@ def _add_ao_parser(sub):
                    help="folder of normals mirroring the depth tree (<path>.npy (H, W, 3) or 16-bit RGB "
                         "<path>.png); default: estimated from the depth")
     a.add_argument("--write-normals", action="store_true", help="also write the normals used (<path>_normals.*)")
-    a.add_argument("--method", choices=AO_METHODS, default="vsao",
-                   help="vsao over the depth map (default) or a screen-space peer")
-    a.add_argument("--preset", choices=list(PRESETS), default="balanced")
-    a.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr (default npy)")
-    a.add_argument("--batch", type=_positive_int, default=16, help="maps of one size per AO batch (default 16)")
-    a.add_argument("--shard", default="0/1", help="I/N: do maps I, I+N, ... of the sorted inputs (default 0/1)")
-    a.add_argument("--device", default=None, help="where the AO runs: cpu (default) or cuda")
-    a.add_argument("--quiet", action="store_true", help="no progress bar")
-    a.add_argument("--summary", default=None, help="also write the run's summary (counts, maps/s, time per stage) "
-                                                   "to this JSON file")
     a.set_defaults(func=cmd_ao)
 
 
