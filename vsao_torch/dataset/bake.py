@@ -29,8 +29,8 @@ import numpy as np
 
 from ..camera import camera_from_dict
 from ..errors import ArgumentError, one_line
-from .core import (FORMATS, Radius, check_choice, check_count, check_device, check_formats, check_method, method_name,
-                   parse_formats, record, registry_ao)
+from .core import (FORMATS, Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
+                   method_name, parse_formats, record, registry_ao, write_images)
 from .inputs import expand_inputs, select_shard
 from .manifest import Manifest, RunLog, check_run_settings, device_kind, sweep_temporaries
 from .views import VIEW_MODES, load_cameras, view_cameras
@@ -131,10 +131,8 @@ class MeshTask:
 def view_files(name: str, view: int, spec: BakeSpec) -> dict:
     """The paths (relative to the output folder) a view's record lists, by channel."""
     stem = f"{name}/{view:04d}"
-    return {"ao": [f"{stem}_ao.{f}" for f in spec.formats],
-            "depth": [f"{stem}_depth.{f}" for f in spec.formats],
-            "normals": [f"{stem}_normals.{f}" for f in spec.formats if f in ("npy", "png")] or [f"{stem}_normals.npy"],
-            "camera": f"{stem}_camera.json"}
+    files = {c: channel_files(stem, c, spec.formats) for c in ("ao", "depth", "normals")}
+    return {**files, "camera": f"{stem}_camera.json"}
 
 
 def plan_bake(meshes, out, spec: BakeSpec) -> tuple[list[MeshTask], int]:
@@ -235,7 +233,6 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
     import torch
 
     from ..camera import save_camera
-    from ..io import write_ao, write_depth, write_normals
     from ..methods.registry import Inputs
     from ..scenes import trimesh
 
@@ -269,12 +266,7 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
             t1 = time.perf_counter()
             files = view_files(task.name, v, spec)
             try:
-                for p in files["ao"]:
-                    write_ao(os.path.join(out, p), ao[j, 0])
-                for p in files["depth"]:
-                    write_depth(os.path.join(out, p), depth[i, 0], png_mm=p.endswith(".png"))
-                for p in files["normals"]:
-                    write_normals(os.path.join(out, p), normals[i])
+                write_images(out, files, ao[j, 0], normals[i], depth[i, 0])
                 save_camera(cams[i], os.path.join(out, files["camera"]))
             except OSError as e:  # a full disk, a read-only folder: this view fails, the run goes on
                 records[v] = _record(task, v, spec, "failed", f"mesh file {task.path}, view {v}: writing under "

@@ -1,6 +1,6 @@
 """What ``vsao bake`` (:mod:`.bake`) and ``vsao ao`` (:mod:`.depthmaps`) share:
-the checks of their specs, the radius, the output formats, which registry
-method runs, the AO of a batch and a manifest record.
+the checks of their specs, the radius, the output formats and files, which
+registry method runs, the AO of a batch and a manifest record.
 
 A check that refuses a value raises :class:`~vsao_torch.errors.ArgumentError`
 naming the argument as the library spells it (``radius``, ``depth_scale``);
@@ -9,18 +9,23 @@ the ``vsao`` command prints its flag instead (``--radius``, ``--depth-scale``).
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
+from .. import io
 from ..errors import ArgumentError
 from .manifest import package_version
 
 __all__ = ["FORMATS", "Radius", "parse_radius", "resolve_radius", "parse_formats", "check_formats", "check_choice",
-           "check_count", "check_device", "check_method", "method_name", "method_kwargs", "registry_ao", "record"]
+           "check_count", "check_device", "check_method", "method_name", "method_kwargs", "registry_ao", "record",
+           "channel_files", "write_images"]
 
 #: Files a dataset run writes, by format name (normals only as npy and png).
 FORMATS = ("npy", "png", "exr")
+#: The formats that hold normals (three channels: npy, png); npy when none of them is asked for.
+NORMALS_FORMATS = tuple(f.lstrip(".") for f in io.NORMALS_FORMATS)
 
 
 def parse_radius(text) -> tuple[float, bool]:
@@ -142,3 +147,23 @@ def record(spec, source: dict, status: str, error=None, files=None, radius=None,
     spec's settings, the radius in scene units, the package version and the time per stage (ms)."""
     return {**source, "status": status, "error": error, "files": files or {}, "method": spec.method_name,
             "settings": spec.settings(), "radius": radius, "version": package_version(), "timings_ms": timings or {}}
+
+
+def channel_files(stem: str, channel: str, formats) -> list[str]:
+    """``stem_channel.fmt`` for each format; normals only in :data:`NORMALS_FORMATS` (npy if none is asked)."""
+    if channel == "normals":
+        return [f"{stem}_normals.{f}" for f in formats if f in NORMALS_FORMATS] or [f"{stem}_normals.npy"]
+    return [f"{stem}_{channel}.{f}" for f in formats]
+
+
+def write_images(out: str, files: dict, ao, normals=None, depth=None) -> None:
+    """The AO (H, W), and the depth (H, W) and normals (3, H, W) where ``files`` lists them,
+    each written atomically to every path (relative to ``out``) of its channel."""
+    from ..io import write_ao, write_depth, write_normals
+
+    for p in files["ao"]:
+        write_ao(os.path.join(out, p), ao)
+    for p in files.get("depth", ()):
+        write_depth(os.path.join(out, p), depth, png_mm=p.endswith(".png"))  # PNG depth in millimetres
+    for p in files.get("normals", ()):
+        write_normals(os.path.join(out, p), normals)

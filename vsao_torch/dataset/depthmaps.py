@@ -37,8 +37,8 @@ import numpy as np
 
 from ..errors import ArgumentError, ArgumentPathError, one_line
 from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals
-from .core import (Radius, check_choice, check_count, check_device, check_formats, check_method, method_kwargs,
-                   method_name, parse_formats, record, registry_ao)
+from .core import (Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
+                   method_kwargs, method_name, parse_formats, record, registry_ao, write_images)
 from .inputs import expand_inputs, select_shard
 from .manifest import Manifest, RunLog, check_run_settings, device_kind, sweep_temporaries
 
@@ -267,11 +267,8 @@ class AoSpec:
 
 def map_files(name: str, spec: AoSpec) -> dict:
     """The paths (relative to the output folder) a map's record lists, by channel."""
-    files = {"ao": [f"{name}_ao.{f}" for f in spec.formats]}
-    if spec.write_normals:
-        files["normals"] = [f"{name}_normals.{f}" for f in spec.formats if f in ("npy", "png")] or [
-            f"{name}_normals.npy"]
-    return files
+    channels = ("ao", "normals") if spec.write_normals else ("ao",)
+    return {c: channel_files(name, c, spec.formats) for c in channels}
 
 
 def _normals_path(folder, name, depth_path) -> str:
@@ -387,15 +384,6 @@ def _shade(spec: AoSpec, maps: list[ReadMap]) -> list[Shaded]:
     return [_shade(spec, [m])[0] for m in maps]
 
 
-def _write(out, files, ao, normals):
-    from ..io import write_ao, write_normals
-
-    for p in files["ao"]:
-        write_ao(os.path.join(out, p), ao)
-    for p in files.get("normals", ()):
-        write_normals(os.path.join(out, p), normals)
-
-
 def _finish_batch(batch: list[ReadMap], spec, out, manifest, log):
     """AO of a batch of read maps, their files, their records."""
     t0 = time.perf_counter()
@@ -409,7 +397,7 @@ def _finish_batch(batch: list[ReadMap], spec, out, manifest, log):
             t1 = time.perf_counter()
             files = map_files(m.name, spec)
             try:
-                _write(out, files, res.ao, res.normals)
+                write_images(out, files, res.ao, res.normals)
                 timings = {"read": round(m.read_ms, 2), "ao": round(ao_ms, 2),
                            "write": round((time.perf_counter() - t1) * 1e3, 2)}
                 rec = _record(m.path, spec, "ok", files=files, timings=timings)
