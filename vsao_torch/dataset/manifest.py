@@ -23,6 +23,7 @@ import os
 import sys
 import time
 
+from ..errors import ArgumentError, one_line  # noqa: F401 (one_line: a public name here before errors.py)
 from ..io import atomic_write_text
 
 __all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE", "package_version", "device_kind", "one_line"]
@@ -49,11 +50,6 @@ def package_version() -> str:
 def device_kind(device) -> str:
     """``"cuda"`` or ``"cpu"``: what of a run's ``--device`` changes its bytes (not which GPU)."""
     return "cuda" if device and str(device).startswith("cuda") else "cpu"
-
-
-def one_line(e: BaseException) -> str:
-    """An exception's message on one line (a manifest's ``error``), or its type when it has none."""
-    return " ".join(str(e).split()) or type(e).__name__
 
 
 def _key(record) -> tuple:
@@ -125,8 +121,8 @@ def check_run_settings(folder, settings: dict) -> None:
         diff = sorted(k for k in set(before) | set(settings) if before.get(k) != settings.get(k))
         if diff:
             what = "; ".join(f"{k}: {before.get(k)!r} there, {settings.get(k)!r} now" for k in diff)
-            raise ValueError(f"--out {folder} holds a run with other settings ({what}); "
-                             f"use another --out folder, or the same settings to resume")
+            raise ArgumentError("out", "{arg} {folder} holds a run with other settings ({what}); use another {arg} "
+                                "folder, or the same settings to resume", folder=folder, what=what)
         return
     os.makedirs(folder, exist_ok=True)
     atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True) + "\n")
