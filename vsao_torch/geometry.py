@@ -8,13 +8,9 @@ import torch
 
 from .camera import pixel_rays
 from .checks import check_depth, check_K, foreground
+from .constants import IN_FRONT  # defined there (shared with the kernels), importable from here as before
 
 __all__ = ["tangent_frames", "project", "normals_from_depth"]
-
-#: A point is in front of the camera when its depth exceeds this fraction of
-#: the depth of the pixel it was cast from: relative, so that scaling a scene
-#: changes nothing; far below any point a ray or kernel reaches.
-IN_FRONT = 1e-9
 
 
 def tangent_frames(n):

@@ -47,44 +47,66 @@ from __future__ import annotations
 import importlib.util
 import os
 
-__all__ = ["BACKEND", "TRITON", "CUDA_KERNELS", "available", "march", "voxelize_mesh", "pack_bins", "box_counts",
-           "edge_aware_blur"]
+__all__ = ["BACKEND", "TRITON", "CUDA_KERNELS", "available", "backend", "march", "voxelize_mesh", "pack_bins",
+           "box_counts", "edge_aware_blur"]
 
 #: "numba" or "torch" (the oracles).
 BACKEND = "torch" if os.environ.get("VSAO_KERNELS", "").lower() == "torch" or \
     importlib.util.find_spec("numba") is None else "numba"
 
 
-#: Whether the Triton kernels serve CUDA tensors (the march takes numba's
-#: direction tables too). Found, never imported here: triton loads at the
-#: first CUDA launch (importing it after a GL render crashes; see vsao_torch.render).
+#: Whether the Triton kernels serve CUDA tensors. Found, never imported here: triton loads at the
+#: first CUDA launch (importing it after a GL render crashes; see vsao_torch.render). The Triton
+#: modules import no numba module (what they share with the CPU kernels is in ``kernels.shared`` and
+#: ``vsao_torch.constants``); ``VSAO_KERNELS=torch`` turns them off too.
 TRITON = BACKEND == "numba" and importlib.util.find_spec("triton") is not None
 
 #: The stages with a Triton kernel for CUDA tensors.
 CUDA_KERNELS = ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur", "voxelize_mesh")
 
 
-def available(device, kernel: str) -> bool:
-    """Whether a fused kernel serves ``kernel`` for tensors on ``device``:
-    every kernel on CPU (numba: "march", "march_dda", "march_pyramid",
-    "pack_bins", "box_counts", "edge_aware_blur"); on CUDA those of :data:`CUDA_KERNELS` (Triton)."""
+def backend(device, kernel: str) -> str:
+    """What serves stage ``kernel`` for tensors on ``device``: "numba" (CPU), "triton" (CUDA, the
+    stages of :data:`CUDA_KERNELS`) or "torch" (the oracle: ``VSAO_KERNELS=torch``, numba missing,
+    other devices, CUDA without triton, and while ``torch.compile`` traces, since dynamo cannot
+    trace into numba or Triton). Every ``kernels.X`` decides by it; no caller needs to."""
     import torch
 
-    if torch.compiler.is_compiling():  # dynamo cannot trace into numba or Triton: give it the torch oracle
-        return False
+    if torch.compiler.is_compiling():  # give dynamo the torch oracle
+        return "torch"
     device = str(device)
     if device == "cpu":
-        return BACKEND == "numba"
-    return kernel in CUDA_KERNELS and TRITON and device.startswith("cuda")
+        return BACKEND
+    if kernel in CUDA_KERNELS and TRITON and device.startswith("cuda"):
+        return "triton"
+    return "torch"
+
+
+def available(device, kernel: str) -> bool:
+    """Whether a fused kernel (numba or Triton) serves ``kernel`` for tensors on ``device``
+    (:func:`backend` is not "torch"); for tests and benchmarks that report it."""
+    return backend(device, kernel) != "torch"
 
 
 def march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps", pyramid=None):
     """The oriented march (contract of ``march_voxels_torch``): (B, 1, H, W) float64, NaN on background.
     ``traversal``: "steps", "dda" or "pyramid". CPU tensors: numba, bitwise the oracle in float64.
     CUDA: Triton in float32 (at most 0.1 % of pixels one ray apart from the oracle;
-    tests/test_kernels_triton.py, tests/test_kernels_triton_traverse.py). ``pyramid``: for "pyramid", the
-    flattened levels (``voxel.pyramid.flatten_pyramid``), built by the caller."""
-    if depth.device.type == "cuda":  # triton loads (and compiles, once) on first use
+    tests/test_kernels_triton.py, tests/test_kernels_triton_traverse.py). Else the oracle
+    (``march_voxels_torch``, ``march_voxels_dda_torch``, ``march_voxels_pyramid_torch``).
+    ``pyramid``: for "pyramid" on a kernel, the flattened levels (``voxel.pyramid.flatten_pyramid``);
+    built here from ``voxels`` when None (the oracle builds its own)."""
+    how = backend(depth.device, {"steps": "march", "dda": "march_dda"}.get(traversal, "march_pyramid"))
+    if how == "torch":
+        from ..methods.vsao import march_voxels_torch  # the methods import this module: import on call
+
+        return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
+    if traversal == "pyramid" and pyramid is None:
+        from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
+
+        H, W = voxels.shape[-2:]
+        pyramid = flatten_pyramid(build_pyramid(voxels.detach().contiguous(), pyramid_levels(H, W)))
+    if how == "triton":  # triton loads (and compiles, once) on first use
         if traversal == "steps":
             from .march_triton import march_triton
 
@@ -105,13 +127,21 @@ def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
     tensors take the Triton rasterizer (float32 coverage test, float64
     depths: bitwise the CPU kernel on the cases tested, <= 0.1 % of columns
     allowed; tests/test_kernels_triton_meshvox.py), anything else the CPU
-    kernel (CUDA ranges without triton are read to the host, the voxels come back on the CPU)."""
-    if getattr(near, "is_cuda", False):  # a CUDA tensor (numbers have no is_cuda)
-        if TRITON:
-            from .meshvox_triton import voxelize_mesh_raster as on_device  # triton loads on first use
+    kernel (CUDA ranges without triton are read to the host, the voxels come back on the CPU).
+    Without numba (or ``VSAO_KERNELS=torch``, or while ``torch.compile`` traces): the Embree
+    multi-hit voxelizer, its oracle (voxels on the CPU)."""
+    device = near.device if getattr(near, "is_cuda", False) else "cpu"  # numbers have no is_cuda
+    how = backend(device, "voxelize_mesh")
+    if how == "triton":
+        from .meshvox_triton import voxelize_mesh_raster as on_device  # triton loads on first use
 
-            return on_device(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
+        return on_device(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
+    if getattr(near, "is_cuda", False):
         near, far = near.cpu(), far.cpu()
+    if backend("cpu", "voxelize_mesh") == "torch":
+        from ..voxel.mesh import voxelize_mesh as embree  # Embree loads only when mesh layers are asked for
+
+        return embree(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
     from .meshvox_cpu import voxelize_mesh_raster
 
     return voxelize_mesh_raster(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
@@ -120,36 +150,54 @@ def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
 def pack_bins(k, bins, thickness):
     """Bin indices packed into voxel words (contract of :func:`vsao_torch.voxel.pack.pack_bins`;
     ``thickness`` an int, None or (B,) integers, one per image). CUDA: Triton,
-    CPU: numba; both bitwise the oracle."""
-    if k.device.type == "cuda":
+    CPU: numba; both bitwise the oracle (:func:`vsao_torch.voxel.pack.pack_bins_torch`, else)."""
+    how = backend(k.device, "pack_bins")
+    if how == "triton":
         from .pack_triton import pack_bins_triton  # triton loads (and compiles, once) on first use
 
         return pack_bins_triton(k, bins, thickness)
-    from .pack_cpu import pack_bins_numba
+    if how == "numba":
+        from .pack_cpu import pack_bins_numba
 
-    return pack_bins_numba(k, bins, thickness)
+        return pack_bins_numba(k, bins, thickness)
+    from ..voxel.pack import pack_bins_torch
+
+    return pack_bins_torch(k, bins, thickness)
 
 
 def box_counts(voxels, bins_idx, window):
     """The poster's box count (contract of :func:`vsao_torch.methods.poster.box_counts_torch`;
-    CUDA: Triton, CPU: numba; both bitwise the oracle)."""
-    if voxels.device.type == "cuda":
+    CUDA: Triton, CPU: numba; both bitwise the oracle, which serves anything else)."""
+    how = backend(voxels.device, "box_counts")
+    if how == "triton":
         from .poster_triton import box_counts_triton
 
         return box_counts_triton(voxels, bins_idx, window)
-    from .poster_cpu import box_counts_numba
+    if how == "numba":
+        from .poster_cpu import box_counts_numba
 
-    return box_counts_numba(voxels, bins_idx, window)
+        return box_counts_numba(voxels, bins_idx, window)
+    from ..methods.poster import box_counts_torch
+
+    return box_counts_torch(voxels, bins_idx, window)
 
 
 def edge_aware_blur(ao, depth, normals, radius):
-    """The edge-aware blur of float64 ``ao`` (contract of :func:`vsao_torch.methods.screen.edge_aware_blur_torch`).
-    CPU: numba, bitwise the oracle. CUDA: Triton in float32, within 2e-6 of it
-    (tests/test_kernels_triton_stages.py)."""
-    if ao.device.type == "cuda":
+    """The edge-aware blur of ``ao`` (contract of :func:`vsao_torch.methods.screen.edge_aware_blur_torch`).
+    float64 ``ao``: CPU: numba, bitwise the oracle; CUDA: Triton in float32, within 2e-6 of it
+    (tests/test_kernels_triton_stages.py). Other dtypes and devices: the oracle."""
+    import torch
+
+    how = backend(ao.device, "edge_aware_blur") if ao.dtype == torch.float64 else "torch"
+    if how == "triton":
         from .blur_triton import edge_aware_blur_triton
 
         return edge_aware_blur_triton(ao, depth, normals, radius)
-    from .blur_cpu import edge_aware_blur_numba
+    if how == "numba":
+        from .blur_cpu import edge_aware_blur_numba
 
-    return edge_aware_blur_numba(ao, depth, normals, radius)
+        return edge_aware_blur_numba(ao, depth, normals, radius)
+    from ..methods.screen import edge_aware_blur_torch
+
+    return edge_aware_blur_torch(ao, depth, normals, radius)
+

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from numba import njit
 
+from ..constants import BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR
 from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["edge_aware_blur_numba", "BAND_PIXELS"]
@@ -46,7 +47,7 @@ __all__ = ["edge_aware_blur_numba", "BAND_PIXELS"]
 #: recomputes the pairs of the 2 rows above it (2 % more exp at 640 x 480).
 BAND_PIXELS = 1 << 15
 
-_TAP = np.array([1.0, 2.0, 2.0, 2.0, 1.0]) / 8  # as the oracle: every residue mod 4 weighs the same
+_TAP = np.array(BLUR_TAPS) / BLUR_TAP_SUM  # as the oracle: every residue mod 4 weighs the same
 # The 12 forward offsets (dy, dx): later rows, or the same row to the right.
 _FORWARD = np.array([(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3) if dy > 0 or (dy == 0 and dx > 0)],
                     dtype=np.int64)
@@ -158,7 +159,7 @@ def _blur_rows(r0, r1, e0, ao, z, nrm, sigma, tap, pair, weight, out):
                     w = w * (c * c)
                     acc += w * a_q
                     wsum += w
-            out[b, 0, i, j] = acc / (1e-12 if wsum < 1e-12 else wsum)
+            out[b, 0, i, j] = acc / (BLUR_WEIGHT_FLOOR if wsum < BLUR_WEIGHT_FLOOR else wsum)
 
 
 def _blocks(r0: int, r1: int, n: int):
@@ -188,7 +189,7 @@ def edge_aware_blur_numba(ao: torch.Tensor, depth: torch.Tensor, normals: torch.
     B, _, H, W = ao.shape
     a = ao.detach().contiguous().numpy()
     z, n = _as_read(depth, normals)
-    sigma = np.float64(radius / 4)  # as the oracle: radius / 4 in Python floats
+    sigma = np.float64(radius / BLUR_SIGMA_DIVISOR)  # as the oracle: R / 4 in Python floats
     out = np.empty_like(a)
     rows = B * H
     band = max(1, BAND_PIXELS // max(W, 1))

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import torch
 
+from .. import constants as C
 from . import triton_common as tc
 
 __all__ = ["edge_aware_blur_triton", "TILE"]
@@ -61,7 +62,7 @@ def _blur_kernel(ao_ptr, z_ptr, n_ptr, sigma_ptr, out_ptr, H, W,
         ii = i + (dy - 2)
         for dx in tl.static_range(5):
             jj = j + (dx - 2)
-            # taps (1, 2, 2, 2, 1) / 8 per axis: products of eighths, exact in either dtype
+            # taps (1, 2, 2, 2, 1) / 8 per axis (constants.BLUR_TAPS): products of eighths, exact in either dtype
             tap = (1.0 if dy % 4 == 0 else 2.0) * (1.0 if dx % 4 == 0 else 2.0) / 64.0
             inside = in_img & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
             q = ii * W + jj
@@ -81,7 +82,7 @@ def _blur_kernel(ao_ptr, z_ptr, n_ptr, sigma_ptr, out_ptr, H, W,
             w = w * (c * c)
             acc += w * tl.where(valid, a_q, 0.0).to(DT)
             wsum += w
-    res = acc / tl.where(wsum < 1e-12, 1e-12, wsum)  # clamp_min, NaN kept
+    res = acc / tl.where(wsum < C.BLUR_WEIGHT_FLOOR, C.BLUR_WEIGHT_FLOOR, wsum)  # clamp_min, NaN kept
     tl.store(out_ptr + b * HW + pix, tl.where(ok, res.to(tl.float64), a_p), mask=in_img)
 
 
@@ -129,7 +130,7 @@ def edge_aware_blur_triton(ao: torch.Tensor, depth: torch.Tensor, normals: torch
     # sigma as the oracle's (radius / 4 in Python floats), rounded once to the compute dtype; a tensor, since
     # a Python float argument would reach the kernel as float32 whatever the compute dtype; filled on the
     # device (torch.full), not copied from the host (a copy would wait for the device).
-    sigma = torch.full((1,), radius / 4, dtype=dtype, device=dev)
+    sigma = torch.full((1,), radius / C.BLUR_SIGMA_DIVISOR, dtype=dtype, device=dev)
     grid = (-(-H // th) * -(-W // tw), B)
     kernel[grid](ao.detach().contiguous(), depth.detach().contiguous(), normals.detach().contiguous(), sigma, out,
                  H, W, DT=tl.float32 if dtype == torch.float32 else tl.float64, TILE_H=th, TILE_W=tw,

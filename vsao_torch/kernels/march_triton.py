@@ -42,15 +42,14 @@ import math
 
 import torch
 
-from ..geometry import IN_FRONT
+from ..constants import IN_FRONT, STEP_SPAN
 from . import triton_common as tc
+from .shared import step_table
 
 __all__ = ["march_triton", "TILE"]
 
 #: Pixels per program, (rows, columns): 128 lanes, 4 warps. Not tuned on a GPU yet.
 TILE = (8, 16)
-#: Bins one step tests at most: 64 bins span at most 3 words (as the oracle's STEP_SPAN).
-_SPAN = 64
 _DTYPES = (torch.float32, torch.float64)
 
 tl = None  # triton.language, bound by tc.bind() at the first launch (importing this module must not import triton)
@@ -75,7 +74,7 @@ def _march_kernel(vox_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, tstab_ptr, bay
     # ---- pixel frame (screen.pixel_frame): position x, normal n facing the camera, n . r
     fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view = tc.pixel_frame(depth_ptr, nrm_ptr, b64, i, j, in_img, pix, HW,
                                                                   fx, fy, cx, cy, DT)
-    # ---- the lift eps (methods.screen.ray_lift): 1.05 bin (n . r) / rz + 0.71 (depth / fx) |n_xy|, plus the
+    # ---- the lift eps (methods.screen.ray_lift): LIFT_BINS bin (n . r) / rz + LIFT_PIXELS (depth / fx) |n_xy|, plus the
     # half step of the lowest ray, max(0, 0.5 w_z (n . r) / rz - mu) R / S
     eps, rz, n_xy = tc.ray_lift(zz, xn, bs, fx, cos_view, n2)
     w_z = mu * n2 + mu_c * n_xy
@@ -137,8 +136,6 @@ _kernel = tc.kernel_loader(globals(), "_march_kernel")
 @functools.lru_cache(maxsize=32)
 def _step_table(steps: int, radius: float, dtype: torch.dtype, device: str):
     """Step distances (16, S) on ``device``, as :func:`triton_common.direction_tables` builds its tables."""
-    from .march_cpu import step_table
-
     return step_table(steps, radius, torch.float64).to(device=device, dtype=dtype).contiguous()
 
 
@@ -179,6 +176,6 @@ def march_triton(voxels, near, far, depth, normals, K, radius, directions, steps
     grid = (((H + th - 1) // th) * ((W + tw - 1) // tw), B)
     kernel[grid](voxels.detach().contiguous(), depth.detach().contiguous(), normals.detach().contiguous(), par, dtab,
                  tstab, bayer, out, H, W, NW, int(directions), int(steps),
-                 DT=tl.float32 if dtype == torch.float32 else tl.float64, TILE_H=th, TILE_W=tw, SPAN=_SPAN,
+                 DT=tl.float32 if dtype == torch.float32 else tl.float64, TILE_H=th, TILE_W=tw, SPAN=STEP_SPAN,
                  enable_fp_fusion=False)
     return out

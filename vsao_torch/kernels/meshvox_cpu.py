@@ -104,7 +104,7 @@ from numba import njit
 
 from ..camera import Camera
 from ..checks import check_bins, check_count, per_image
-from ..scenes import as_mesh
+from .shared import PreparedMesh, prepare_mesh  # noqa: F401 (shared with meshvox_triton; importable from here)
 from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["voxelize_mesh_raster", "prepare_mesh", "crossing_lists"]
@@ -487,26 +487,6 @@ def _resolve_rows(i0, i1, rstart, col, dep, ent_in, near, far, thickness, solid,
 # ---------------------------------------------------------------------------
 # Python front end
 # ---------------------------------------------------------------------------
-
-class PreparedMesh:
-    """Vertices rounded to float32 (as Embree stores them) back in float64,
-    int64 faces, and the oracle's ``step`` scale; reusable across calls."""
-
-    def __init__(self, mesh):
-        from ..embree import EmbreeScene  # only for the isinstance check
-        if isinstance(mesh, EmbreeScene):
-            mesh = mesh.mesh
-        m = as_mesh(mesh)
-        self.vertices = np.ascontiguousarray(np.asarray(m.vertices, np.float32), np.float64)
-        faces = np.ascontiguousarray(m.faces, np.int64)
-        # A read-only array is another numba type: it would compile the raster again.
-        self.faces = faces if faces.flags.writeable else faces.copy()
-        self.scale = float(np.linalg.norm(m.extents))  # what EmbreeScene.scale is
-
-
-def prepare_mesh(mesh) -> PreparedMesh:
-    return mesh if isinstance(mesh, PreparedMesh) else PreparedMesh(mesh)
-
 
 _COINCIDENT = {"nearest": 0, "entry": 1, "exit": 2}
 # Row blocks per thread in the resolve pass, taken as threads free up (rows

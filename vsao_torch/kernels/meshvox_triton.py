@@ -67,7 +67,7 @@ import torch
 from ..camera import Camera
 from ..checks import check_bins, check_count, per_image
 from . import triton_common as tc
-from .meshvox_cpu import prepare_mesh
+from .shared import prepare_mesh
 
 __all__ = ["voxelize_mesh_raster", "DeviceMesh", "device_mesh", "CAPACITY"]
 
@@ -395,7 +395,7 @@ _kernels = tc.kernel_loader(globals(), "_setup_kernel", "_raster_kernel", "_reso
 
 
 class DeviceMesh:
-    """A :class:`~vsao_torch.kernels.meshvox_cpu.PreparedMesh` on a device:
+    """A :class:`~vsao_torch.kernels.shared.PreparedMesh` on a device:
     float64 vertices (rounded to float32 first, as Embree stores them), int32
     faces, the oracle's ``step`` scale, and the list capacity its views needed
     so far (grown by each call that overflows). Reuse it across frames."""

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import torch
 
-from ..geometry import IN_FRONT
+from ..constants import IN_FRONT
 from . import triton_common as tc
 
 __all__ = ["traverse_triton", "TILE"]

@@ -27,12 +27,15 @@ import threading
 
 import torch
 
+from .. import constants as C  # read as module attributes in the jitted code: folded as literals
+
 __all__ = ["lazy_jit", "bind", "kernel_loader", "BAYER4", "div", "sqrt", "tile_pixels", "load_march_params",
            "pixel_frame", "ray_lift", "tangent_frame", "bayer_rank", "ray_direction", "word_bits", "store_ao",
            "direction_tables", "check_tile", "check_device", "check_march_inputs", "march_params"]
 
-#: 4x4 ordered-dither ranks, as the oracles' per-pixel rotation and jitter (screen.pixel_noise).
-BAYER4 = (0, 8, 2, 10, 12, 4, 14, 6, 3, 11, 1, 9, 15, 7, 13, 5)
+#: 4x4 ordered-dither ranks, row-major, as the oracles' per-pixel rotation and jitter
+#: (screen.pixel_noise; defined in vsao_torch.constants).
+BAYER4 = C.BAYER4_FLAT
 
 tl = None  # triton.language, bound by bind()
 # Functions marked lazy_jit, by module name, until bind() jits them in their module.
@@ -155,8 +158,8 @@ def pixel_frame(depth_ptr, nrm_ptr, b64, i, j, in_img, pix, HW, fx, fy, cx, cy, 
     n1 = tl.load(nrm + HW, mask=fg, other=0).to(DT)
     n2 = tl.load(nrm + 2 * HW, mask=fg, other=0).to(DT)
     nl = sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    has_n = nl > 1e-6  # False for a zero or NaN normal: then face the camera
-    nd = tl.maximum(nl, 1e-30)
+    has_n = nl > C.NORMAL_MIN_LENGTH  # False for a zero or NaN normal: then face the camera
+    nd = tl.maximum(nl, C.NORMAL_LENGTH_FLOOR)
     n0 = tl.where(has_n, div(n0, nd), v0)
     n1 = tl.where(has_n, div(n1, nd), v1)
     n2 = tl.where(has_n, div(n2, nd), v2)
@@ -174,14 +177,14 @@ def pixel_frame(depth_ptr, nrm_ptr, b64, i, j, in_img, pix, HW, fx, fy, cx, cy, 
 @lazy_jit
 def ray_lift(zz, xn, bs, fx, cos_view, n2):
     """The lift off the surface without the step march's half-step term (methods.screen.ray_lift,
-    steps=None): 1.05 bin (n . r) / rz + 0.71 (depth / fx) |n_xy|.
+    steps=None): LIFT_BINS bin (n . r) / rz + LIFT_PIXELS (depth / fx) |n_xy| (vsao_torch.constants).
 
     Returns:
         ``(eps, rz, n_xy)``: the lift, r's z (depth / |x|) and |n_xy|, which the half-step term reuses.
     """
     rz = div(zz, xn)
     n_xy = sqrt(tl.maximum(1 - n2 * n2, 0.0))
-    eps = div(1.05 * bs * cos_view, rz) + 0.71 * div(zz, fx) * n_xy
+    eps = div(C.LIFT_BINS * bs * cos_view, rz) + C.LIFT_PIXELS * div(zz, fx) * n_xy
     return eps, rz, n_xy
 
 
@@ -254,7 +257,7 @@ def direction_tables(directions: int, dtype: torch.dtype, device: str):
     """The march kernels' direction disk (16, M, 3) and Bayer ranks (16,) on ``device``: built on the
     CPU in float64 with torch's ops (bitwise the oracle's values), then rounded to ``dtype``; cached,
     so a repeated call copies nothing to the device."""
-    from .march_cpu import direction_table
+    from .shared import direction_table
 
     dtab = direction_table(directions, torch.float64).to(device=device, dtype=dtype).contiguous()
     return dtab, torch.tensor(BAYER4, dtype=torch.int32, device=device)

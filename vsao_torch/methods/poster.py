@@ -48,9 +48,7 @@ def box_counts(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):
         excluded from both; 0 where ``bins_idx`` is -1.
     """
     window = check_window(window)
-    if kernels.available(voxels.device, "box_counts"):
-        return kernels.box_counts(voxels, bins_idx, window)
-    return box_counts_torch(voxels, bins_idx, window)
+    return kernels.box_counts(voxels, bins_idx, window)  # the fused kernel where one serves, else box_counts_torch
 
 
 def box_counts_torch(voxels: torch.Tensor, bins_idx: torch.Tensor, window=(7, 33)):

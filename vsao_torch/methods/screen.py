@@ -14,7 +14,9 @@ from torch import nn
 
 from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
-from ..geometry import IN_FRONT, normals_from_depth, tangent_frames
+from ..constants import (BAYER4, BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR, GOLDEN_ANGLE, IN_FRONT,
+                         LIFT_BINS, LIFT_PIXELS, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH)
+from ..geometry import normals_from_depth, tangent_frames
 
 __all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
@@ -26,11 +28,8 @@ __all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_
 #: do not depend on it.
 CHUNK = 4096
 
-#: 4x4 ordered-dither ranks: neighbouring pixels get far-apart rotations, and
-#: any 4x4 block holds each of the 16 exactly once.
-BAYER4 = ((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5))
-#: The golden angle: successive Fibonacci-disk points turn by it.
-GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
+# BAYER4 (the 4x4 ordered-dither ranks) and GOLDEN_ANGLE (the Fibonacci disk's turn) are defined in
+# vsao_torch.constants, the one source the kernels read too; imported above, so importable from here as before.
 
 
 class PixelFrame(NamedTuple):
@@ -68,7 +67,7 @@ def pixel_frame(idx, H, W, z, normals, K) -> PixelFrame:
     view = -x / x.norm(dim=1, keepdim=True)
     n = normals.double().permute(0, 2, 3, 1).reshape(-1, 3)[idx]
     n_len = n.norm(dim=1, keepdim=True)
-    n = torch.where(n_len > 1e-6, n / n_len.clamp_min(1e-30), view)  # no normal: face the camera
+    n = torch.where(n_len > NORMAL_MIN_LENGTH, n / n_len.clamp_min(NORMAL_LENGTH_FLOOR), view)  # no normal: face the camera
     n = torch.where((n * view).sum(1, keepdim=True) < 0, -n, n)
     return PixelFrame(b_img, i, j, fx, fy, cx, cy, zz, x, view, n)
 
@@ -108,9 +107,7 @@ def edge_aware_blur(ao, depth, normals, radius):
     Returns:
         (B, 1, H, W) float64 (ao's dtype promoted), background as in ``ao``.
     """
-    if ao.dtype == torch.float64 and kernels.available(ao.device, "edge_aware_blur"):
-        return kernels.edge_aware_blur(ao, depth, normals, radius)
-    return edge_aware_blur_torch(ao, depth, normals, radius)
+    return kernels.edge_aware_blur(ao, depth, normals, radius)
 
 
 def edge_aware_blur_torch(ao, depth, normals, radius):
@@ -118,7 +115,7 @@ def edge_aware_blur_torch(ao, depth, normals, radius):
     result) and its kernel's oracle: a Python loop over the 25 taps, tensors
     over pixels."""
     B, _, H, W = ao.shape
-    tap = torch.tensor([1.0, 2, 2, 2, 1], dtype=torch.float64, device=ao.device) / 8
+    tap = torch.tensor(BLUR_TAPS, dtype=torch.float64, device=ao.device) / BLUR_TAP_SUM
     z = depth.double()
     n = normals.double()
     valid = torch.isfinite(ao)
@@ -130,7 +127,7 @@ def edge_aware_blur_torch(ao, depth, normals, radius):
     np_ = F.pad(n, pad)
     acc = torch.zeros_like(a0)
     wsum = torch.zeros_like(a0)
-    sigma = radius / 4
+    sigma = radius / BLUR_SIGMA_DIVISOR
     for dy in range(5):
         for dx in range(5):
             sl = (slice(None), slice(None), slice(dy, dy + H), slice(dx, dx + W))
@@ -146,7 +143,7 @@ def edge_aware_blur_torch(ao, depth, normals, radius):
             w = w * (c * c)
             acc += w * ap[sl]
             wsum += w
-    return torch.where(valid, acc / wsum.clamp_min(1e-12), ao)
+    return torch.where(valid, acc / wsum.clamp_min(BLUR_WEIGHT_FLOOR), ao)
 
 
 def prepare(depth, normals, K, radius, who):
@@ -225,7 +222,7 @@ class Surface:
         zz = -x[:, 2]
         pn = (x * n).sum(1).abs().clamp_min(0.05 * x.norm(dim=1))
         self.bound = torch.zeros(n_rows, dtype=torch.float64, device=dev)
-        self.bound[self.idx] = 1.5 * 0.71 * zz ** 2 * n[:, :2].norm(dim=1) / (torch.minimum(frame.fx, frame.fy) * pn)
+        self.bound[self.idx] = 1.5 * LIFT_PIXELS * zz ** 2 * n[:, :2].norm(dim=1) / (torch.minimum(frame.fx, frame.fy) * pn)
         n_img = torch.zeros(B * H * W, 3, dtype=torch.float64, device=dev)
         n_img[self.idx] = n
         self.normals = n_img.view(B, H, W, 3).permute(0, 3, 1, 2)
@@ -332,7 +329,7 @@ def ray_lift(f, bin_size, radius, directions, steps=None):
     # a normal faces along the view axis: the soft march differentiates this
     n_xy2 = (1 - f.n[:, 2] ** 2).clamp(min=0)
     n_xy = torch.where(n_xy2 > 0, torch.where(n_xy2 > 0, n_xy2, torch.ones_like(n_xy2)).sqrt(), torch.zeros_like(n_xy2))
-    lift = 1.05 * bin_size * cos_view / rz + 0.71 * (f.z / f.fx) * n_xy
+    lift = LIFT_BINS * bin_size * cos_view / rz + LIFT_PIXELS * (f.z / f.fx) * n_xy
     if steps is not None:
         mu = math.sqrt(0.5 / directions)
         w_z = mu * f.n[:, 2] + math.sqrt(1 - mu * mu) * n_xy

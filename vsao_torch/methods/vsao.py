@@ -26,9 +26,9 @@ from torch import nn
 from .. import kernels
 from ..checks import (check_bins, check_count, check_depth, check_K, check_normals, check_radius, check_thickness,
                       check_voxels, per_image)
+from ..constants import STEP_SPAN  # bins one step tests at most (importable from here, as before)
 from ..geometry import project
 from ..voxel import bin_range_masks, bins_for_span, depth_bins, fit_voxel_range, pack_bins, popcount, thickness_bins
-from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, get_preset
 from .pyramid import march_voxels_pyramid_torch
@@ -38,8 +38,6 @@ from .soft import soft_oriented_ao, straight_through
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
 
-#: Bins one step tests at most: 64 bins span at most 3 words.
-STEP_SPAN = 64
 
 
 def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.Tensor | None = None, *,
@@ -199,15 +197,9 @@ def march_voxels(voxels, near, far, depth, normals, K, radius, directions, steps
     """Visible fraction of ``directions`` rays per foreground pixel, marched in
     ``steps`` (or, ``traversal="dda"``, column by column) through the packed
     voxels (near, far: (B,) float64; K (B, 3, 3)). Returns (B, 1, H, W)
-    float64, NaN on background. The fused kernel where one serves the device
-    (bitwise the same on CPU), else :func:`march_voxels_torch`."""
-    if kernels.available(depth.device, {"steps": "march", "dda": "march_dda"}.get(traversal, "march_pyramid")):
-        pyramid = None
-        if traversal == "pyramid":
-            H, W = voxels.shape[-2:]
-            pyramid = flatten_pyramid(build_pyramid(voxels.detach().contiguous(), pyramid_levels(H, W)))
-        return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal, pyramid)
-    return march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
+    float64, NaN on background. :func:`vsao_torch.kernels.march`: the fused kernel where one serves
+    the device (bitwise the same on CPU; it builds the pyramid's levels), else :func:`march_voxels_torch`."""
+    return kernels.march(voxels, near, far, depth, normals, K, radius, directions, steps, traversal)
 
 
 def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions, steps, traversal="steps"):
@@ -359,12 +351,8 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset: str =
             mesh, [cameras[i] for i in sel.tolist()], depth[sel], normals[sel], K[sel], radius, preset, **soft))
     bins = fit_bins[0]
     t_bins = thickness_bins(cfg.thickness_per_radius * radius, near, far, bins)
-    if kernels.BACKEND == "numba":  # rasterized once per view (on the depth's device); Embree is its oracle
-        vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
-    else:
-        from ..voxel import voxelize_mesh  # Embree loads only when mesh layers are asked for
-
-        vox = voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
+    # rasterized once per view (on the depth's device); Embree, its oracle, where no kernel serves
+    vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=t_bins)
     vox = vox.to(depth.device)
     return voxel_ao(depth, normals, K, radius=radius, preset=preset, voxels=vox, near=near, far=far, **soft)
 

@@ -89,9 +89,7 @@ def pack_bins(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
         thickness = thickness.to(k.device).reshape(-1).expand(B)
     elif thickness is not None:
         check_count(thickness, "thickness", " of bins (or None, solid)")
-    if kernels.available(k.device, "pack_bins"):
-        return kernels.pack_bins(k, bins, thickness)
-    return pack_bins_torch(k, bins, thickness)
+    return kernels.pack_bins(k, bins, thickness)  # the fused kernel where one serves, else pack_bins_torch
 
 
 def pack_bins_torch(k: torch.Tensor, bins: int, thickness=1) -> torch.Tensor:
