@@ -112,11 +112,15 @@ def test_march_kernels_compile_once_per_dtype_combination():
             args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius, directions + seed, steps + seed)
             for traversal in ("steps", "dda"):
                 march_cpu.oriented_ao_numba(*args, traversal=traversal)
-                march_cpu.oriented_ao_numba(*args, traversal=traversal, libm=True)
-    for kernel, z_at in ((march_cpu._slope_radicand_rows, 4), (march_cpu._march_steps_rows, 8),
-                         (march_cpu._march_dda_rows, 8)):
-        keys = [(sig[z_at], sig[z_at + 1], sig[-1]) for sig in kernel.signatures]  # depth, normals, output
+    for kernel in (march_cpu._slope_radicand_rows, march_cpu._march_steps_rows, march_cpu._march_dda_rows):
+        keys = [_dtypes_of(sig) for sig in kernel.signatures]
         assert len(keys) == len(set(keys)), kernel.signatures
+
+
+def _dtypes_of(sig):
+    """(depth, normals, output) types of a row kernel's signature: the pixels' inputs are its third
+    argument (a ``march_cpu._Pixels``, fields H W z nrm ...), the output its last."""
+    return sig[2].types[2], sig[2].types[3], sig[-1]
 
 
 def _columns_differ(a, b):

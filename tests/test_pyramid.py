@@ -212,7 +212,8 @@ def test_kernel_compiles_once_per_dtype_combination():
             args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius + seed, directions + seed, 1)
             for compute in (torch.float32, torch.float64):
                 march_cpu.oriented_ao_numba(*args, dtype=compute, traversal="pyramid", pyramid=_flat(vox))
-    keys = [(sig[8], sig[9], sig[-1]) for sig in march_cpu._march_pyramid_rows.signatures]  # depth, normals, output
+    # depth, normals (fields of the third argument, a march_cpu._Pixels), output
+    keys = [(sig[2].types[2], sig[2].types[3], sig[-1]) for sig in march_cpu._march_pyramid_rows.signatures]
     assert len(keys) == len(set(keys)), march_cpu._march_pyramid_rows.signatures
 
 

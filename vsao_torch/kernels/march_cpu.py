@@ -73,12 +73,13 @@ this build: MKL, AVX512) are not what plain IEEE scalar code gives:
   position, stride, thread count: checked), so
     - the direction disk (r cos phi, r sin phi, sqrt(1 - r^2)) depends only
       on the Bayer rank (16 values) and the ray index: a (16, M, 3) table is
-      built with torch's own ops, as ``_cosine_directions`` does them;
+      built with torch's own ops, as ``methods.screen.cosine_directions``
+      does them (``kernels.shared.direction_table``);
     - the one per-pixel transcendental, ``sqrt(1 - n_z^2)`` in the lift's
       slope term, is taken by ``torch.sqrt_`` between two numba passes
       (pass 1, _slope_radicand_rows, writes the radicand per pixel).
-  ``libm=True`` uses numba's math.sqrt/cos/sin inside the kernel instead
-  (one fused pass, no torch op); it is not bitwise the oracle by design.
+  (A ``libm`` variant, numba's math.sqrt/cos/sin in one fused pass, was
+  dropped: no caller or benchmark used it and no test compared it with anything.)
 * ``fastmath=False`` keeps LLVM from contracting ``a + b * c`` anywhere
   else (torch computes those as separate tensor ops, two roundings).
 Everything else (+ - * /, floor, comparisons, int conversion after the
@@ -88,12 +89,17 @@ zero gives IEEE inf/NaN as in torch (``error_model="numpy"``).
 float32 (``dtype=torch.float32``) runs the same kernels with a float32
 output: every constant is cast with ``T = out.dtype.type`` (the compute
 dtype) so that numba's typing rules never promote an operation to float64.
+It is compared with the float64 oracle in tests/test_kernels.py within the
+tolerance stated for float32 compute in tests/test_kernels_triton.py (a
+few rays of a few pixels), and is the CPU reference of the Triton kernels'
+float32 operation order.
 One compiled version per kernel and combination of input and compute
 dtypes met, each cached on disk.
 """
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 import torch
@@ -101,18 +107,37 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic
 
-from ..geometry import IN_FRONT
+from ..constants import BAYER4, IN_FRONT, LIFT_BINS, LIFT_PIXELS, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH, STEP_SPAN
+from .shared import direction_table, step_table  # the tables (importable from here, as before)
 from .threads import num_threads, run_jobs, thread_pool
 
 __all__ = ["oriented_ao_numba", "direction_table", "step_table"]
 
-# Same constants as vsao_torch.ao.
-_BAYER4 = np.array(((0, 8, 2, 10), (12, 4, 14, 6), (3, 11, 1, 9), (15, 7, 13, 5)), dtype=np.int64)
-_GOLDEN_ANGLE = math.pi * (3 - math.sqrt(5))
-_SPAN = 64  # bins tested per step at most (3 words)
+# The oracles' constants (vsao_torch.constants), as numba reads them: module-level numbers are frozen
+# into the compiled code as literals would be, and each is cast as its literal was (T(LIFT_BINS)).
+_BAYER4 = np.array(BAYER4, dtype=np.int64)
 # Jobs per pool thread: enough that a thread whose core is taken by another
 # process leaves at most about a quarter of its share to the others at the end.
 _JOBS_PER_THREAD = 4
+
+# Named structures the kernels pass instead of long positional lists (numba types a namedtuple as a
+# struct, which LLVM takes apart again in the inlined helpers: measured no slower, see the closing note
+# of the change in git log). The row kernels take the first two from the host:
+#: The pixels' inputs every pass reads: image size, depth (flat), normals, intrinsics (B, 4: fx, fy,
+#: cx, cy), each image's near and bin size (B,), the radius R, the direction table (16, M, 3) and the
+#: Bayer ranks (4, 4).
+_Pixels = namedtuple("_Pixels", "H W z nrm cam near_b bin_size radius dtab bayer")
+#: The packed voxels, flat: word w of pixel pix of image b at b * H * W * NW + pix * ps + w * ws.
+_Voxels = namedtuple("_Voxels", "NW tabf ps ws")
+#: One pixel's frame (:func:`vsao_torch.methods.screen.pixel_frame`): image, row, column,
+#: intrinsics, view-space position x and |x|, unit normal facing the camera.
+_Frame = namedtuple("_Frame", "b i j fx fy cx cy x0 x1 x2 xn n0 n1 n2")
+#: Everything per pixel before its rays: image, intrinsics, near and bin size, the lifted ray origin
+#: o, unit normal n, tangent t and bitangent c (``tangent_frames``' t, b), rotation and jitter ranks.
+#: The flat column pyramid (voxel.pyramid.flatten_pyramid): rows of NW words, level l's first row at
+#: offsets[l], dims[l] = (ceil(H / 2^l), ceil(W / 2^l)), levels 0 .. L.
+_Pyramid = namedtuple("_Pyramid", "table offsets dims NW L")
+_Setup = namedtuple("_Setup", "b fx fy cx cy nb bs o0 o1 o2 n0 n1 n2 t0 t1 t2 c0 c1 c2 rank jrank")
 
 _KERNEL = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")  # the row kernels
 _HELPER = dict(cache=True, inline="always", error_model="numpy")  # inlined in numba's IR, then optimised with the caller
@@ -209,8 +234,8 @@ def _frame(p, zz, H, W, nrm, cam):
     n1 = T(nrm[b, 1, i, j])
     n2 = T(nrm[b, 2, i, j])
     nl = _norm3(n0, n1, n2)
-    if nl > T(1e-6):
-        d = _clamp_min(nl, T(1e-30))
+    if nl > T(NORMAL_MIN_LENGTH):
+        d = _clamp_min(nl, T(NORMAL_LENGTH_FLOOR))
         n0 = n0 / d
         n1 = n1 / d
         n2 = n2 / d
@@ -223,69 +248,68 @@ def _frame(p, zz, H, W, nrm, cam):
         n0 = -n0
         n1 = -n1
         n2 = -n2
-    return b, i, j, fx, fy, cx, cy, x0, x1, x2, xn, n0, n1, n2
+    return _Frame(b, i, j, fx, fy, cx, cy, x0, x1, x2, xn, n0, n1, n2)
 
 
 @njit(**_HELPER)
-def _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, n_xy, libm, bayer, M, S):
-    """Everything per pixel before the rays: image, intrinsics, bin range,
-    ray origin o (lifted off the surface), unit normal n, tangents t and b,
-    rotation and jitter ranks. n_xy: torch.sqrt of the slope radicand (unused
-    with ``libm``); M: rays; S: steps, or 0 for the exact traversal."""
+def _pixel_setup(p, zz, px, n_xy, steps):
+    """The :data:`_Setup` of flat pixel ``p`` of depth ``zz`` (``px``: the
+    :data:`_Pixels`). n_xy: torch.sqrt of the slope radicand (pass 1);
+    steps: the step march's step count, or 0 for the exact traversal."""
+    cam = px.cam
     T = cam.dtype.type
-    b, i, j, fx, fy, cx, cy, x0, x1, x2, xn, n0, n1, n2 = _frame(p, zz, H, W, nrm, cam)
-    nb = near_b[b]
-    bs = bin_size[b]
+    M = px.dtab.shape[1]
+    radius = px.radius
+    f = _frame(p, zz, px.H, px.W, px.nrm, cam)
+    x0 = f.x0
+    x1 = f.x1
+    x2 = f.x2
+    xn = f.xn
+    n0 = f.n0
+    n1 = f.n1
+    n2 = f.n2
+    nb = px.near_b[f.b]
+    bs = px.bin_size[f.b]
     # ---- the lift eps (methods.screen.ray_lift): one bin plus the tangent plane's slope
     # across 0.71 pixel, in depth on the pixel's own ray, as a lift along n;
     # plus, for the step march, the half step of its lowest ray
-    if libm:
-        n_xy = math.sqrt(_clamp_min(T(1) - n2 * n2, T(0)))
     rz = zz / xn
     # (n * view).sum(1): products rounded, summed left to right; view = -x / |x|
     cos_view = n0 * (-x0 / xn) + n1 * (-x1 / xn) + n2 * (-x2 / xn)
-    eps = T(1.05) * bs * cos_view / rz + T(0.71) * (zz / fx) * n_xy
-    if S > 0:
+    eps = T(LIFT_BINS) * bs * cos_view / rz + T(LIFT_PIXELS) * (zz / f.fx) * n_xy
+    if steps > 0:
         # math.sqrt is correctly rounded, as Python's in the oracle
         mu = math.sqrt(T(0.5) / T(M))
         w_z = mu * n2 + math.sqrt(T(1) - mu * mu) * n_xy
-        eps = eps + _clamp_min(T(0.5) * w_z * cos_view / rz - mu, T(0)) * (radius / T(S))
+        eps = eps + _clamp_min(T(0.5) * w_z * cos_view / rz - mu, T(0)) * (radius / T(steps))
     o0 = x0 + eps * n0
     o1 = x1 + eps * n1
     o2 = x2 + eps * n2
-    # ---- tangent frame (Duff et al. 2017), as camera.tangent_frames
+    # ---- tangent frame (Duff et al. 2017), as geometry.tangent_frames
     s = T(1) if n2 >= T(0) else T(-1)
     a = T(-1) / (s + n2)
     bxy = n0 * n1 * a
     t0 = T(1) + s * (n0 * n0) * a
     t1 = s * bxy
     t2 = -s * n0
-    b0 = bxy
-    b1 = s + (n1 * n1) * a
-    b2 = -n1
-    rank = bayer[i % 4, j % 4]  # rotation rank (_pixel_noise)
-    jrank = bayer[(i + 2) % 4, (j + 1) % 4]  # jitter rank
-    return (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank, jrank)
+    c0 = bxy
+    c1 = s + (n1 * n1) * a
+    c2 = -n1
+    i = f.i
+    j = f.j
+    rank = px.bayer[i % 4, j % 4]  # rotation rank (methods.screen.pixel_noise)
+    jrank = px.bayer[(i + 2) % 4, (j + 1) % 4]  # jitter rank
+    return _Setup(f.b, f.fx, f.fy, f.cx, f.cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, c0, c1, c2, rank, jrank)
 
 
 @njit(**_HELPER)
-def _direction(like, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2):
-    """Ray m of _cosine_directions: (r cos phi) t + (r sin phi) b + sqrt(1 - r^2) n
-    (``like``: an array of the compute dtype)."""
-    T = like.dtype.type
-    if libm:
-        M = dtab.shape[1]
-        rot = T(2 * math.pi) * ((T(rank) + T(0.5)) / T(16))
-        r = math.sqrt((T(m) + T(0.5)) / T(M))
-        phi = T(m) * T(_GOLDEN_ANGLE) + rot
-        rc = r * math.cos(phi)
-        rs = r * math.sin(phi)
-        sz = math.sqrt(_clamp_min(T(1) - r * r, T(0)))
-    else:
-        rc = dtab[rank, m, 0]
-        rs = dtab[rank, m, 1]
-        sz = dtab[rank, m, 2]
-    return rc * t0 + rs * b0 + sz * n0, rc * t1 + rs * b1 + sz * n1, rc * t2 + rs * b2 + sz * n2
+def _direction(dtab, q, m):
+    """Ray m of pixel setup ``q`` (methods.screen.cosine_directions):
+    (r cos phi) t + (r sin phi) c + sqrt(1 - r^2) n, the disk read from ``dtab``."""
+    rc = dtab[q.rank, m, 0]
+    rs = dtab[q.rank, m, 1]
+    sz = dtab[q.rank, m, 2]
+    return rc * q.t0 + rs * q.c0 + sz * q.n0, rc * q.t1 + rs * q.c1 + sz * q.n1, rc * q.t2 + rs * q.c2 + sz * q.n2
 
 
 @njit(**_HELPER)
@@ -308,15 +332,20 @@ def _hit_words_strided(tabf, base, ws, lo, hi):
 # --------------------------------------------------------------------------
 
 @njit(**_KERNEL)
-def _slope_radicand_rows(r0, rstep, H, W, z, nrm, cam, out):
+def _slope_radicand_rows(r0, rstep, px, out):
     """out[p] = clamp(1 - n_z^2, min=0) for the foreground pixels of rows
-    r0, r0 + rstep, ... (rows of all images, b * H + i)."""
+    r0, r0 + rstep, ... (rows of all images, b * H + i; px: the :data:`_Pixels`)."""
     T = out.dtype.type
+    H = px.H
+    W = px.W
+    z = px.z
+    nrm = px.nrm
+    cam = px.cam
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
             zz = _depth(z, p, out)
             if zz > T(0):
-                n2 = _frame(p, zz, H, W, nrm, cam)[13]
+                n2 = _frame(p, zz, H, W, nrm, cam).n2
                 out[p] = _clamp_min(T(1) - n2 * n2, T(0))
 
 
@@ -325,20 +354,28 @@ def _slope_radicand_rows(r0, rstep, H, W, z, nrm, cam, out):
 # --------------------------------------------------------------------------
 
 @njit(**_HELPER)
-def _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsr, tsp, first, fx, fy, cx,
-                 cy, H, W, nb, bs, bins, dscr, code):
-    """All M x S steps of one pixel (depth ``zz``) into ``code`` (see
-    _march_steps_rows): the ray directions into dscr (3, M * S), then one
-    branch-free loop over u = m * S + s."""
+def _pixel_codes(zz, dtab, q, tsr, tsp, first, H, W, bins, dscr, code):
+    """All M x S steps of one pixel (depth ``zz``, :data:`_Setup` ``q``) into
+    ``code`` (see _march_steps_rows): the ray directions into dscr (3, M * S),
+    then one branch-free loop over u = m * S + s."""
     T = dscr.dtype.type
     M = dtab.shape[1]
     S = tsr.shape[0] // M
     lo_max = T(bins - 1)
+    o0 = q.o0
+    o1 = q.o1
+    o2 = q.o2
+    fx = q.fx
+    fy = q.fy
+    cx = q.cx
+    cy = q.cy
+    nb = q.nb
+    bs = q.bs
     D0 = dscr[0]
     D1 = dscr[1]
     D2 = dscr[2]
     for m in range(M):
-        d0, d1, d2 = _direction(dscr, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
+        d0, d1, d2 = _direction(dtab, q, m)
         for st in range(S):
             D0[m * S + st] = d0
             D1[m * S + st] = d1
@@ -359,7 +396,7 @@ def _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o
         bh = np.floor((T(0.5) * (prev_z + qz) - nb) / bs)
         lo = _minimum(bh, bq)
         hi = _maximum(bh, bq)
-        lo = _clamp_min(_maximum(lo, hi - T(_SPAN - 1)), T(0))
+        lo = _clamp_min(_maximum(lo, hi - T(STEP_SPAN - 1)), T(0))
         ok = in_front & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W) & (hi >= 0) & (lo <= lo_max)
         lo_i = np.int64(lo if ok else T(0))
         hi_i = np.int64(_clamp_max(hi, lo_max) if ok else T(0))
@@ -368,8 +405,7 @@ def _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o
 
 
 @njit(**_KERNEL)
-def _march_steps_rows(r0, rstep, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, dtab, libm, bayer,
-                      tsflat, tspflat, first, out):
+def _march_steps_rows(r0, rstep, px, vx, tsflat, tspflat, first, out):
     """The step march over rows r0, r0 + rstep, ...: out[p] (holding the
     pixel's slope root from pass 1) becomes its visible fraction.
 
@@ -384,12 +420,19 @@ def _march_steps_rows(r0, rstep, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bi
     its int conversion where the step is not inside. Code: -1 = not inside,
     else pix << 32 | lo << 6 | (hi - lo) (hi - lo <= 63; pix = ii * W + jj).
 
-    Voxels: flat ``tabf``, word w of pixel pix of image b at
-    (b * H * W * NW) + pix * ps + w * ws: pixel-major (ps = NW, ws = 1) or the
-    (B, NW, H, W) planes (ps = 1, ws = H * W).
+    px: the :data:`_Pixels`; vx: the :data:`_Voxels`, pixel-major (ps = NW,
+    ws = 1) or the (B, NW, H, W) planes (ps = 1, ws = H * W).
     tsflat, tspflat: (16, M * S) ts and the previous step's ts per jitter rank;
     first: (M * S,) step index 0."""
     T = out.dtype.type
+    H = px.H
+    W = px.W
+    z = px.z
+    dtab = px.dtab
+    NW = vx.NW
+    tabf = vx.tabf
+    ps = vx.ps
+    ws = vx.ws
     HW = H * W
     bins = NW * 32
     M = dtab.shape[1]
@@ -401,11 +444,9 @@ def _march_steps_rows(r0, rstep, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bi
             zz = _depth(z, p, out)
             if not zz > T(0):
                 continue
-            (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-             jrank) = _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, out[p], libm, bayer, M, S)
-            _pixel_codes(zz, dtab, rank, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2, o0, o1, o2, tsflat[jrank],
-                         tspflat[jrank], first, fx, fy, cx, cy, H, W, nb, bs, bins, dscr, code)
-            img0 = b * HW * NW
+            q = _pixel_setup(p, zz, px, out[p], S)
+            _pixel_codes(zz, dtab, q, tsflat[q.jrank], tspflat[q.jrank], first, H, W, bins, dscr, code)
+            img0 = q.b * HW * NW
             visible = 0
             for m in range(M):
                 hit = False
@@ -463,24 +504,63 @@ def _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz):
     return _cross_v(T(i + 1) if sv > 0 else T(i), sv, fy, cy, z0, o1, wy, wz)
 
 
-@njit(**_CALLEE)
-def _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1, o2, wx, wy, wz):
-    """One ray of march_voxels_dda_torch: whether it meets a set bin in the
-    depth interval it spans in a column it crosses, up to distance R. The
-    same values in the same order; what the oracle recomputes per column is
-    carried here where its inputs did not change (the exit time through a
-    boundary not crossed, the entry bin = the last column's exit bin)."""
-    T = type(fx)
-    z0 = -o2
+#: Where an exact traversal's ray starts (methods.screen.column_rays): its
+#: depth z0, where it stops (t_end: R, or in front of the camera), the
+#: origin's column j and row i, and its directions su, sv on screen.
+_RayStart = namedtuple("_RayStart", "live z0 te j i su sv")
+
+
+@njit(**_HELPER)
+def _ray_start(q, radius, zmin, wx, wy, wz):
+    """The :data:`_RayStart` of the ray (wx, wy, wz) of pixel setup ``q``
+    (live False: it starts behind the camera and sees nothing; the rest 0)."""
+    T = type(q.fx)
+    o0 = q.o0
+    o1 = q.o1
+    z0 = -q.o2
     if not z0 > zmin:  # starts behind the camera
-        return False
+        return _RayStart(False, z0, radius, np.int64(0), np.int64(0), 0, 0)
     te = radius
     if wz > T(0):
         te = _clamp_max((z0 - zmin) / wz, radius)
-    j = np.int64(np.floor(fx * o0 / z0 + cx))
-    i = np.int64(np.floor(cy - fy * o1 / z0))
+    j = np.int64(np.floor(q.fx * o0 / z0 + q.cx))
+    i = np.int64(np.floor(q.cy - q.fy * o1 / z0))
     su = _sign(wx * z0 + o0 * wz)
     sv = -_sign(wy * z0 + o1 * wz)
+    return _RayStart(True, z0, te, j, i, su, sv)
+
+
+@njit(**_CALLEE)
+def _dda_blocked(vx, img0, H, W, q, radius, zmin, wx, wy, wz):
+    """One ray of march_voxels_dda_torch: whether it meets a set bin in the
+    depth interval it spans in a column it crosses, up to distance R (vx:
+    the :data:`_Voxels`, img0 the image's first word; q: the pixel's
+    :data:`_Setup`). The same values in the same order; what the oracle
+    recomputes per column is carried here where its inputs did not change
+    (the exit time through a boundary not crossed, the entry bin = the last
+    column's exit bin)."""
+    T = type(q.fx)
+    st = _ray_start(q, radius, zmin, wx, wy, wz)
+    if not st.live:  # starts behind the camera
+        return False
+    tabf = vx.tabf
+    ps = vx.ps
+    ws = vx.ws
+    bins = vx.NW * 32
+    fx = q.fx
+    fy = q.fy
+    cx = q.cx
+    cy = q.cy
+    nb = q.nb
+    bs = q.bs
+    o0 = q.o0
+    o1 = q.o1
+    z0 = st.z0
+    te = st.te
+    j = st.j
+    i = st.i
+    su = st.su
+    sv = st.sv
     t = T(0)
     lo_max = T(bins - 1)
     t_u = _dda_exit(j, su, fx, cx, z0, o0, wx, wz)
@@ -512,28 +592,29 @@ def _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius,
 
 
 @njit(**_KERNEL)
-def _march_dda_rows(r0, rstep, H, W, NW, tabf, ps, ws, z, nrm, cam, near_b, bin_size, radius, dtab, libm, bayer,
-                    out):
-    """The exact traversal over rows r0, r0 + rstep, ... (out and voxel
-    layout as _march_steps_rows')."""
+def _march_dda_rows(r0, rstep, px, vx, out):
+    """The exact traversal over rows r0, r0 + rstep, ... (out, px and vx as
+    _march_steps_rows')."""
     T = out.dtype.type
+    H = px.H
+    W = px.W
+    z = px.z
+    dtab = px.dtab
+    radius = px.radius
     HW = H * W
-    bins = NW * 32
     M = dtab.shape[1]
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
             zz = _depth(z, p, out)
             if not zz > T(0):
                 continue
-            (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-             jrank) = _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, out[p], libm, bayer, M, 0)
+            q = _pixel_setup(p, zz, px, out[p], 0)
             zmin = T(IN_FRONT) * zz
-            img0 = b * HW * NW
+            img0 = q.b * HW * vx.NW
             visible = 0
             for m in range(M):
-                wx, wy, wz = _direction(out, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
-                if not _dda_blocked(tabf, img0, ps, ws, H, W, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1,
-                                    o2, wx, wy, wz):
+                wx, wy, wz = _direction(dtab, q, m)
+                if not _dda_blocked(vx, img0, H, W, q, radius, zmin, wx, wy, wz):
                     visible += 1
             out[p] = T(visible) / T(M)
 
@@ -553,8 +634,7 @@ def _past(origin_past, crossed, sign):
 
 
 @njit(**_CALLEE)
-def _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy, nb, bs, radius, zmin, o0, o1, o2,
-                     wx, wy, wz):
+def _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
     """One ray of methods.pyramid.pyramid_rays: whether it meets a set bin
     (the DDA's hit), walking the flat pyramid ``table`` (rows of NW words,
     level l's first row at offsets[l]; dims[l] = (ceil(H / 2^l), ceil(W / 2^l))).
@@ -562,18 +642,35 @@ def _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy,
     the inputs are the same: the entry bin (after an empty cell it is the
     last exit bin, after a descent t has not moved) and, after a descent,
     the child's exits: each is through the parent's line or the mid line
-    (the same U in float: integers times powers of two), already computed."""
-    T = type(fx)
-    z0 = -o2
-    if not z0 > zmin:  # starts behind the camera
+    (the same U in float: integers times powers of two), already computed.
+    pyr: the :data:`_Pyramid`; q: the pixel's :data:`_Setup`."""
+    T = type(q.fx)
+    st = _ray_start(q, radius, zmin, wx, wy, wz)
+    if not st.live:  # starts behind the camera
         return False
-    te = radius
-    if wz > T(0):
-        te = _clamp_max((z0 - zmin) / wz, radius)
-    j0 = np.int64(np.floor(fx * o0 / z0 + cx))
-    i0 = np.int64(np.floor(cy - fy * o1 / z0))
-    su = _sign(wx * z0 + o0 * wz)
-    sv = -_sign(wy * z0 + o1 * wz)
+    table = pyr.table
+    offsets = pyr.offsets
+    dims = pyr.dims
+    NW = pyr.NW
+    L = pyr.L
+    H = dims[0, 0]  # level 0: the image
+    W = dims[0, 1]
+    b = q.b
+    bins = NW * 32
+    fx = q.fx
+    fy = q.fy
+    cx = q.cx
+    cy = q.cy
+    nb = q.nb
+    bs = q.bs
+    o0 = q.o0
+    o1 = q.o1
+    z0 = st.z0
+    te = st.te
+    j0 = st.j
+    i0 = st.i
+    su = st.su
+    sv = st.sv
     lo_max = T(bins - 1)
     t = T(0)
     j = j0
@@ -588,12 +685,12 @@ def _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy,
             j >>= 1  # floor(j / 2), negative j included
             i >>= 1
             lv += 1
-        S = T(np.int64(1) << lv)  # exact power of two
+        cell = T(np.int64(1) << lv)  # the cell's size in pixels: an exact power of two
         Hl = dims[lv, 0]
         Wl = dims[lv, 1]
         if not exits_known:
-            t_u = _cross_u(T(j + 1) * S if su > 0 else T(j) * S, su, fx, cx, z0, o0, wx, wz)
-            t_v = _cross_v(T(i + 1) * S if sv > 0 else T(i) * S, sv, fy, cy, z0, o1, wy, wz)
+            t_u = _cross_u(T(j + 1) * cell if su > 0 else T(j) * cell, su, fx, cx, z0, o0, wx, wz)
+            t_v = _cross_v(T(i + 1) * cell if sv > 0 else T(i) * cell, sv, fy, cy, z0, o1, wy, wz)
         exits_known = False
         t_out = _maximum(_minimum(_minimum(t_u, t_v), te), t)
         b_out = np.floor((z0 - t_out * wz - nb) / bs)
@@ -608,9 +705,9 @@ def _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy,
             if lv == 0:
                 return True
             # into the half-by-half child the ray is in at t, without moving
-            mid = S / T(2)
-            Um = T(j) * S + mid
-            Vm = T(i) * S + mid
+            mid = cell / T(2)
+            Um = T(j) * cell + mid
+            Vm = T(i) * cell + mid
             t_um = _cross_u(Um, su, fx, cx, z0, o0, wx, wz)
             t_vm = _cross_v(Vm, sv, fy, cy, z0, o1, wy, wz)
             right = _past(T(j0) >= Um, t_um <= t, su)
@@ -641,52 +738,28 @@ def _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy,
 
 
 @njit(**_KERNEL)
-def _march_pyramid_rows(r0, rstep, H, W, NW, table, offsets, dims, z, nrm, cam, near_b, bin_size, radius, dtab,
-                        libm, bayer, out):
-    """The pyramid traversal over rows r0, r0 + rstep, ... (out as
-    _march_steps_rows'; the pyramid as _pyramid_blocked reads it)."""
+def _march_pyramid_rows(r0, rstep, px, pyr, out):
+    """The pyramid traversal over rows r0, r0 + rstep, ... (out and px as
+    _march_steps_rows'; pyr: the :data:`_Pyramid`)."""
     T = out.dtype.type
-    bins = NW * 32
-    L = dims.shape[0] - 1
+    W = px.W
+    z = px.z
+    dtab = px.dtab
+    radius = px.radius
     M = dtab.shape[1]
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
             zz = _depth(z, p, out)
             if not zz > T(0):
                 continue
-            (b, fx, fy, cx, cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, b0, b1, b2, rank,
-             jrank) = _pixel_setup(p, zz, H, W, nrm, cam, near_b, bin_size, radius, out[p], libm, bayer, M, 0)
+            q = _pixel_setup(p, zz, px, out[p], 0)
             zmin = T(IN_FRONT) * zz
             visible = 0
             for m in range(M):
-                wx, wy, wz = _direction(out, dtab, rank, m, libm, n0, n1, n2, t0, t1, t2, b0, b1, b2)
-                if not _pyramid_blocked(table, offsets, dims, b, NW, H, W, L, bins, fx, fy, cx, cy, nb, bs, radius,
-                                        zmin, o0, o1, o2, wx, wy, wz):
+                wx, wy, wz = _direction(dtab, q, m)
+                if not _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
                     visible += 1
             out[p] = T(visible) / T(M)
-
-
-# --------------------------------------------------------------------------
-# tables built with torch's own ops (bitwise what _cosine_directions uses)
-# --------------------------------------------------------------------------
-
-def direction_table(count: int, dtype=torch.float64) -> torch.Tensor:
-    """(16, count, 3): for Bayer rank k and ray m, (r cos phi, r sin phi,
-    sqrt(1 - r^2)) with rot = 2 pi (k + 0.5) / 16, as _cosine_directions."""
-    m = torch.arange(count, dtype=dtype)
-    r = torch.sqrt((m + 0.5) / count)
-    rot = 2 * math.pi * ((torch.arange(16, dtype=dtype) + 0.5) / 16)
-    phi = m[None] * _GOLDEN_ANGLE + rot[:, None]
-    rc = r[None] * torch.cos(phi)
-    rs = r[None] * torch.sin(phi)
-    sz = torch.sqrt((1 - r * r).clamp(min=0))[None].expand(16, count)
-    return torch.stack([rc, rs, sz], -1).contiguous()
-
-
-def step_table(steps: int, radius: float, dtype=torch.float64) -> torch.Tensor:
-    """(16, steps): step distances for jitter rank k, as _march's ``ts``."""
-    jitter = (torch.arange(16, dtype=dtype) + 0.5) / 16
-    return (radius * (torch.arange(steps, dtype=dtype)[None] + jitter[:, None]) / steps).contiguous()
 
 
 # --------------------------------------------------------------------------
@@ -714,7 +787,7 @@ def _row_jobs(rows: int, threads: int) -> list[tuple[int, int]]:
 
 
 def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, steps, dtype=torch.float64,
-                      libm: bool = False, traversal: str = "steps", pyramid=None) -> torch.Tensor:
+                      traversal: str = "steps", pyramid=None) -> torch.Tensor:
     """Same contract as :func:`vsao_torch.methods.vsao.march_voxels_torch`:
     accessibility of every foreground pixel, (B, 1, H, W) of ``dtype``
     (float64 or float32), NaN on background. CPU tensors in, CPU tensor out.
@@ -727,8 +800,6 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
             K: (B, 3, 3) (or (3, 3)).
         radius: float; directions, steps: ints.
         dtype: compute dtype, torch.float64 (bitwise the oracle) or float32.
-        libm: take sqrt/cos/sin from numba's libm inside the kernel (one fused
-            pass, no torch op) instead of torch's MKL ones (bitwise the oracle).
         traversal: "steps" (the step march), "dda" (the exact column
             traversal, ``steps`` unused; bitwise march_voxels_dda_torch) or
             "pyramid" (the same hits through the column pyramid; bitwise
@@ -764,20 +835,21 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
     threads = num_threads()
     pool = thread_pool(threads)
     jobs = _row_jobs(B * H, threads)
-    if not libm:  # pass 1 + torch.sqrt_: the slope term's root exactly as the oracle takes it, in out
-        run_jobs(pool, _slope_radicand_rows, [(r0, rs, H, W, z, nrm, cam, out) for r0, rs in jobs])
-        out_t.sqrt_()
-    common = (H, W, NW, tabf, 1, H * W, z, nrm, cam, near_b, bin_size, npdt(radius), dtab, bool(libm), _BAYER4)
+    px = _Pixels(H, W, z, nrm, cam, near_b, bin_size, npdt(radius), dtab, _BAYER4)
+    # pass 1 + torch.sqrt_: the slope term's root exactly as the oracle takes it, in out
+    run_jobs(pool, _slope_radicand_rows, [(r0, rs, px, out) for r0, rs in jobs])
+    out_t.sqrt_()
+    vx = _Voxels(NW, tabf, 1, H * W)
     if traversal == "dda":
-        run_jobs(pool, _march_dda_rows, [(r0, rs) + common + (out,) for r0, rs in jobs])
+        run_jobs(pool, _march_dda_rows, [(r0, rs, px, vx, out) for r0, rs in jobs])
     elif traversal == "pyramid":
         if pyramid is None:
             raise ValueError("traversal 'pyramid' needs `pyramid`: (table, offsets) of voxel.pyramid.flatten_pyramid")
         table, offsets = pyramid  # pixel-major rows, levels 0 .. L
         L = offsets.numel() - 2
         dims = np.array([[-(-H // 2 ** lv), -(-W // 2 ** lv)] for lv in range(L + 1)], dtype=np.int64)
-        pcommon = (H, W, NW, table.numpy(), offsets.numpy(), dims) + common[6:]
-        run_jobs(pool, _march_pyramid_rows, [(r0, rs) + pcommon + (out,) for r0, rs in jobs])
+        pyr = _Pyramid(table.numpy(), offsets.numpy(), dims, NW, L)
+        run_jobs(pool, _march_pyramid_rows, [(r0, rs, px, pyr, out) for r0, rs in jobs])
     else:
         tstab = step_table(steps, float(radius), dtype).numpy()
         M, S = directions, steps
@@ -786,5 +858,5 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
         tsprev[:, 1:] = tstab[:, :-1]
         tspflat = np.tile(tsprev, (1, M))
         first = np.tile(np.arange(S) == 0, M)
-        run_jobs(pool, _march_steps_rows, [(r0, rs) + common + (tsflat, tspflat, first, out) for r0, rs in jobs])
+        run_jobs(pool, _march_steps_rows, [(r0, rs, px, vx, tsflat, tspflat, first, out) for r0, rs in jobs])
     return out_t.view(B, 1, H, W)
