@@ -112,15 +112,16 @@ def test_march_kernels_compile_once_per_dtype_combination():
             args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius, directions + seed, steps + seed)
             for traversal in ("steps", "dda"):
                 march_cpu.oriented_ao_numba(*args, traversal=traversal)
-    for kernel in (march_cpu._slope_radicand_rows, march_cpu._march_steps_rows, march_cpu._march_dda_rows):
+    for kernel in (march_cpu._slope_radicand_rows, march_cpu._march_steps_rows, march_cpu._march_exact_rows):
         keys = [_dtypes_of(sig) for sig in kernel.signatures]
         assert len(keys) == len(set(keys)), kernel.signatures
 
 
 def _dtypes_of(sig):
-    """(depth, normals, output) types of a row kernel's signature: the pixels' inputs are its third
-    argument (a ``march_cpu._Pixels``, fields H W z nrm ...), the output its last."""
-    return sig[2].types[2], sig[2].types[3], sig[-1]
+    """(depth, normals, output, walk) of a row kernel's signature: the pixels' inputs are its third
+    argument (a ``march_cpu._Pixels``, fields H W z nrm ...), the output its last; the exact traversals'
+    kernel compiles once per walk too (its fourth argument: ``_Voxels`` for the DDA, ``_Pyramid``)."""
+    return sig[2].types[2], sig[2].types[3], sig[-1], getattr(sig[3], "instance_class", None)
 
 
 def _columns_differ(a, b):

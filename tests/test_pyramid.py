@@ -212,9 +212,10 @@ def test_kernel_compiles_once_per_dtype_combination():
             args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius + seed, directions + seed, 1)
             for compute in (torch.float32, torch.float64):
                 march_cpu.oriented_ao_numba(*args, dtype=compute, traversal="pyramid", pyramid=_flat(vox))
-    # depth, normals (fields of the third argument, a march_cpu._Pixels), output
-    keys = [(sig[2].types[2], sig[2].types[3], sig[-1]) for sig in march_cpu._march_pyramid_rows.signatures]
-    assert len(keys) == len(set(keys)), march_cpu._march_pyramid_rows.signatures
+    # depth, normals (fields of the third argument, a march_cpu._Pixels), output; the pyramid's versions
+    sigs = [sig for sig in march_cpu._march_exact_rows.signatures if sig[3].instance_class is march_cpu._Pyramid]
+    keys = [(sig[2].types[2], sig[2].types[3], sig[-1]) for sig in sigs]
+    assert sigs and len(keys) == len(set(keys)), sigs
 
 
 @needs_numba

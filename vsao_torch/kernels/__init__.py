@@ -28,9 +28,12 @@ oracle it replaces (tests/test_kernels.py):
 The Triton kernels are tested under ``TRITON_INTERPRET=1`` on CPU tensors
 (tests/test_kernels_triton.py, tests/test_kernels_triton_stages.py).
 
-The backend is chosen once, at import (as trimesh picks Embree for rays):
-numba for CPU tensors when numba is importable, else the torch oracles; the
-environment variable ``VSAO_KERNELS=torch`` forces the oracles. CUDA
+One interface: every function here takes any tensor and picks what serves
+it itself (:func:`backend`), its torch oracle included, so callers never
+branch on the backend. The backend is chosen once, at import (as trimesh
+picks Embree for rays): numba for CPU tensors when numba is importable, else
+the torch oracles; the environment variable ``VSAO_KERNELS=torch`` forces
+the oracles, and so does ``torch.compile`` while it traces. CUDA
 tensors take the Triton kernels where triton is installed (CUDA builds of
 torch bring it): the step march and the exact traversals (``march_dda``,
 ``march_pyramid``: the pyramid's levels are built by torch ops on the
@@ -147,39 +150,36 @@ def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
     return voxelize_mesh_raster(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
 
 
+#: For each stage served through :func:`_serving`: (module, function) of its Triton kernel, its
+#: numba kernel and its oracle, modules relative to this package (imported on first use: triton and
+#: numba load only when a kernel runs, the methods import this package).
+_IMPLEMENTATIONS = {
+    "pack_bins": ((".pack_triton", "pack_bins_triton"), (".pack_cpu", "pack_bins_numba"),
+                  ("..voxel.pack", "pack_bins_torch")),
+    "box_counts": ((".poster_triton", "box_counts_triton"), (".poster_cpu", "box_counts_numba"),
+                   ("..methods.poster", "box_counts_torch")),
+    "edge_aware_blur": ((".blur_triton", "edge_aware_blur_triton"), (".blur_cpu", "edge_aware_blur_numba"),
+                        ("..methods.screen", "edge_aware_blur_torch")),
+}
+
+
+def _serving(kernel: str, how: str):
+    """The function of ``kernel`` that :func:`backend`'s answer ``how`` names."""
+    module, name = _IMPLEMENTATIONS[kernel][("triton", "numba", "torch").index(how)]
+    return getattr(importlib.import_module(module, __name__), name)
+
+
 def pack_bins(k, bins, thickness):
     """Bin indices packed into voxel words (contract of :func:`vsao_torch.voxel.pack.pack_bins`;
     ``thickness`` an int, None or (B,) integers, one per image). CUDA: Triton,
     CPU: numba; both bitwise the oracle (:func:`vsao_torch.voxel.pack.pack_bins_torch`, else)."""
-    how = backend(k.device, "pack_bins")
-    if how == "triton":
-        from .pack_triton import pack_bins_triton  # triton loads (and compiles, once) on first use
-
-        return pack_bins_triton(k, bins, thickness)
-    if how == "numba":
-        from .pack_cpu import pack_bins_numba
-
-        return pack_bins_numba(k, bins, thickness)
-    from ..voxel.pack import pack_bins_torch
-
-    return pack_bins_torch(k, bins, thickness)
+    return _serving("pack_bins", backend(k.device, "pack_bins"))(k, bins, thickness)
 
 
 def box_counts(voxels, bins_idx, window):
     """The poster's box count (contract of :func:`vsao_torch.methods.poster.box_counts_torch`;
     CUDA: Triton, CPU: numba; both bitwise the oracle, which serves anything else)."""
-    how = backend(voxels.device, "box_counts")
-    if how == "triton":
-        from .poster_triton import box_counts_triton
-
-        return box_counts_triton(voxels, bins_idx, window)
-    if how == "numba":
-        from .poster_cpu import box_counts_numba
-
-        return box_counts_numba(voxels, bins_idx, window)
-    from ..methods.poster import box_counts_torch
-
-    return box_counts_torch(voxels, bins_idx, window)
+    return _serving("box_counts", backend(voxels.device, "box_counts"))(voxels, bins_idx, window)
 
 
 def edge_aware_blur(ao, depth, normals, radius):
@@ -189,15 +189,4 @@ def edge_aware_blur(ao, depth, normals, radius):
     import torch
 
     how = backend(ao.device, "edge_aware_blur") if ao.dtype == torch.float64 else "torch"
-    if how == "triton":
-        from .blur_triton import edge_aware_blur_triton
-
-        return edge_aware_blur_triton(ao, depth, normals, radius)
-    if how == "numba":
-        from .blur_cpu import edge_aware_blur_numba
-
-        return edge_aware_blur_numba(ao, depth, normals, radius)
-    from ..methods.screen import edge_aware_blur_torch
-
-    return edge_aware_blur_torch(ao, depth, normals, radius)
-
+    return _serving("edge_aware_blur", how)(ao, depth, normals, radius)

@@ -15,7 +15,7 @@ pixel are computed in one branch-free loop that LLVM vectorises
 hit. Measured 1.8-2.8x faster than a literal per-step port of the oracle
 (also bitwise equal; not kept), which was itself 10-12x the torch march.
 
-``traversal="dda"`` (_march_dda_rows) walks each ray through the pixel
+``traversal="dda"`` (_march_exact_rows with the voxels: _dda_blocked) walks each ray through the pixel
 columns it crosses instead, as
 :func:`vsao_torch.methods.vsao.march_voxels_dda_torch` (bitwise in float64):
 a scalar loop per ray, each column's exit time from one division (the
@@ -25,7 +25,7 @@ cost grows with R in pixels (about 44 columns per ray against 16 steps at
 thread, 359 against 54 ms); the loop is bound by the division on its
 critical path, not by the voxel reads (259 ms without them).
 
-``traversal="pyramid"`` (_march_pyramid_rows) walks the same rays through
+``traversal="pyramid"`` (_march_exact_rows with the pyramid: _pyramid_blocked) walks the same rays through
 the OR-reduced column pyramid, as
 :func:`vsao_torch.methods.pyramid.pyramid_rays` (bitwise in float64), the
 levels built before the kernel by :mod:`vsao_torch.voxel.pyramid` (one
@@ -105,7 +105,7 @@ import numpy as np
 import torch
 from llvmlite import ir
 from numba import njit, types
-from numba.core.extending import intrinsic
+from numba.core.extending import intrinsic, overload
 
 from ..constants import BAYER4, IN_FRONT, LIFT_BINS, LIFT_PIXELS, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH, STEP_SPAN
 from .shared import direction_table, step_table  # the tables (importable from here, as before)
@@ -261,45 +261,39 @@ def _pixel_setup(p, zz, px, n_xy, steps):
     M = px.dtab.shape[1]
     radius = px.radius
     f = _frame(p, zz, px.H, px.W, px.nrm, cam)
-    x0 = f.x0
-    x1 = f.x1
-    x2 = f.x2
-    xn = f.xn
-    n0 = f.n0
-    n1 = f.n1
-    n2 = f.n2
     nb = px.near_b[f.b]
     bs = px.bin_size[f.b]
     # ---- the lift eps (methods.screen.ray_lift): one bin plus the tangent plane's slope
     # across 0.71 pixel, in depth on the pixel's own ray, as a lift along n;
     # plus, for the step march, the half step of its lowest ray
-    rz = zz / xn
+    rz = zz / f.xn
     # (n * view).sum(1): products rounded, summed left to right; view = -x / |x|
-    cos_view = n0 * (-x0 / xn) + n1 * (-x1 / xn) + n2 * (-x2 / xn)
+    cos_view = f.n0 * (-f.x0 / f.xn) + f.n1 * (-f.x1 / f.xn) + f.n2 * (-f.x2 / f.xn)
     eps = T(LIFT_BINS) * bs * cos_view / rz + T(LIFT_PIXELS) * (zz / f.fx) * n_xy
     if steps > 0:
         # math.sqrt is correctly rounded, as Python's in the oracle
         mu = math.sqrt(T(0.5) / T(M))
-        w_z = mu * n2 + math.sqrt(T(1) - mu * mu) * n_xy
+        w_z = mu * f.n2 + math.sqrt(T(1) - mu * mu) * n_xy
         eps = eps + _clamp_min(T(0.5) * w_z * cos_view / rz - mu, T(0)) * (radius / T(steps))
-    o0 = x0 + eps * n0
-    o1 = x1 + eps * n1
-    o2 = x2 + eps * n2
+    o0 = f.x0 + eps * f.n0
+    o1 = f.x1 + eps * f.n1
+    o2 = f.x2 + eps * f.n2
     # ---- tangent frame (Duff et al. 2017), as geometry.tangent_frames
-    s = T(1) if n2 >= T(0) else T(-1)
-    a = T(-1) / (s + n2)
-    bxy = n0 * n1 * a
-    t0 = T(1) + s * (n0 * n0) * a
+    s = T(1) if f.n2 >= T(0) else T(-1)
+    a = T(-1) / (s + f.n2)
+    bxy = f.n0 * f.n1 * a
+    t0 = T(1) + s * (f.n0 * f.n0) * a
     t1 = s * bxy
-    t2 = -s * n0
+    t2 = -s * f.n0
     c0 = bxy
-    c1 = s + (n1 * n1) * a
-    c2 = -n1
+    c1 = s + (f.n1 * f.n1) * a
+    c2 = -f.n1
     i = f.i
     j = f.j
     rank = px.bayer[i % 4, j % 4]  # rotation rank (methods.screen.pixel_noise)
     jrank = px.bayer[(i + 2) % 4, (j + 1) % 4]  # jitter rank
-    return _Setup(f.b, f.fx, f.fy, f.cx, f.cy, nb, bs, o0, o1, o2, n0, n1, n2, t0, t1, t2, c0, c1, c2, rank, jrank)
+    return _Setup(f.b, f.fx, f.fy, f.cx, f.cy, nb, bs, o0, o1, o2, f.n0, f.n1, f.n2, t0, t1, t2, c0, c1, c2, rank,
+                  jrank)
 
 
 @njit(**_HELPER)
@@ -336,16 +330,12 @@ def _slope_radicand_rows(r0, rstep, px, out):
     """out[p] = clamp(1 - n_z^2, min=0) for the foreground pixels of rows
     r0, r0 + rstep, ... (rows of all images, b * H + i; px: the :data:`_Pixels`)."""
     T = out.dtype.type
-    H = px.H
     W = px.W
-    z = px.z
-    nrm = px.nrm
-    cam = px.cam
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(z, p, out)
+            zz = _depth(px.z, p, out)
             if zz > T(0):
-                n2 = _frame(p, zz, H, W, nrm, cam).n2
+                n2 = _frame(p, zz, px.H, W, px.nrm, px.cam).n2
                 out[p] = _clamp_min(T(1) - n2 * n2, T(0))
 
 
@@ -362,15 +352,6 @@ def _pixel_codes(zz, dtab, q, tsr, tsp, first, H, W, bins, dscr, code):
     M = dtab.shape[1]
     S = tsr.shape[0] // M
     lo_max = T(bins - 1)
-    o0 = q.o0
-    o1 = q.o1
-    o2 = q.o2
-    fx = q.fx
-    fy = q.fy
-    cx = q.cx
-    cy = q.cy
-    nb = q.nb
-    bs = q.bs
     D0 = dscr[0]
     D1 = dscr[1]
     D2 = dscr[2]
@@ -383,17 +364,17 @@ def _pixel_codes(zz, dtab, q, tsr, tsp, first, H, W, bins, dscr, code):
     for u in range(M * S):  # branch-free: vectorised
         ts = tsr[u]
         d2 = D2[u]
-        q0 = o0 + ts * D0[u]
-        q1 = o1 + ts * D1[u]
-        qz = -(o2 + ts * d2)
-        pz = -(o2 + tsp[u] * d2)  # the previous step's qz, recomputed from its ts: same bits
-        prev_z = -o2 if first[u] else pz
+        q0 = q.o0 + ts * D0[u]
+        q1 = q.o1 + ts * D1[u]
+        qz = -(q.o2 + ts * d2)
+        pz = -(q.o2 + tsp[u] * d2)  # the previous step's qz, recomputed from its ts: same bits
+        prev_z = -q.o2 if first[u] else pz
         in_front = qz > T(IN_FRONT) * zz  # relative to the pixel's depth, as geometry.project
         qz_safe = qz if in_front else T(1)
-        jj = np.floor(fx * q0 / qz_safe + cx)
-        ii = np.floor(cy - fy * q1 / qz_safe)
-        bq = np.floor((qz - nb) / bs)
-        bh = np.floor((T(0.5) * (prev_z + qz) - nb) / bs)
+        jj = np.floor(q.fx * q0 / qz_safe + q.cx)
+        ii = np.floor(q.cy - q.fy * q1 / qz_safe)
+        bq = np.floor((qz - q.nb) / q.bs)
+        bh = np.floor((T(0.5) * (prev_z + qz) - q.nb) / q.bs)
         lo = _minimum(bh, bq)
         hi = _maximum(bh, bq)
         lo = _clamp_min(_maximum(lo, hi - T(STEP_SPAN - 1)), T(0))
@@ -425,28 +406,19 @@ def _march_steps_rows(r0, rstep, px, vx, tsflat, tspflat, first, out):
     tsflat, tspflat: (16, M * S) ts and the previous step's ts per jitter rank;
     first: (M * S,) step index 0."""
     T = out.dtype.type
-    H = px.H
     W = px.W
-    z = px.z
-    dtab = px.dtab
-    NW = vx.NW
-    tabf = vx.tabf
-    ps = vx.ps
-    ws = vx.ws
-    HW = H * W
-    bins = NW * 32
-    M = dtab.shape[1]
+    M = px.dtab.shape[1]
     S = tsflat.shape[1] // M
     dscr = np.empty((3, M * S), out.dtype)
     code = np.empty(M * S, np.int64)
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(z, p, out)
+            zz = _depth(px.z, p, out)
             if not zz > T(0):
                 continue
             q = _pixel_setup(p, zz, px, out[p], S)
-            _pixel_codes(zz, dtab, q, tsflat[q.jrank], tspflat[q.jrank], first, H, W, bins, dscr, code)
-            img0 = q.b * HW * NW
+            _pixel_codes(zz, px.dtab, q, tsflat[q.jrank], tspflat[q.jrank], first, px.H, W, vx.NW * 32, dscr, code)
+            img0 = q.b * px.H * W * vx.NW
             visible = 0
             for m in range(M):
                 hit = False
@@ -454,7 +426,7 @@ def _march_steps_rows(r0, rstep, px, vx, tsflat, tspflat, first, out):
                     c = code[m * S + st]
                     if c >= 0:
                         lo_i = (c >> 6) & 0x3FFFFFF
-                        if _hit_words_strided(tabf, img0 + (c >> 32) * ps, ws, lo_i, lo_i + (c & 63)):
+                        if _hit_words_strided(vx.tabf, img0 + (c >> 32) * vx.ps, vx.ws, lo_i, lo_i + (c & 63)):
                             hit = True
                             break  # the first hit ends the ray
                 if not hit:
@@ -531,11 +503,10 @@ def _ray_start(q, radius, zmin, wx, wy, wz):
 
 
 @njit(**_CALLEE)
-def _dda_blocked(vx, img0, H, W, q, radius, zmin, wx, wy, wz):
+def _dda_blocked(vx, q, H, W, radius, zmin, wx, wy, wz):
     """One ray of march_voxels_dda_torch: whether it meets a set bin in the
     depth interval it spans in a column it crosses, up to distance R (vx:
-    the :data:`_Voxels`, img0 the image's first word; q: the pixel's
-    :data:`_Setup`). The same values in the same order; what the oracle
+    the :data:`_Voxels`; q: the pixel's :data:`_Setup`). The same values in the same order; what the oracle
     recomputes per column is carried here where its inputs did not change
     (the exit time through a boundary not crossed, the entry bin = the last
     column's exit bin)."""
@@ -543,80 +514,38 @@ def _dda_blocked(vx, img0, H, W, q, radius, zmin, wx, wy, wz):
     st = _ray_start(q, radius, zmin, wx, wy, wz)
     if not st.live:  # starts behind the camera
         return False
-    tabf = vx.tabf
-    ps = vx.ps
-    ws = vx.ws
-    bins = vx.NW * 32
-    fx = q.fx
-    fy = q.fy
-    cx = q.cx
-    cy = q.cy
-    nb = q.nb
-    bs = q.bs
-    o0 = q.o0
-    o1 = q.o1
-    z0 = st.z0
-    te = st.te
+    img0 = q.b * H * W * vx.NW  # the image's first word
     j = st.j
     i = st.i
-    su = st.su
-    sv = st.sv
+    bins = vx.NW * 32
     t = T(0)
     lo_max = T(bins - 1)
-    t_u = _dda_exit(j, su, fx, cx, z0, o0, wx, wz)
-    t_v = _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz)
-    b_in = np.floor((z0 - t * wz - nb) / bs)
+    t_u = _dda_exit(j, st.su, q.fx, q.cx, st.z0, q.o0, wx, wz)
+    t_v = _dda_exit_v(i, st.sv, q.fy, q.cy, st.z0, q.o1, wy, wz)
+    b_in = np.floor((st.z0 - t * wz - q.nb) / q.bs)
     for _ in range(H + W + 8):
-        t_out = _maximum(_minimum(_minimum(t_u, t_v), te), t)
-        b_out = np.floor((z0 - t_out * wz - nb) / bs)
+        t_out = _maximum(_minimum(_minimum(t_u, t_v), st.te), t)
+        b_out = np.floor((st.z0 - t_out * wz - q.nb) / q.bs)
         lo = _minimum(b_in, b_out)
         hi = _maximum(b_in, b_out)
         if i >= 0 and i < H and j >= 0 and j < W and hi >= T(0) and lo <= lo_max:
-            if _hit_words_strided(tabf, img0 + (i * W + j) * ps, ws, np.int64(_clamp_min(lo, T(0))),
+            if _hit_words_strided(vx.tabf, img0 + (i * W + j) * vx.ps, vx.ws, np.int64(_clamp_min(lo, T(0))),
                                   np.int64(_clamp_max(hi, lo_max))):
                 return True
         step_u = t_u <= t_v
         step_v = t_v <= t_u
         if step_u:
-            j += su
-            t_u = _dda_exit(j, su, fx, cx, z0, o0, wx, wz)
+            j += st.su
+            t_u = _dda_exit(j, st.su, q.fx, q.cx, st.z0, q.o0, wx, wz)
         if step_v:
-            i += sv
-            t_v = _dda_exit_v(i, sv, fy, cy, z0, o1, wy, wz)
-        if not t_out < te or (j < 0 and su <= 0) or (j >= W and su >= 0) or (i < 0 and sv <= 0) or \
-                (i >= H and sv >= 0):
+            i += st.sv
+            t_v = _dda_exit_v(i, st.sv, q.fy, q.cy, st.z0, q.o1, wy, wz)
+        if not t_out < st.te or (j < 0 and st.su <= 0) or (j >= W and st.su >= 0) or (i < 0 and st.sv <= 0) or \
+                (i >= H and st.sv >= 0):
             return False
         t = t_out
         b_in = b_out
     return False
-
-
-@njit(**_KERNEL)
-def _march_dda_rows(r0, rstep, px, vx, out):
-    """The exact traversal over rows r0, r0 + rstep, ... (out, px and vx as
-    _march_steps_rows')."""
-    T = out.dtype.type
-    H = px.H
-    W = px.W
-    z = px.z
-    dtab = px.dtab
-    radius = px.radius
-    HW = H * W
-    M = dtab.shape[1]
-    for r in range(r0, out.shape[0] // W, rstep):
-        for p in range(r * W, r * W + W):
-            zz = _depth(z, p, out)
-            if not zz > T(0):
-                continue
-            q = _pixel_setup(p, zz, px, out[p], 0)
-            zmin = T(IN_FRONT) * zz
-            img0 = q.b * HW * vx.NW
-            visible = 0
-            for m in range(M):
-                wx, wy, wz = _direction(dtab, q, m)
-                if not _dda_blocked(vx, img0, H, W, q, radius, zmin, wx, wy, wz):
-                    visible += 1
-            out[p] = T(visible) / T(M)
 
 
 # --------------------------------------------------------------------------
@@ -634,7 +563,7 @@ def _past(origin_past, crossed, sign):
 
 
 @njit(**_CALLEE)
-def _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
+def _pyramid_blocked(pyr, q, H, W, radius, zmin, wx, wy, wz):
     """One ray of methods.pyramid.pyramid_rays: whether it meets a set bin
     (the DDA's hit), walking the flat pyramid ``table`` (rows of NW words,
     level l's first row at offsets[l]; dims[l] = (ceil(H / 2^l), ceil(W / 2^l))).
@@ -648,40 +577,19 @@ def _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
     st = _ray_start(q, radius, zmin, wx, wy, wz)
     if not st.live:  # starts behind the camera
         return False
-    table = pyr.table
-    offsets = pyr.offsets
     dims = pyr.dims
-    NW = pyr.NW
-    L = pyr.L
-    H = dims[0, 0]  # level 0: the image
-    W = dims[0, 1]
-    b = q.b
-    bins = NW * 32
-    fx = q.fx
-    fy = q.fy
-    cx = q.cx
-    cy = q.cy
-    nb = q.nb
-    bs = q.bs
-    o0 = q.o0
-    o1 = q.o1
-    z0 = st.z0
-    te = st.te
-    j0 = st.j
-    i0 = st.i
-    su = st.su
-    sv = st.sv
+    bins = pyr.NW * 32
     lo_max = T(bins - 1)
     t = T(0)
-    j = j0
-    i = i0
+    j = st.j
+    i = st.i
     lv = 0
     was_empty = False
     exits_known = False
     t_u = t_v = T(np.inf)
-    b_in = np.floor((z0 - t * wz - nb) / bs)
-    for _ in range((H + W + 8) * (2 * L + 1)):  # the oracle's bound on tests
-        if was_empty and lv < L:  # one level up: the parent of the cell entered
+    b_in = np.floor((st.z0 - t * wz - q.nb) / q.bs)
+    for _ in range((H + W + 8) * (2 * pyr.L + 1)):  # the oracle's bound on tests
+        if was_empty and lv < pyr.L:  # one level up: the parent of the cell entered
             j >>= 1  # floor(j / 2), negative j included
             i >>= 1
             lv += 1
@@ -689,17 +597,17 @@ def _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
         Hl = dims[lv, 0]
         Wl = dims[lv, 1]
         if not exits_known:
-            t_u = _cross_u(T(j + 1) * cell if su > 0 else T(j) * cell, su, fx, cx, z0, o0, wx, wz)
-            t_v = _cross_v(T(i + 1) * cell if sv > 0 else T(i) * cell, sv, fy, cy, z0, o1, wy, wz)
+            t_u = _cross_u(T(j + 1) * cell if st.su > 0 else T(j) * cell, st.su, q.fx, q.cx, st.z0, q.o0, wx, wz)
+            t_v = _cross_v(T(i + 1) * cell if st.sv > 0 else T(i) * cell, st.sv, q.fy, q.cy, st.z0, q.o1, wy, wz)
         exits_known = False
-        t_out = _maximum(_minimum(_minimum(t_u, t_v), te), t)
-        b_out = np.floor((z0 - t_out * wz - nb) / bs)
+        t_out = _maximum(_minimum(_minimum(t_u, t_v), st.te), t)
+        b_out = np.floor((st.z0 - t_out * wz - q.nb) / q.bs)
         lo = _minimum(b_in, b_out)
         hi = _maximum(b_in, b_out)
         occupied = False
         if i >= 0 and i < Hl and j >= 0 and j < Wl and hi >= T(0) and lo <= lo_max:
-            row = offsets[lv] + (b * Hl + i) * Wl + j
-            occupied = _hit_words_strided(table, row * NW, 1, np.int64(_clamp_min(lo, T(0))),
+            row = pyr.offsets[lv] + (q.b * Hl + i) * Wl + j
+            occupied = _hit_words_strided(pyr.table, row * pyr.NW, 1, np.int64(_clamp_min(lo, T(0))),
                                           np.int64(_clamp_max(hi, lo_max)))
         if occupied:
             if lv == 0:
@@ -708,14 +616,14 @@ def _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
             mid = cell / T(2)
             Um = T(j) * cell + mid
             Vm = T(i) * cell + mid
-            t_um = _cross_u(Um, su, fx, cx, z0, o0, wx, wz)
-            t_vm = _cross_v(Vm, sv, fy, cy, z0, o1, wy, wz)
-            right = _past(T(j0) >= Um, t_um <= t, su)
-            below = _past(T(i0) >= Vm, t_vm <= t, sv)
-            # the child's next line: the mid line if it is on the near half, else the parent's (su = 0: inf)
-            if right != (su > 0):
+            t_um = _cross_u(Um, st.su, q.fx, q.cx, st.z0, q.o0, wx, wz)
+            t_vm = _cross_v(Vm, st.sv, q.fy, q.cy, st.z0, q.o1, wy, wz)
+            right = _past(T(st.j) >= Um, t_um <= t, st.su)
+            below = _past(T(st.i) >= Vm, t_vm <= t, st.sv)
+            # the child's next line: the mid line if it is on the near half, else the parent's (st.su = 0: inf)
+            if right != (st.su > 0):
                 t_u = t_um
-            if below != (sv > 0):
+            if below != (st.sv > 0):
                 t_v = t_vm
             j = 2 * j + (1 if right else 0)
             i = 2 * i + (1 if below else 0)
@@ -725,11 +633,11 @@ def _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
             continue
         # empty: the DDA's step into the next cell of this level, and its stop rules there
         if t_u <= t_v:
-            j += su
+            j += st.su
         if t_v <= t_u:
-            i += sv
-        if not t_out < te or (j < 0 and su <= 0) or (j >= Wl and su >= 0) or (i < 0 and sv <= 0) or \
-                (i >= Hl and sv >= 0):
+            i += st.sv
+        if not t_out < st.te or (j < 0 and st.su <= 0) or (j >= Wl and st.su >= 0) or (i < 0 and st.sv <= 0) or \
+                (i >= Hl and st.sv >= 0):
             return False
         t = t_out
         b_in = b_out
@@ -737,27 +645,45 @@ def _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
     return False
 
 
+# --------------------------------------------------------------------------
+# pass 2 of both exact traversals: one row kernel, one compiled version per walk
+# --------------------------------------------------------------------------
+
+def _ray_blocked(grid, q, H, W, radius, zmin, wx, wy, wz):
+    """Whether ray (wx, wy, wz) of pixel setup ``q`` meets a set bin:
+    :func:`_pyramid_blocked` where ``grid`` is a :data:`_Pyramid`, else
+    :func:`_dda_blocked` (``grid`` the :data:`_Voxels`). Chosen when numba
+    types the call, so each traversal's row kernel compiles its walk alone."""
+    raise NotImplementedError("numba only")
+
+
+@overload(_ray_blocked, jit_options=dict(error_model="numpy"))
+def _ray_blocked_typed(grid, q, H, W, radius, zmin, wx, wy, wz):
+    if isinstance(grid, types.NamedTuple) and grid.instance_class is _Pyramid:
+        return lambda grid, q, H, W, radius, zmin, wx, wy, wz: _pyramid_blocked(grid, q, H, W, radius, zmin, wx, wy,
+                                                                                wz)
+    return lambda grid, q, H, W, radius, zmin, wx, wy, wz: _dda_blocked(grid, q, H, W, radius, zmin, wx, wy, wz)
+
+
 @njit(**_KERNEL)
-def _march_pyramid_rows(r0, rstep, px, pyr, out):
-    """The pyramid traversal over rows r0, r0 + rstep, ... (out and px as
-    _march_steps_rows'; pyr: the :data:`_Pyramid`)."""
+def _march_exact_rows(r0, rstep, px, grid, out):
+    """An exact traversal over rows r0, r0 + rstep, ... (out and px as
+    _march_steps_rows'): the DDA through the voxels where ``grid`` is the
+    :data:`_Voxels`, the pyramid walk where it is the :data:`_Pyramid`."""
     T = out.dtype.type
     W = px.W
-    z = px.z
-    dtab = px.dtab
-    radius = px.radius
-    M = dtab.shape[1]
+    M = px.dtab.shape[1]
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(z, p, out)
+            zz = _depth(px.z, p, out)
             if not zz > T(0):
                 continue
             q = _pixel_setup(p, zz, px, out[p], 0)
             zmin = T(IN_FRONT) * zz
             visible = 0
             for m in range(M):
-                wx, wy, wz = _direction(dtab, q, m)
-                if not _pyramid_blocked(pyr, q, radius, zmin, wx, wy, wz):
+                wx, wy, wz = _direction(px.dtab, q, m)
+                if not _ray_blocked(grid, q, px.H, W, px.radius, zmin, wx, wy, wz):
                     visible += 1
             out[p] = T(visible) / T(M)
 
@@ -841,7 +767,7 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
     out_t.sqrt_()
     vx = _Voxels(NW, tabf, 1, H * W)
     if traversal == "dda":
-        run_jobs(pool, _march_dda_rows, [(r0, rs, px, vx, out) for r0, rs in jobs])
+        run_jobs(pool, _march_exact_rows, [(r0, rs, px, vx, out) for r0, rs in jobs])
     elif traversal == "pyramid":
         if pyramid is None:
             raise ValueError("traversal 'pyramid' needs `pyramid`: (table, offsets) of voxel.pyramid.flatten_pyramid")
@@ -849,7 +775,7 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
         L = offsets.numel() - 2
         dims = np.array([[-(-H // 2 ** lv), -(-W // 2 ** lv)] for lv in range(L + 1)], dtype=np.int64)
         pyr = _Pyramid(table.numpy(), offsets.numpy(), dims, NW, L)
-        run_jobs(pool, _march_pyramid_rows, [(r0, rs, px, pyr, out) for r0, rs in jobs])
+        run_jobs(pool, _march_exact_rows, [(r0, rs, px, pyr, out) for r0, rs in jobs])
     else:
         tstab = step_table(steps, float(radius), dtype).numpy()
         M, S = directions, steps

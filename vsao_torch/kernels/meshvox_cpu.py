@@ -104,10 +104,10 @@ from numba import njit
 
 from ..camera import Camera
 from ..checks import check_bins, check_count, per_image
-from .shared import PreparedMesh, prepare_mesh  # noqa: F401 (shared with meshvox_triton; importable from here)
+from .shared import PreparedMesh, prepare_mesh  # shared with meshvox_triton (importable from here, as before)
 from .threads import num_threads, run_jobs, thread_pool
 
-__all__ = ["voxelize_mesh_raster", "prepare_mesh", "crossing_lists"]
+__all__ = ["voxelize_mesh_raster", "prepare_mesh", "PreparedMesh", "crossing_lists"]
 
 
 # ---------------------------------------------------------------------------
