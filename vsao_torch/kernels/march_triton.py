@@ -74,8 +74,8 @@ def _march_kernel(vox_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, tstab_ptr, bay
     # ---- pixel frame (screen.pixel_frame): position x, normal n facing the camera, n . r
     fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view = tc.pixel_frame(depth_ptr, nrm_ptr, b64, i, j, in_img, pix, HW,
                                                                   fx, fy, cx, cy, DT)
-    # ---- the lift eps (methods.screen.ray_lift): LIFT_BINS bin (n . r) / rz + LIFT_PIXELS (depth / fx) |n_xy|, plus the
-    # half step of the lowest ray, max(0, 0.5 w_z (n . r) / rz - mu) R / S
+    # ---- the lift eps (methods.screen.ray_lift): LIFT_BINS bin (n . r) / rz + LIFT_PIXELS (depth / fx) |n_xy|,
+    # plus the half step of the lowest ray, max(0, 0.5 w_z (n . r) / rz - mu) R / S
     eps, rz, n_xy = tc.ray_lift(zz, xn, bs, fx, cos_view, n2)
     w_z = mu * n2 + mu_c * n_xy
     eps = eps + tl.maximum(tc.div(0.5 * w_z * cos_view, rz) - mu, 0.0) * step_len

@@ -258,25 +258,15 @@ def traverse_triton(voxels, near, far, depth, normals, K, radius, directions, tr
     """The exact traversals: same contract as
     :func:`vsao_torch.methods.vsao.march_voxels_dda_torch` (``"dda"``) and
     :func:`vsao_torch.methods.pyramid.march_voxels_pyramid_torch` (``"pyramid"``),
-    the visible fraction of ``directions`` rays per foreground pixel.
-
-    CUDA tensors (or CPU tensors with ``TRITON_INTERPRET=1`` set before triton
-    is first imported: the Triton interpreter, for tests).
+    the visible fraction of ``directions`` rays per foreground pixel. Devices,
+    arguments, ``dtype``, ``tile`` and the result as
+    :func:`~vsao_torch.kernels.march_triton.march_triton`'s (no ``steps``), and:
 
     Args:
-        voxels: (B, NW, H, W) int32 packed voxels; near, far: (B,) (or
-            numbers) their depth range.
-        depth: (B, 1, H, W); normals: (B, 3, H, W); K: (B, 3, 3) or (3, 3).
-        radius: float; directions: int.
         traversal: "dda" or "pyramid".
         pyramid: for "pyramid", ``(table, offsets)`` of
             :func:`vsao_torch.voxel.pyramid.flatten_pyramid` over these voxels'
             levels 0 .. L, on the same device (the caller builds them).
-        dtype: compute dtype, torch.float32 (default) or torch.float64.
-        tile: (rows, columns) of pixels per program; powers of two.
-
-    Returns:
-        (B, 1, H, W) float64 on ``depth``'s device, k / directions, NaN on background.
     """
     if dtype not in _DTYPES:
         raise TypeError(f"`dtype` must be torch.float32 or torch.float64, got {dtype}")

@@ -67,7 +67,8 @@ def pixel_frame(idx, H, W, z, normals, K) -> PixelFrame:
     view = -x / x.norm(dim=1, keepdim=True)
     n = normals.double().permute(0, 2, 3, 1).reshape(-1, 3)[idx]
     n_len = n.norm(dim=1, keepdim=True)
-    n = torch.where(n_len > NORMAL_MIN_LENGTH, n / n_len.clamp_min(NORMAL_LENGTH_FLOOR), view)  # no normal: face the camera
+    # no normal (shorter than NORMAL_MIN_LENGTH: zero or NaN): face the camera
+    n = torch.where(n_len > NORMAL_MIN_LENGTH, n / n_len.clamp_min(NORMAL_LENGTH_FLOOR), view)
     n = torch.where((n * view).sum(1, keepdim=True) < 0, -n, n)
     return PixelFrame(b_img, i, j, fx, fy, cx, cy, zz, x, view, n)
 
@@ -222,7 +223,8 @@ class Surface:
         zz = -x[:, 2]
         pn = (x * n).sum(1).abs().clamp_min(0.05 * x.norm(dim=1))
         self.bound = torch.zeros(n_rows, dtype=torch.float64, device=dev)
-        self.bound[self.idx] = 1.5 * LIFT_PIXELS * zz ** 2 * n[:, :2].norm(dim=1) / (torch.minimum(frame.fx, frame.fy) * pn)
+        self.bound[self.idx] = 1.5 * LIFT_PIXELS * zz ** 2 * n[:, :2].norm(dim=1) / \
+            (torch.minimum(frame.fx, frame.fy) * pn)
         n_img = torch.zeros(B * H * W, 3, dtype=torch.float64, device=dev)
         n_img[self.idx] = n
         self.normals = n_img.view(B, H, W, 3).permute(0, 3, 1, 2)
