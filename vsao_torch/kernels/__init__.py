@@ -150,22 +150,19 @@ def voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness=1):
     return voxelize_mesh_raster(mesh, cameras, near, far, bins, solid=solid, thickness=thickness)
 
 
-#: For each stage served through :func:`_serving`: (module, function) of its Triton kernel, its
-#: numba kernel and its oracle, modules relative to this package (imported on first use: triton and
-#: numba load only when a kernel runs, the methods import this package).
-_IMPLEMENTATIONS = {
-    "pack_bins": ((".pack_triton", "pack_bins_triton"), (".pack_cpu", "pack_bins_numba"),
-                  ("..voxel.pack", "pack_bins_torch")),
-    "box_counts": ((".poster_triton", "box_counts_triton"), (".poster_cpu", "box_counts_numba"),
-                   ("..methods.poster", "box_counts_torch")),
-    "edge_aware_blur": ((".blur_triton", "edge_aware_blur_triton"), (".blur_cpu", "edge_aware_blur_numba"),
-                        ("..methods.screen", "edge_aware_blur_torch")),
+#: For each stage served through :func:`_serving`: (module, function) of its Triton kernel and its
+#: numba kernel, modules relative to this package (imported on first use: triton and numba load only
+#: when a kernel runs). The oracles are imported by import statements, which dynamo traces.
+_KERNELS = {
+    "pack_bins": ((".pack_triton", "pack_bins_triton"), (".pack_cpu", "pack_bins_numba")),
+    "box_counts": ((".poster_triton", "box_counts_triton"), (".poster_cpu", "box_counts_numba")),
+    "edge_aware_blur": ((".blur_triton", "edge_aware_blur_triton"), (".blur_cpu", "edge_aware_blur_numba")),
 }
 
 
 def _serving(kernel: str, how: str):
-    """The function of ``kernel`` that :func:`backend`'s answer ``how`` names."""
-    module, name = _IMPLEMENTATIONS[kernel][("triton", "numba", "torch").index(how)]
+    """The kernel of stage ``kernel`` that :func:`backend`'s answer ``how`` ("triton" or "numba") names."""
+    module, name = _KERNELS[kernel][("triton", "numba").index(how)]
     return getattr(importlib.import_module(module, __name__), name)
 
 
@@ -173,13 +170,23 @@ def pack_bins(k, bins, thickness):
     """Bin indices packed into voxel words (contract of :func:`vsao_torch.voxel.pack.pack_bins`;
     ``thickness`` an int, None or (B,) integers, one per image). CUDA: Triton,
     CPU: numba; both bitwise the oracle (:func:`vsao_torch.voxel.pack.pack_bins_torch`, else)."""
-    return _serving("pack_bins", backend(k.device, "pack_bins"))(k, bins, thickness)
+    how = backend(k.device, "pack_bins")
+    if how == "torch":
+        from ..voxel.pack import pack_bins_torch as oracle  # the methods import this module: import on call
+
+        return oracle(k, bins, thickness)
+    return _serving("pack_bins", how)(k, bins, thickness)
 
 
 def box_counts(voxels, bins_idx, window):
     """The poster's box count (contract of :func:`vsao_torch.methods.poster.box_counts_torch`;
     CUDA: Triton, CPU: numba; both bitwise the oracle, which serves anything else)."""
-    return _serving("box_counts", backend(voxels.device, "box_counts"))(voxels, bins_idx, window)
+    how = backend(voxels.device, "box_counts")
+    if how == "torch":
+        from ..methods.poster import box_counts_torch as oracle
+
+        return oracle(voxels, bins_idx, window)
+    return _serving("box_counts", how)(voxels, bins_idx, window)
 
 
 def edge_aware_blur(ao, depth, normals, radius):
@@ -189,4 +196,8 @@ def edge_aware_blur(ao, depth, normals, radius):
     import torch
 
     how = backend(ao.device, "edge_aware_blur") if ao.dtype == torch.float64 else "torch"
+    if how == "torch":
+        from ..methods.screen import edge_aware_blur_torch as oracle
+
+        return oracle(ao, depth, normals, radius)
     return _serving("edge_aware_blur", how)(ao, depth, normals, radius)
