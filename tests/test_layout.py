@@ -11,7 +11,7 @@ ROOT = os.path.dirname(vsao_torch.__file__)
 # stage and those below it, never above (render -> voxel -> methods ->
 # metrics -> testing -> bench -> cli). The Embree reference sits beside the
 # voxelizer: both trace the mesh, and the method registry lists it.
-STAGE = {"checks": 0, "io": 0, "camera": 1, "geometry": 2, "scenes": 2, "embree": 3, "render": 3, "voxel": 4,
+STAGE = {"constants": 0, "checks": 0, "io": 0, "camera": 1, "geometry": 2, "scenes": 2, "embree": 3, "render": 3, "voxel": 4,
          "reference": 4, "kernels": 4, "methods": 5, "metrics": 6, "testing": 7, "bench": 8, "dataset": 8, "cli": 9, "__main__": 10,
          "__init__": 10}
 
@@ -52,13 +52,21 @@ def test_no_private_names_imported_across_modules():
     assert not bad, bad
 
 
+def _oracle_on_call(module, node, target, top_level):
+    """The one edge up the pipeline, by design: a kernel falls back to its torch oracle (a
+    ``*_torch`` function of ``methods``) itself, importing it when called, never at import."""
+    return module.startswith("kernels") and target.startswith("methods") and node not in top_level and \
+        all(a.name.endswith("_torch") for a in node.names)
+
+
 def test_every_import_points_down_the_pipeline():
     bad = []
     for module, tree in _modules():
         here = STAGE[module.split(".")[0]]
+        top_level = set(tree.body)
         for node, target in _imports(tree, module):
             stage = STAGE[target.split(".")[0]] if target else STAGE["__init__"]
-            if stage > here:
+            if stage > here and not _oracle_on_call(module, node, target, top_level):
                 bad.append(f"{module} (stage {here}) imports {target} (stage {stage})")
     assert not bad, bad
 
