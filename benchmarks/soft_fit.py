@@ -63,7 +63,7 @@ from vsao_torch.io import atomic_path, atomic_write_text
 from vsao_torch.methods.presets import get_preset
 from vsao_torch.methods.soft import soft_oriented_ao, straight_through
 from vsao_torch.scenes import scene_suite
-from vsao_torch.voxel import fit_voxel_range, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import fit_voxel_range, thickness_bins
 
 TUNING_VIEWS = (0, 1)
 HELD_OUT_VIEW = 2
@@ -211,8 +211,9 @@ def mesh_ao(views, preset, tau=None):
             continue
         cfg = get_preset(preset)  # as mesh_voxel_ao voxelizes, with another thickness
         near, far, bins = fit_voxel_range(d, R, cfg.bins_per_radius)
-        vox_fn = kernels.voxelize_mesh if kernels.BACKEND == "numba" else voxelize_mesh
-        vox = vox_fn(mesh, [cam], near, far, bins, solid=True, thickness=thickness_bins(tau * R, near, far, bins))
+        # kernels.voxelize_mesh: rasterized where a kernel serves, else Embree multi-hit (it decides)
+        vox = kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True,
+                                    thickness=thickness_bins(tau * R, near, far, bins))
         out.append(vs.voxel_ao(d, n, K, radius=R, preset=preset, voxels=vox, near=near, far=far))
     return torch.cat(out).double()
 

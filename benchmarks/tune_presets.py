@@ -32,7 +32,7 @@ from vsao_torch.methods.presets import PRESETS, OrientedPreset
 from vsao_torch.methods.vsao import oriented_ao
 from vsao_torch.scenes import scene_suite
 from vsao_torch import kernels
-from vsao_torch.voxel import fit_voxel_range, thickness_bins, voxelize_mesh
+from vsao_torch.voxel import fit_voxel_range, thickness_bins
 
 TUNING_VIEWS = (0, 1)
 DIRECTIONS = (4, 6, 8, 12, 16, 24)
@@ -81,9 +81,8 @@ def main():
                 near, far, bins = fit_voxel_range(d, radius, bpr)
                 t_bins = thickness_bins(a.thickness * radius, near, far, bins)
                 # As mesh_voxel_ao voxelizes: rasterized where the kernels serve, else Embree multi-hit.
-                vox_fn = kernels.voxelize_mesh if kernels.BACKEND == "numba" else voxelize_mesh
-                vox, vox_ms, _ = measure(lambda: vox_fn(mesh, [cam], near, far, bins, solid=True, thickness=t_bins),
-                                         repeats=3)
+                vox, vox_ms, _ = measure(
+                    lambda: kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness=t_bins), repeats=3)
                 for dirs, steps in itertools.product(DIRECTIONS, STEPS):
                     cfg = OrientedPreset(directions=dirs, steps=steps, bins_per_radius=bpr,
                                          thickness_per_radius=a.thickness)
