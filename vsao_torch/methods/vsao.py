@@ -39,7 +39,6 @@ from .soft import soft_oriented_ao, straight_through
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
 
 
-
 def voxel_ao(depth: torch.Tensor, normals: torch.Tensor | None = None, K: torch.Tensor | None = None, *,
              radius: float | None = None, preset: str = "poster", near=None, far=None, bins: int | None = None,
              window=None, thickness: float | None = None, voxels: torch.Tensor | None = None,
