@@ -53,16 +53,17 @@ import os
 __all__ = ["BACKEND", "TRITON", "CUDA_KERNELS", "available", "backend", "march", "voxelize_mesh", "pack_bins",
            "box_counts", "edge_aware_blur"]
 
-#: "numba" or "torch" (the oracles).
-BACKEND = "torch" if os.environ.get("VSAO_KERNELS", "").lower() == "torch" or \
-    importlib.util.find_spec("numba") is None else "numba"
+#: Whether ``VSAO_KERNELS=torch`` asks for the oracles everywhere.
+_ORACLES_ONLY = os.environ.get("VSAO_KERNELS", "").lower() == "torch"
+#: What serves CPU tensors: "numba" or "torch" (the oracles).
+BACKEND = "torch" if _ORACLES_ONLY or importlib.util.find_spec("numba") is None else "numba"
 
 
 #: Whether the Triton kernels serve CUDA tensors. Found, never imported here: triton loads at the
 #: first CUDA launch (importing it after a GL render crashes; see vsao_torch.render). The Triton
 #: modules import no numba module (what they share with the CPU kernels is in ``kernels.shared`` and
-#: ``vsao_torch.constants``); ``VSAO_KERNELS=torch`` turns them off too.
-TRITON = BACKEND == "numba" and importlib.util.find_spec("triton") is not None
+#: ``vsao_torch.constants``), so they serve without numba; ``VSAO_KERNELS=torch`` turns them off too.
+TRITON = not _ORACLES_ONLY and importlib.util.find_spec("triton") is not None
 
 #: The stages with a Triton kernel for CUDA tensors.
 CUDA_KERNELS = ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur", "voxelize_mesh")
