@@ -99,7 +99,7 @@ def voxelization_share(bake_out, preset):
     cfg = get_preset(preset)
     near, far, bins = fit_voxel_range(depth, R, cfg.bins_per_radius)
     t = thickness_bins(cfg.thickness_per_radius * R, near, far, bins)
-    vox_ms = measure(lambda: kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness=t),
+    vox_ms = measure(lambda: kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness_bins=t),
                      repeats=3, budget_s=None)[1]
     all_ms = measure(lambda: mesh_voxel_ao(mesh, cams, depth, normals, K, R, preset), repeats=3, budget_s=None)[1]
     return vox_ms, all_ms

@@ -60,7 +60,7 @@ def make_voxels(mode, mesh, cam, gb, radius):
     if mode == "depth":
         return pack_bins(depth_bins(gb.depth, near, far, bins), bins, t), near, far
     if kernels.BACKEND == "numba":
-        return kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness=t), near, far
+        return kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness_bins=t), near, far
     return voxelize_mesh_embree(mesh, [cam], near, far, bins, solid=True, thickness_bins=t), near, far
 
 

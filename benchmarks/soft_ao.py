@@ -54,7 +54,7 @@ def main():
     modes = {"depth only": dict(radius=radius, preset="balanced"),
              "mesh layers": dict(radius=radius, preset="balanced", near=near, far=far,
                                  voxels=vs.kernels.voxelize_mesh(mesh, cam, near, far, bins, solid=True,
-                                                                 thickness=t_bins))}
+                                                                 thickness_bins=t_bins))}
     closeness, timing = [], []
     for mode, kw in modes.items():
         hard = vs.voxel_ao(gb.depth, gb.normals, gb.K, **kw)

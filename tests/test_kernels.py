@@ -112,11 +112,16 @@ def test_march_kernels_compile_once_per_dtype_combination():
             args = (vox, near, far, depth.to(dt), normals.to(dt), K, radius, directions + seed, steps + seed)
             for traversal in ("steps", "dda"):
                 march_cpu.oriented_ao_numba(*args, traversal=traversal)
-                march_cpu.oriented_ao_numba(*args, traversal=traversal, libm=True)
-    for kernel, z_at in ((march_cpu._slope_radicand_rows, 4), (march_cpu._march_steps_rows, 8),
-                         (march_cpu._march_dda_rows, 8)):
-        keys = [(sig[z_at], sig[z_at + 1], sig[-1]) for sig in kernel.signatures]  # depth, normals, output
+    for kernel in (march_cpu._slope_radicand_rows, march_cpu._march_steps_rows, march_cpu._march_exact_rows):
+        keys = [_dtypes_of(sig) for sig in kernel.signatures]
         assert len(keys) == len(set(keys)), kernel.signatures
+
+
+def _dtypes_of(sig):
+    """(depth, normals, output, walk) of a row kernel's signature: the pixels' inputs are its third
+    argument (a ``march_cpu._Pixels``, fields H W z nrm ...), the output its last; the exact traversals'
+    kernel compiles once per walk too (its fourth argument: ``_Voxels`` for the DDA, ``_Pyramid``)."""
+    return sig[2].types[2], sig[2].types[3], sig[-1], getattr(sig[3], "instance_class", None)
 
 
 def _columns_differ(a, b):
@@ -132,7 +137,7 @@ def test_raster_voxelizer_matches_embree(scene):
     gb = vs.render_gbuffer(mesh, cams)
     near, far, bins = fit_voxel_range(gb.depth, radius, 24)
     t = thickness_bins(0.5 * radius, near, far, bins)
-    got = kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness=t)
+    got = kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness_bins=t)
     want = voxelize_mesh_embree(mesh, cams, near, far, bins, solid=True, thickness_bins=t)
     assert got.shape == want.shape and got.dtype == torch.int32
     assert _columns_differ(got, want) <= 0.005
@@ -149,7 +154,7 @@ def test_raster_voxelizer_past_64_crossings_per_pixel():
     cam = vs.Camera.from_fov(24, 18, 40, vs.look_at((0, 0, 1.0), (0, 0, -1)), znear=0.1, zfar=10)
     near, far, bins = torch.tensor([1.5], dtype=torch.float64), torch.tensor([4.5], dtype=torch.float64), 1024
     for solid in (True, False):
-        got = kernels.voxelize_mesh(slabs, [cam], near, far, bins, solid=solid, thickness=1)
+        got = kernels.voxelize_mesh(slabs, [cam], near, far, bins, solid=solid, thickness_bins=1)
         want = voxelize_mesh_embree(slabs, [cam], near, far, bins, solid=solid, thickness_bins=1)
         assert unpack_voxels(want).sum(1).max() >= 32  # 16 slabs kept, each resolved
         assert _columns_differ(got, want) <= 0.005

@@ -395,7 +395,7 @@ def mesh_render():
     cfg = get_preset("balanced")
     near, far, bins = fit_voxel_range(gb.depth, 1.0, cfg.bins_per_radius)
     t_bins = thickness_bins(cfg.thickness_per_radius * 1.0, near, far, bins)
-    vox = vs.kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness=t_bins)
+    vox = vs.kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness_bins=t_bins)
     return mesh, cam, gb, vox, near, far
 
 

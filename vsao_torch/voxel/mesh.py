@@ -45,7 +45,7 @@ def voxelize_mesh(mesh, cameras, near, far, bins: int = 128, solid: bool = False
     check_count(thickness_bins, "thickness_bins")
     from .. import kernels  # the kernels import the voxel layer's oracles
 
-    return kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=solid, thickness=thickness_bins)
+    return kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=solid, thickness_bins=thickness_bins)
 
 
 def voxelize_mesh_embree(mesh, cameras, near, far, bins: int = 128, solid: bool = False, max_layers: int = 32,
