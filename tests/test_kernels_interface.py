@@ -99,7 +99,7 @@ def test_every_kernel_falls_back_to_its_oracle_with_vsao_kernels_torch(tmp_path)
                    env=dict(os.environ, VSAO_KERNELS="torch"))
     got = torch.load(tmp_path / "out.pt")
     want = _oracles(*inp)
-    want["voxelize_mesh"] = voxelize_mesh_embree(mesh, cam, near, far, bins, True, thickness=2)
+    want["voxelize_mesh"] = voxelize_mesh_embree(mesh, cam, near, far, bins, True, thickness_bins=2)
     _assert_same(got, want)
 
 

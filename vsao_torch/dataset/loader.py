@@ -21,20 +21,21 @@ Example:
 """
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping
 
 import torch
 from torch.utils.data import Dataset
 
 from ..checks import check_device, check_radius
-from ..methods import PRESETS, PosterPreset, voxel_ao
+from ..methods import DEFAULT_PRESET, PRESETS, PosterPreset, configure, poster_ao, voxel_ao
 
 __all__ = ["AddAO", "WithAO"]
 
 #: Arguments of :func:`~vsao_torch.methods.voxel_ao` that a sample supplies
 #: (by key) or that AddAO names itself, so they are not ``settings``.
 _PER_SAMPLE = ("depth", "normals", "K", "radius", "preset")
+#: voxel_ao's keywords that are not preset settings.
+_CALL_SETTINGS = ("near", "far", "voxels", "differentiable")
 
 
 class AddAO:
@@ -66,7 +67,7 @@ class AddAO:
     inputs are passed through as they are.
     """
 
-    def __init__(self, radius: float, preset: str = "balanced", key_depth: str = "depth",
+    def __init__(self, radius: float, preset: str = DEFAULT_PRESET, key_depth: str = "depth",
                  key_normals: str | None = "normals", key_K: str = "K", key_out: str = "ao", device=None,
                  **settings):
         self.radius = check_radius(radius, "AddAO")
@@ -76,9 +77,10 @@ class AddAO:
         if taken:
             raise TypeError(f"AddAO: {taken} come from the sample or from AddAO's own arguments, not from **settings")
         try:  # fail here, not in a worker at the first batch
-            inspect.signature(voxel_ao).bind(None, radius=self.radius, preset=preset, **settings)
-        except TypeError as e:
-            raise TypeError(f"AddAO: `settings` must be keyword arguments of voxel_ao: {e}") from None
+            configure(preset, {k: v for k, v in settings.items() if k not in _CALL_SETTINGS})
+        except ValueError as e:
+            raise TypeError(f"AddAO: `settings` must be settings of the preset or keyword arguments of voxel_ao: {e}") \
+                from None
         self.preset, self.settings = preset, settings
         self.key_depth, self.key_normals, self.key_K, self.key_out = key_depth, key_normals, key_K, key_out
         self.device = check_device(device)
@@ -120,8 +122,11 @@ class AddAO:
             if K is not None:
                 K = out[self.key_K] = K.to(self.device)
         with torch.no_grad():
-            ao = voxel_ao(depth.reshape(B, 1, H, W), None if normals is None else normals.reshape(B, 3, H, W),
-                          K, radius=self.radius, preset=self.preset, **self.settings)
+            if isinstance(PRESETS[self.preset], PosterPreset):  # the box count: no radius, normals or K
+                ao = poster_ao(depth.reshape(B, 1, H, W), preset=self.preset, **self.settings)
+            else:
+                ao = voxel_ao(depth.reshape(B, 1, H, W), None if normals is None else normals.reshape(B, 3, H, W),
+                              K, radius=self.radius, preset=self.preset, **self.settings)
         out[self.key_out] = ao.reshape(depth.shape)
         return out
 

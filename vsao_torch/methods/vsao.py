@@ -30,7 +30,6 @@ from ..constants import STEP_SPAN  # bins one step tests at most (importable fro
 from ..geometry import project
 from ..voxel import bin_range_masks, depth_bins, pack_bins, popcount, thickness_bins
 from ..voxel.grid import resolve_grid
-from ..voxel.pyramid import build_pyramid, flatten_pyramid, pyramid_levels
 from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, configure, get_preset
 from .pyramid import march_voxels_pyramid_torch
