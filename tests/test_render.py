@@ -206,12 +206,18 @@ def test_camera_beyond_gl_limits_under_osmesa():
 def test_renderer_deleted_after_a_failure_inside_its_framebuffer_setup():
     """A GL failure while pyrender makes its framebuffer (here: a size past the
     driver's limit, set behind render_gbuffer's check) leaves some framebuffer
-    ids None; pyrender's own delete raised on them and leaked the context."""
+    ids None; pyrender's own delete raised on them and leaked the context.
+
+    A render first, whatever ran before: PyOpenGL 4 checked a later context's
+    calls against the first context's debug callback, so the failure was
+    raised calls later, by glEnable or glCreateShader (issue 21)."""
     from vsao_torch.render import _delete_renderer, _one_line
 
     pyrender = import_pyrender()
     if os.environ.get("PYOPENGL_PLATFORM") != "egl":
         pytest.skip("OSMesa renders without framebuffer objects")
+    mesh, cam = demo_scene(48, 36)
+    assert (render_gbuffer(mesh, cam).depth > 0).float().mean() > 0.5
     scene = pyrender.Scene()
     scene.add(pyrender.Mesh.from_trimesh(trimesh.creation.box()))
     scene.add(pyrender.IntrinsicsCamera(8, 8, 4, 4), pose=look_at((0, 0, 3), (0, 0, 0)))
@@ -223,7 +229,6 @@ def test_renderer_deleted_after_a_failure_inside_its_framebuffer_setup():
     assert renderer._renderer._main_cb is not None and renderer._renderer._main_cb_ms is None
     _delete_renderer(renderer)
     assert renderer._platform is None and renderer._renderer is None  # pyrender clears these last, after the context
-    mesh, cam = demo_scene(48, 36)
     assert (render_gbuffer(mesh, cam).depth > 0).float().mean() > 0.5
 
 

@@ -267,6 +267,38 @@ def _one_line(e: BaseException) -> str:
 _MAIN_FB_IDS = ("_main_fb", "_main_fb_ms", "_main_cb", "_main_cb_ms", "_main_db", "_main_db_ms")
 
 
+def _gl_dispatch():
+    """PyOpenGL 4's ``OpenGL.dispatch``, or None where PyOpenGL has none (3.x: glGetError after each call)."""
+    try:
+        from OpenGL import dispatch
+    except ImportError:
+        return None
+    return dispatch if hasattr(dispatch, "make_current") and hasattr(dispatch, "forget_context") else None
+
+
+def _current_gl_context(track: bool):
+    """Tell PyOpenGL that the current context is new (``track``) or about to be destroyed.
+
+    PyOpenGL 4 checks errors through a GL_KHR_debug callback it installs in a
+    context, with one checker for the process (ctypes path). pyrender never
+    reports its contexts, so after the first renderer's context was destroyed
+    the checker went on reading a flag that no later context sets: a later
+    context's GL error surfaced dozens of calls on, at an unrelated call
+    (issue 21: glRenderbufferStorage's error raised by glEnable or
+    glCreateShader, only after an earlier render in the process).
+    """
+    dispatch = _gl_dispatch()
+    if dispatch is None:
+        return
+    from OpenGL import platform
+
+    handle = platform.PLATFORM.GetCurrentContext()
+    if track:
+        dispatch.make_current(handle)
+    else:
+        dispatch.forget_context(handle)
+
+
 def _delete_renderer(renderer) -> None:
     """``renderer.delete()``, also after a render that failed while making its framebuffer.
 
@@ -274,8 +306,12 @@ def _delete_renderer(renderer) -> None:
     pyrender's delete raises on them before it destroys the context (the
     context leaks, and the Renderer's ``__del__`` would later free ids in
     whatever context is current then). GL ignores id 0, so the missing ids
-    become 0 and the delete runs to the end.
+    become 0 and the delete runs to the end. PyOpenGL hears of the context's
+    end first (:func:`_current_gl_context`), while it is still current.
     """
+    if renderer._platform is not None:
+        renderer._platform.make_current()
+        _current_gl_context(track=False)
     inner = renderer._renderer
     if inner is not None:
         ids = [getattr(inner, n, None) for n in _MAIN_FB_IDS]
@@ -391,6 +427,7 @@ def render_gbuffer(scene, cameras=None, *, K=None, poses=None, width=None, heigh
     flags = pyrender.RenderFlags.SEG | pyrender.RenderFlags.RGBA
     depths, normals = [], []
     try:
+        _current_gl_context(track=True)  # current since construction: errors checked in this context
         # The context is current after construction. Checked here, a too large
         # camera is one clear error instead of a GL failure deep in pyrender.
         gl_name, max_w, max_h = _gl_size_limits()
