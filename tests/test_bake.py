@@ -311,3 +311,50 @@ def test_leftovers_of_dead_writers_are_swept(tmp_path):
     os.utime(old, (time.time() - STALE_TEMP_S - 60,) * 2)  # another host's, but long stale
     assert sweep_temporaries(tmp_path) == 2
     assert sorted(p.name for p in tmp_path.rglob(".tmp-*")) == sorted(live)
+
+
+# A writer as the shade stage is one: a temporary file from io.atomic_path, held for HOLD seconds,
+# then either SIGKILLed on itself (mid-write, as Ray kills a killed driver's actor) or renamed.
+# It loads io.py alone: importing the package (torch) takes seconds on a busy machine.
+_HOLDER = """
+import importlib.util, os, sys, time
+spec = importlib.util.spec_from_file_location("vsao_io", sys.argv[4])
+io = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(io)
+with io.atomic_path(sys.argv[1]) as tmp:
+    open(tmp, "wb").write(b"half")
+    print(tmp, flush=True)
+    time.sleep(float(sys.argv[2]))
+    if sys.argv[3] == "die":
+        os.kill(os.getpid(), 9)
+    open(tmp, "wb").write(b"done")
+"""
+
+
+def test_sweep_waits_for_live_writers_to_finish_or_die(tmp_path):
+    """Issue 21: a killed driver's Ray actor was alive at the resume's sweep, kept its file, then died
+    holding it. With wait_s the sweep deletes such a file once its writer is gone, leaves a finishing
+    writer's file to its rename, and never deletes a writer's file while it lives."""
+    import vsao_torch.io
+    from vsao_torch.dataset.manifest import sweep_temporaries
+
+    def holder(name, hold, end):
+        p = subprocess.Popen([sys.executable, "-c", _HOLDER, str(tmp_path / name), str(hold), end,
+                              vsao_torch.io.__file__], stdout=subprocess.PIPE, text=True)
+        return p, p.stdout.readline().strip()  # once its temporary file exists
+
+    (dies, dies_tmp), (ends, ends_tmp) = holder("a.npy", 1.0, "die"), holder("b.npy", 1.0, "rename")
+    t0 = time.monotonic()
+    # the killed one is not reaped before the sweep ends: a zombie counts as gone
+    assert sweep_temporaries(tmp_path, wait_s=30) == 1
+    assert time.monotonic() - t0 < 20  # returned when both were settled, not at the deadline
+    assert ends.wait(10) == 0 and dies.wait(10) == -9
+    assert not os.path.exists(dies_tmp) and not os.path.exists(ends_tmp)
+    assert (tmp_path / "b.npy").read_bytes() == b"done" and not (tmp_path / "a.npy").exists()
+    slow, slow_tmp = holder("c.npy", 60.0, "rename")
+    try:
+        assert sweep_temporaries(tmp_path, wait_s=0.5) == 0 and os.path.exists(slow_tmp)  # alive: kept
+    finally:
+        slow.kill()
+        slow.wait()
+    assert sweep_temporaries(tmp_path) == 1 and not os.path.exists(slow_tmp)

@@ -113,6 +113,42 @@ def test_driver_killed_mid_run_resumes_to_the_same_bytes(cluster, local_out, tmp
     _assert_same(tmp_path, local_out)
 
 
+@ray.remote(num_cpus=0)
+class _HeldWrite:
+    """A Ray worker caught mid-write, as a killed driver's AO actor is until Ray kills it too."""
+
+    def start(self, path: str) -> str:
+        from vsao_torch.io import atomic_path
+
+        self._write = atomic_path(path)  # entered, never left: the temporary file stays
+        tmp = self._write.__enter__()
+        open(tmp, "wb").write(b"half")
+        return tmp
+
+
+def test_a_ray_worker_killed_during_the_resume_leaves_no_temporary_file(cluster, local_out, tmp_path):
+    """Issue 21: the resume's sweep saw a killed driver's actor still alive and kept its file; the
+    actor died a moment later and the file stayed in the output. Here a Ray worker holds one and is
+    killed a second into the resume, after start_bake's sweep."""
+    out = tmp_path / "out"
+    shutil.copytree(local_out, out)
+    lines = open(out / MANIFEST, "rb").read().splitlines(keepends=True)
+    (out / MANIFEST).write_bytes(b"".join(lines[:-1]))  # the last view to redo: a run with Ray work
+    shutil.rmtree(out / "webdataset")
+    holder = _HeldWrite.remote()
+    tmp = ray.get(holder.start.remote(str(out / json.loads(lines[-1])["files"]["ao"][0])))
+    assert os.path.exists(tmp) and f"-{os.getpid()}-" not in tmp  # named for the worker's pid, not ours
+    killer = threading.Timer(1.0, ray.kill, (holder,))
+    killer.start()
+    try:
+        summary = bake_ray(MESHES, out, SPEC, workers=WORKERS, webdataset=True, progress=False)
+    finally:
+        killer.join()
+    assert (summary["ok"], summary["failed"], summary["skipped"]) == (1, 0, 2 * SPEC.views - 1)
+    assert not os.path.exists(tmp)
+    _assert_same(out, local_out)
+
+
 def test_bad_mesh_fails_its_views_and_exit_status_through_the_cli(cluster, tmp_path):
     bad = tmp_path / "bad.obj"
     bad.write_text("this is not a mesh\n")

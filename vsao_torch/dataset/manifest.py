@@ -132,18 +132,25 @@ def check_run_settings(folder, settings: dict) -> None:
     atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True) + "\n")
 
 
-def sweep_temporaries(folder) -> int:
+def sweep_temporaries(folder, wait_s: float = 0.0) -> int:
     """Delete temporary files (``.tmp-<host>-<pid>-...``, see ``io.temp_prefix``) left by killed writers.
 
     A file is a leftover when its writer ran on this host and its process is
     gone, or when it is older than :data:`STALE_TEMP_S` (a writer on another
     host sharing the folder: a live one keeps a temporary file for the
     seconds one file takes to write).
+
+    With ``wait_s``, this host's files whose writer is alive are watched for
+    up to ``wait_s`` seconds: each is renamed by its writer (a live write
+    ending) or deleted once its writer is gone. The Ray engine needs it: a
+    killed driver's Ray workers outlive it until Ray notices (a fraction of
+    a second), and one caught mid-write left its file after a single look
+    (issue 21). A live writer's file is never deleted.
     """
     import socket
 
     host = socket.gethostname().replace("-", "_")
-    now, n = time.time(), 0
+    now, n, watched = time.time(), 0, []
     for root, _, files in os.walk(folder):
         for f in files:
             if not f.startswith(".tmp-"):
@@ -156,13 +163,31 @@ def sweep_temporaries(folder) -> int:
             except FileNotFoundError:
                 continue
             if not stale and (not mine or _alive(int(parts[2]))):
+                if mine:
+                    watched.append((path, int(parts[2])))
                 continue  # a live writer (another shard) may still be using it
-            try:
-                os.unlink(path)
-                n += 1
-            except FileNotFoundError:
-                pass
+            n += _unlink(path)
+    deadline = time.monotonic() + wait_s
+    while watched and time.monotonic() < deadline:
+        time.sleep(0.05)
+        still = []
+        for path, pid in watched:
+            if not os.path.exists(path):
+                continue  # renamed: the write finished
+            if _alive(pid):
+                still.append((path, pid))
+            else:
+                n += _unlink(path)
+        watched = still
     return n
+
+
+def _unlink(path) -> int:
+    try:
+        os.unlink(path)
+        return 1
+    except FileNotFoundError:
+        return 0
 
 
 def _alive(pid: int) -> bool:
@@ -172,7 +197,11 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    try:  # a zombie (killed, not yet reaped by its parent) answers the signal but never writes again
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 class RunLog:

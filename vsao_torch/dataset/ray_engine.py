@@ -34,7 +34,7 @@ import time
 import warnings
 
 from .bake import BakeSpec, MeshTask, render_mesh, shade_and_write, start_bake, write_bake_shards
-from .manifest import Manifest, RunLog, device_kind
+from .manifest import Manifest, RunLog, device_kind, sweep_temporaries
 
 __all__ = ["bake_ray"]
 
@@ -48,6 +48,10 @@ SHADE_RETRIES = 1
 #: and numba threads use every core of its node, as the local engine's AO
 #: process does beside its render workers.
 SHADE_CPUS = 1
+#: How long a run waits, once connected, for this host's temporary files whose
+#: writers are alive: a killed driver's AO actor lives on until Ray kills it
+#: (a fraction of a second), and its half-written file is deleted then.
+DEAD_WRITER_WAIT_S = 30.0
 
 
 def _connect() -> bool:
@@ -167,12 +171,15 @@ def bake_ray(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(
         started = _connect()
         log.add_time("ray start", time.perf_counter() - t0)
         try:
+            # start_bake's sweep kept the files of a killed driver's actors still alive then (issue 21)
+            sweep_temporaries(out, wait_s=DEAD_WRITER_WAIT_S)
             _run(chunks, out, spec, workers, log)
         finally:
             if started:
                 import ray
 
                 ray.shutdown()
+        sweep_temporaries(out)  # one such actor may have started another file before it was killed
     if webdataset:
         write_bake_shards(out, meshes, shard)
     return log.finish()
