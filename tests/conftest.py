@@ -15,3 +15,24 @@ def bunny_on_floor():
     scene = trimesh.util.concatenate([bunny, floor])
     c = bunny.centroid
     return scene, lambda w, h: Camera.from_fov(w, h, 50, look_at(c + np.array([2.2, -2.6, 1.6]), c, up=(0, 0, 1)))
+
+
+@pytest.fixture(autouse=True)
+def _torch_seeded_per_test(request):
+    """torch's global generator seeded per test from pytest-randomly's seed, as it seeds random and numpy:
+    a test's unseeded torch.rand then draws the same values whatever ran before it."""
+    seed = getattr(request.config.option, "randomly_seed", None)
+    if isinstance(seed, int) and request.config.getoption("randomly_reset_seed", True):
+        import zlib
+
+        import torch
+
+        torch.manual_seed((seed + zlib.crc32(request.node.nodeid.encode())) % 2**32)
+    yield
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    """The random order's seed, also under -q (scripts/test.sh), where pytest drops the header that names it."""
+    seed = getattr(config.option, "randomly_seed", None)
+    if isinstance(seed, int) and config.getoption("randomly_reorganize", True):
+        terminalreporter.write_line(f"Using --randomly-seed={seed} (rerun this order with --randomly-seed={seed})")
