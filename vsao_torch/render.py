@@ -267,6 +267,29 @@ def _one_line(e: BaseException) -> str:
 _MAIN_FB_IDS = ("_main_fb", "_main_fb_ms", "_main_cb", "_main_cb_ms", "_main_db", "_main_db_ms")
 
 
+def _delete_renderer(renderer) -> None:
+    """``renderer.delete()``, also after a render that failed while making its framebuffer.
+
+    Such a render leaves some of pyrender's framebuffer ids None, and
+    pyrender's delete raises on them before it destroys the context (the
+    context leaks, and the Renderer's ``__del__`` would later free ids in
+    whatever context is current then). GL ignores id 0, so the missing ids
+    become 0 and the delete runs to the end. PyOpenGL hears of the context's
+    end first (:func:`_current_gl_context`), while it is still current.
+    """
+    if renderer._platform is not None:
+        renderer._platform.make_current()
+        _current_gl_context(track=False)
+    inner = renderer._renderer
+    if inner is not None:
+        ids = [getattr(inner, n, None) for n in _MAIN_FB_IDS]
+        if any(i is not None for i in ids):
+            for n, i in zip(_MAIN_FB_IDS, ids):
+                if i is None:
+                    setattr(inner, n, 0)
+    renderer.delete()
+
+
 def _gl_dispatch():
     """PyOpenGL 4's ``OpenGL.dispatch``, or None where PyOpenGL has none (3.x: glGetError after each call)."""
     try:
@@ -297,29 +320,6 @@ def _current_gl_context(track: bool):
         dispatch.make_current(handle)
     else:
         dispatch.forget_context(handle)
-
-
-def _delete_renderer(renderer) -> None:
-    """``renderer.delete()``, also after a render that failed while making its framebuffer.
-
-    Such a render leaves some of pyrender's framebuffer ids None, and
-    pyrender's delete raises on them before it destroys the context (the
-    context leaks, and the Renderer's ``__del__`` would later free ids in
-    whatever context is current then). GL ignores id 0, so the missing ids
-    become 0 and the delete runs to the end. PyOpenGL hears of the context's
-    end first (:func:`_current_gl_context`), while it is still current.
-    """
-    if renderer._platform is not None:
-        renderer._platform.make_current()
-        _current_gl_context(track=False)
-    inner = renderer._renderer
-    if inner is not None:
-        ids = [getattr(inner, n, None) for n in _MAIN_FB_IDS]
-        if any(i is not None for i in ids):
-            for n, i in zip(_MAIN_FB_IDS, ids):
-                if i is None:
-                    setattr(inner, n, 0)
-    renderer.delete()
 
 
 @dataclass
