@@ -317,11 +317,10 @@ def test_leftovers_of_dead_writers_are_swept(tmp_path):
 # then either SIGKILLed on itself (mid-write, as Ray kills a killed driver's actor) or renamed.
 # It loads io.py alone: importing the package (torch) takes seconds on a busy machine.
 _HOLDER = """
-import importlib.util, os, sys, time
-spec = importlib.util.spec_from_file_location("vsao_io", sys.argv[4])
-io = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(io)
-with io.atomic_path(sys.argv[1]) as tmp:
+import os, sys, time
+sys.path.insert(0, sys.argv[4])  # the checkout under test
+from vsao_torch.io import atomic_path
+with atomic_path(sys.argv[1]) as tmp:
     open(tmp, "wb").write(b"half")
     print(tmp, flush=True)
     time.sleep(float(sys.argv[2]))
@@ -339,8 +338,9 @@ def test_sweep_waits_for_live_writers_to_finish_or_die(tmp_path):
     from vsao_torch.dataset.manifest import sweep_temporaries
 
     def holder(name, hold, end):
-        p = subprocess.Popen([sys.executable, "-c", _HOLDER, str(tmp_path / name), str(hold), end,
-                              vsao_torch.io.__file__], stdout=subprocess.PIPE, text=True)
+        root = os.path.dirname(os.path.dirname(vsao_torch.io.__file__))
+        p = subprocess.Popen([sys.executable, "-c", _HOLDER, str(tmp_path / name), str(hold), end, root],
+                             stdout=subprocess.PIPE, text=True)
         return p, p.stdout.readline().strip()  # once its temporary file exists
 
     (dies, dies_tmp), (ends, ends_tmp) = holder("a.npy", 1.0, "die"), holder("b.npy", 1.0, "rename")
