@@ -32,7 +32,7 @@ from ..errors import ArgumentError, one_line
 from .core import (FORMATS, Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
                    method_name, parse_formats, record, registry_ao, write_images)
 from .inputs import expand_inputs, select_shard
-from .manifest import Manifest, RunLog, check_run_settings, device_kind, sweep_temporaries
+from .manifest import Manifest, RunLog, check_run_settings, device_kind, file_checksums, sweep_temporaries
 from .views import VIEW_MODES, load_cameras, view_cameras
 
 __all__ = ["BakeSpec", "MeshTask", "bake", "plan_bake", "shard_meshes", "spec_from_args", "chunk_tasks", "view_files",
@@ -141,7 +141,7 @@ def plan_bake(meshes, out, spec: BakeSpec) -> tuple[list[MeshTask], int]:
     records = manifest.records()
     tasks, skipped = [], 0
     for path, name in meshes:
-        todo = [v for v in spec.view_ids if not manifest.is_done(records.get((path, v)))]
+        todo = [v for v in spec.view_ids if not manifest.is_done(records.get((path, v)), view_files(name, v, spec))]
         skipped += len(spec.view_ids) - len(todo)
         if todo:
             tasks.append(MeshTask(path, name, todo))
@@ -268,13 +268,15 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
             try:
                 write_images(out, files, ao[j, 0], normals[i], depth[i, 0])
                 save_camera(cams[i], os.path.join(out, files["camera"]))
+                checksums = file_checksums(out, files)  # what a resume and the shards verify
             except OSError as e:  # a full disk, a read-only folder: this view fails, the run goes on
                 records[v] = _record(task, v, spec, "failed", f"mesh file {task.path}, view {v}: writing under "
                                      f"{out} failed: {e}", radius=radius)
                 continue
             timings = {"render": round(render_ms, 2), "ao": round(ao_ms, 2),
                        "write": round((time.perf_counter() - t1) * 1e3, 2)}
-            records[v] = _record(task, v, spec, "ok", files=files, radius=radius, timings=timings)
+            records[v] = {**_record(task, v, spec, "ok", files=files, radius=radius, timings=timings),
+                          "checksums": checksums}
     return [records[v] for v in task.views]
 
 
@@ -363,7 +365,7 @@ def bake(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(0, 1
             manifest.append(r)
             log.done(r)
     if webdataset:
-        write_bake_shards(out, meshes, shard)
+        write_bake_shards(out, meshes, shard, spec)
     return log.finish()
 
 
@@ -381,11 +383,16 @@ def start_bake(inputs, out, spec: BakeSpec, shard=(0, 1)):
     return meshes, chunk_tasks(tasks, spec.batch), skipped
 
 
-def write_bake_shards(out, meshes, shard=(0, 1)) -> list[str]:
-    """The WebDataset shards of a bake's done views of ``meshes``, named by ``shard``."""
+def write_bake_shards(out, meshes, shard=(0, 1), spec: BakeSpec | None = None) -> list[str]:
+    """The WebDataset shards of a bake's done views of ``meshes``, named by ``shard``.
+
+    With ``spec``, a view is packed only if its record lists the files this bake writes for it.
+    """
     from .shards import write_shards
 
-    return write_shards(out, {p for p, _ in meshes}, "shard" if shard[1] == 1 else f"shard-{shard[0]}-of-{shard[1]}")
+    expected = None if spec is None else {(p, v): view_files(n, v, spec) for p, n in meshes for v in spec.view_ids}
+    return write_shards(out, {p for p, _ in meshes}, "shard" if shard[1] == 1 else f"shard-{shard[0]}-of-{shard[1]}",
+                        expected=expected)
 
 
 def spec_from_args(args) -> BakeSpec:

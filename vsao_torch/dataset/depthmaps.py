@@ -40,7 +40,7 @@ from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals
 from .core import (Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
                    method_kwargs, method_name, parse_formats, record, registry_ao, write_images)
 from .inputs import expand_inputs, select_shard
-from .manifest import Manifest, RunLog, check_run_settings, device_kind, sweep_temporaries
+from .manifest import Manifest, RunLog, check_run_settings, device_kind, file_checksums, sweep_temporaries
 
 __all__ = ["AoSpec", "Intrinsics", "ao_depth_maps", "depth_inputs", "load_intrinsics", "intrinsics_from_args",
            "parse_ao_radius", "spec_from_args", "map_files", "read_map", "AO_METHODS", "CONVENTIONS"]
@@ -398,9 +398,10 @@ def _finish_batch(batch: list[ReadMap], spec, out, manifest, log):
             files = map_files(m.name, spec)
             try:
                 write_images(out, files, res.ao, res.normals)
+                checksums = file_checksums(out, files)  # what a resume verifies
                 timings = {"read": round(m.read_ms, 2), "ao": round(ao_ms, 2),
                            "write": round((time.perf_counter() - t1) * 1e3, 2)}
-                rec = _record(m.path, spec, "ok", files=files, timings=timings)
+                rec = {**_record(m.path, spec, "ok", files=files, timings=timings), "checksums": checksums}
             except OSError as e:  # a full disk, a read-only folder: this map fails, the run goes on
                 rec = _record(m.path, spec, "failed", f"depth map {m.path}: writing under {out} failed: {e}")
             log.add_time("write", time.perf_counter() - t1)
@@ -448,7 +449,7 @@ def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = T
     sweep_temporaries(out)
     manifest = Manifest(out)
     records = manifest.records()
-    todo = [(p, n) for p, n in maps if not manifest.is_done(records.get((p, 0)))]
+    todo = [(p, n) for p, n in maps if not manifest.is_done(records.get((p, 0)), map_files(n, spec))]
     log = RunLog("ao", len(todo), len(maps) - len(todo), progress, unit="map")
     by_size = {}  # (H, W) -> read maps waiting for a full batch
     for path, name in todo:

@@ -9,15 +9,24 @@ Why a run survives being killed at any moment (SIGKILL included):
   one ``write`` on an ``O_APPEND`` descriptor, then flushed to disk; a line
   cut short by a kill is not valid JSON, is ignored when read, and the next
   line starts on a fresh line;
-- a view is done only when its last line says ``ok`` and its files exist;
-  anything else is redone, and redoing is deterministic, so a resumed run
-  ends with the bytes an uninterrupted one writes.
+- a view is done only when its last valid line says ``ok``, lists exactly the
+  files the run writes for it (relative paths inside the folder) and each
+  file still has the size and SHA-256 recorded when it was written
+  (``checksums``; a record from before them: the file exists); anything else
+  is redone, and redoing is deterministic, so a resumed run ends with the
+  bytes an uninterrupted one writes.
+- the manifest is read as untrusted input: a line that is not a record as a
+  run writes it (not JSON, not an object, fields of the wrong type) is
+  skipped, counted in one line on stderr, never trusted and never fatal.
+  A resume reads each done file once to check it (SHA-256 runs near disk speed;
+  hours of compute are worth the minutes of a large dataset's re-read).
 Two runs (``--shard 0/2`` and ``1/2``) can append to one manifest at once:
 appends of whole lines with ``O_APPEND`` do not interleave on a local disk.
 """
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import os
 import sys
@@ -26,7 +35,8 @@ import time
 from ..errors import ArgumentError, one_line  # noqa: F401 (one_line: a public name here before errors.py)
 from ..io import atomic_write_text
 
-__all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE", "package_version", "device_kind", "one_line"]
+__all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE", "package_version", "device_kind", "one_line",
+           "file_checksums", "safe_relpath"]
 
 MANIFEST = "manifest.jsonl"
 RUN_FILE = "run.json"
@@ -56,37 +66,157 @@ def _key(record) -> tuple:
     return (record.get("mesh", record.get("depth")), record["view"])
 
 
+#: Of each file a record lists, what is recorded when it is written: ``{"size": bytes, "sha256": hex}``.
+CHECKSUM = "sha256"
+_READ_CHUNK = 1 << 20
+
+
+def _sha256_file(path) -> tuple[int, str]:
+    h, n = hashlib.sha256(), 0
+    with open(path, "rb") as f:
+        while chunk := f.read(_READ_CHUNK):
+            h.update(chunk)
+            n += len(chunk)
+    return n, h.hexdigest()
+
+
+def file_checksums(folder, files: dict) -> dict:
+    """``{path: {"size": n, "sha256": hex}}`` of every path of ``files`` (by channel, relative to ``folder``).
+
+    Read back once the files are in place, so it is what a resume will read
+    (the bytes on disk, not the arrays they came from).
+    """
+    out = {}
+    for p in _flat(files):
+        size, digest = _sha256_file(os.path.join(folder, p))
+        out[p] = {"size": size, CHECKSUM: digest}
+    return out
+
+
+def _flat(files: dict) -> list[str]:
+    out = []
+    for v in files.values():
+        out += v if isinstance(v, list) else [v]
+    return out
+
+
+def safe_relpath(p) -> bool:
+    """Whether ``p`` is a path a run writes: relative, normalised, never leaving the folder (no ``..``)."""
+    return (isinstance(p, str) and p != "" and "\0" not in p and not os.path.isabs(p) and os.path.normpath(p) == p
+            and ".." not in p.split(os.sep) and p != ".")
+
+
+def _valid_record(r) -> bool:
+    """A record as a run writes it, in the fields a reader relies on (anything else is a bad line)."""
+    if not isinstance(r, dict):
+        return False
+    src = r.get("mesh", r.get("depth"))
+    view = r.get("view")
+    if not isinstance(src, str) or not isinstance(view, int) or isinstance(view, bool):
+        return False
+    if not isinstance(r.get("status"), str):
+        return False
+    files = r.get("files", {})
+    if not isinstance(files, dict) or not all(
+            isinstance(k, str) and (isinstance(v, str) or (isinstance(v, list) and all(isinstance(x, str) for x in v)))
+            for k, v in files.items()):
+        return False
+    sums = r.get("checksums", {})
+    return isinstance(sums, dict) and all(
+        isinstance(c, dict) and isinstance(c.get("size"), int) and isinstance(c.get(CHECKSUM), str)
+        for c in sums.values())
+
+
+_REPORTED = set()  # (manifest, bad lines) already said in this process: planning and the shards read it twice
+
+
 class Manifest:
     """The lines of ``DIR/manifest.jsonl``: read what is done, append what is finished."""
 
     def __init__(self, folder):
         self.folder = os.fspath(folder)
         self.path = os.path.join(self.folder, MANIFEST)
+        #: Lines skipped by the last :meth:`records` (not a record; a last line still being written not counted).
+        self.bad_lines = 0
 
     def records(self) -> dict:
-        """The last record of each (input, view); lines that do not parse (cut by a kill) are skipped."""
-        out = {}
-        if not os.path.exists(self.path):
+        """The last valid record of each (input, view).
+
+        A line that is not a record as a run writes it (cut by a kill, or
+        edited: not JSON, not an object, fields of the wrong type) is skipped
+        and counted in one line on stderr; it never replaces a valid record.
+        """
+        out, bad = {}, 0
+        try:
+            f = open(self.path, "rb")
+        except FileNotFoundError:
             return out
-        with open(self.path, "rb") as f:
+        except OSError as e:
+            raise ValueError(f"{self.path}: not readable ({e.strerror or e}); expected the manifest of a "
+                             f"dataset run (a file of JSON lines)") from None
+        with f:
             for line in f:
                 try:
                     r = json.loads(line)
+                except (ValueError, RecursionError):
+                    r = None
+                if _valid_record(r):
                     out[_key(r)] = r
-                except (ValueError, KeyError, TypeError):
-                    continue
+                elif line.strip() and line.endswith(b"\n"):  # not the last line, which another run may be writing
+                    bad += 1
+        self.bad_lines = bad
+        if bad and (self.path, bad) not in _REPORTED:
+            _REPORTED.add((self.path, bad))
+            print(f"vsao: {self.path}: skipped {bad} line(s) that are not manifest records (expected one JSON "
+                  f"object per line with mesh or depth, view, status and files as a run writes them); ignored, "
+                  f"never trusted", file=sys.stderr)
         return out
 
     def files(self, record) -> list[str]:
         """Every path a record lists, relative to the folder."""
-        out = []
-        for v in (record.get("files") or {}).values():
-            out += v if isinstance(v, list) else [v]
-        return out
+        return _flat(record.get("files") or {})
 
-    def is_done(self, record) -> bool:
-        return (record is not None and record.get("status") == "ok"
-                and all(os.path.isfile(os.path.join(self.folder, p)) for p in self.files(record)))
+    def untrusted(self, record, expected: dict | None = None, hash_files: bool = True) -> str | None:
+        """Why an ``ok`` record's files are not to be trusted, or None when they are.
+
+        ``expected``: the files the run writes for that view (by channel); a
+        record listing others is not trusted. Each path must be relative and
+        inside the folder, a file there (not a link), and, where the record
+        has ``checksums``, of the recorded size and SHA-256; a record from
+        before checksums only needs its files to exist (old datasets resume as
+        they did). ``hash_files=False``: sizes only (a caller hashing the bytes it reads).
+        """
+        files = record.get("files") or {}
+        if expected is not None and files != expected:
+            return "its files are not the ones the run writes for this view"
+        paths = _flat(files)
+        if not paths:
+            return "it lists no files"
+        sums = record.get("checksums")
+        root = os.path.realpath(self.folder)
+        for p in paths:
+            if not safe_relpath(p):
+                return f"{p!r} is not a relative path inside the output folder"
+            full = os.path.join(self.folder, p)
+            if os.path.islink(full) or not os.path.isfile(full):
+                return f"{p} is not a file there"
+            if os.path.commonpath([root, os.path.realpath(full)]) != root:  # a linked folder on the way out
+                return f"{p} lies outside the output folder"
+            if sums is not None:
+                c = sums.get(p)
+                if c is None:
+                    return f"{p} has no checksum"
+                try:
+                    ok = os.path.getsize(full) == c["size"] and (
+                        not hash_files or _sha256_file(full)[1] == c[CHECKSUM])
+                except OSError as e:
+                    return f"{p} is not readable ({e.strerror or e})"
+                if not ok:
+                    return f"{p} does not match its recorded size and checksum"
+        return None
+
+    def is_done(self, record, expected: dict | None = None) -> bool:
+        return record is not None and record.get("status") == "ok" and self.untrusted(record, expected) is None
 
     def append(self, record: dict) -> None:
         line = (json.dumps(record, sort_keys=True) + "\n").encode()
@@ -118,6 +248,10 @@ def check_run_settings(folder, settings: dict) -> None:
             before = json.load(open(path))
         except (OSError, ValueError) as e:
             raise ValueError(f"{path}: not readable JSON ({e}); move it away to start over") from None
+        if not isinstance(before, dict):
+            # refused like other settings, never overwritten: the folder may hold a run we cannot tell apart
+            raise ValueError(f"{path}: expected a JSON object of the run's settings, got {type(before).__name__}; "
+                             f"move it away to start over, or use another --out folder")
         diff = sorted(k for k in set(before) | set(settings) if before.get(k) != settings.get(k))
         if diff:
             what = "; ".join(f"{k}: {before.get(k)!r} there, {settings.get(k)!r} now" for k in diff)

@@ -184,7 +184,7 @@ def bake_ray(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(
                 ray.shutdown()
         sweep_temporaries(out)  # one such actor may have started another file before it was killed
     if webdataset:
-        write_bake_shards(out, meshes, shard)
+        write_bake_shards(out, meshes, shard, spec)
     return log.finish()
 
 
