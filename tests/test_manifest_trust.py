@@ -71,12 +71,17 @@ def test_a_line_naming_files_outside_the_run_is_never_packed(clean, tmp_path):
     hostile = {**view0, "files": {"ao": ["../secret.txt"], "camera": "/etc/hostname"}}
     hostile.pop("checksums")  # as an old record: trusted today on existence alone
     append_lines(out, hostile, {**hostile, "view": 7})  # 7: a view this run does not have
+    # and a file of view 1 swapped for a link out of --out (its record untouched)
+    cam1 = out / next(r for r in manifest_lines(out) if r["view"] == 1)["files"]["camera"]
+    cam1.unlink()
+    cam1.symlink_to(secret)
     p = bake(out, "--webdataset")
     members = shard_members(out)
     assert not any(b"the secret bytes" in v for v in members.values())
     assert not any(n.startswith(("../", "/")) for n in members)
-    # the real view 0 was redone and packed; every member is the file the run wrote
-    assert "1 views processed" in p.stderr and "1 already done" in p.stderr
+    assert secret.read_bytes() == b"the secret bytes" and not cam1.is_symlink()  # the link replaced, not written through
+    # the real views were redone and packed; every member is the file the run wrote
+    assert "2 views processed" in p.stderr and "0 already done" in p.stderr
     r0 = next(r for r in reversed(manifest_lines(out)) if r["view"] == 0)
     assert r0["files"] == view0["files"]
     assert folder_bytes(out, skip=("manifest.jsonl", "run.json")) == folder_bytes(clean, skip=("manifest.jsonl", "run.json"))
