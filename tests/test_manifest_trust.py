@@ -47,6 +47,11 @@ def append_lines(out, *lines):
             f.write((line if isinstance(line, str) else json.dumps(line)) + "\n")
 
 
+def outputs(out):
+    """Every file but the manifest and run.json (the shards included)."""
+    return folder_bytes(out, skip=("manifest.jsonl", "run.json"))
+
+
 def shard_members(out):
     with tarfile.open(out / "webdataset" / "shard-000000.tar") as tar:
         return {m.name: tar.extractfile(m).read() for m in tar.getmembers()}
@@ -79,12 +84,12 @@ def test_a_line_naming_files_outside_the_run_is_never_packed(clean, tmp_path):
     members = shard_members(out)
     assert not any(b"the secret bytes" in v for v in members.values())
     assert not any(n.startswith(("../", "/")) for n in members)
-    assert secret.read_bytes() == b"the secret bytes" and not cam1.is_symlink()  # the link replaced, not written through
+    assert secret.read_bytes() == b"the secret bytes" and not cam1.is_symlink()  # replaced, not written through
     # the real views were redone and packed; every member is the file the run wrote
     assert "2 views processed" in p.stderr and "0 already done" in p.stderr
     r0 = next(r for r in reversed(manifest_lines(out)) if r["view"] == 0)
     assert r0["files"] == view0["files"]
-    assert folder_bytes(out, skip=("manifest.jsonl", "run.json")) == folder_bytes(clean, skip=("manifest.jsonl", "run.json"))
+    assert outputs(out) == outputs(clean)
     assert members == shard_members(clean)
     # the line for view 7 is left out of the shards and counted, in one line naming the manifest
     said = [line for line in p.stderr.splitlines() if "left out of the WebDataset shards" in line]
@@ -107,7 +112,7 @@ def test_lines_that_are_not_records_are_skipped_and_counted_never_fatal(clean, t
     said = [line for line in p.stderr.splitlines() if "not manifest records" in line]
     assert len(said) == 1 and f"skipped {len(BAD_LINES)} line(s)" in said[0] and "manifest.jsonl" in said[0]
     assert "1 views processed" in p.stderr and "1 already done" in p.stderr  # view 1 redone, view 0 kept
-    assert folder_bytes(out, skip=("manifest.jsonl", "run.json")) == folder_bytes(clean, skip=("manifest.jsonl", "run.json"))
+    assert outputs(out) == outputs(clean)
     assert shard_members(out) == shard_members(clean)
 
 
@@ -132,7 +137,7 @@ def test_resume_redoes_a_truncated_or_emptied_file(clean, tmp_path):
     depth1.write_bytes(b"")
     p = bake(out, "--webdataset")
     assert "2 views processed" in p.stderr and "0 already done" in p.stderr
-    assert folder_bytes(out, skip=("manifest.jsonl", "run.json")) == folder_bytes(clean, skip=("manifest.jsonl", "run.json"))
+    assert outputs(out) == outputs(clean)
 
 
 def test_a_manifest_from_before_checksums_resumes_by_existence(clean, tmp_path):
