@@ -117,10 +117,19 @@ def check_radius(radius, who: str) -> float:
     return float(radius)
 
 
-def check_count(value, name: str, unit: str = "") -> int:
-    """A positive integer (a sample count, or a number of bins with ``unit=" bins"``)."""
+#: The most rays or steps per ray a VSAO preset may take: 4096 directions
+#: after the 16 blurred rotations are 65536 effective ones, far past the
+#: Monte Carlo noise of any reference here; past it a call runs for minutes on
+#: a small image without a word.
+MAX_SAMPLES = 4096
+
+
+def check_count(value, name: str, unit: str = "", most: int | None = None) -> int:
+    """A positive integer (a sample count, or a number of bins with ``unit=" bins"``), at most ``most``."""
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise ValueError(f"`{name}` must be a positive integer{unit}, got {value!r}")
+    if most is not None and value > most:
+        raise ValueError(f"`{name}` must be at most {most}{unit}, got {value!r}")
     return value
 
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS",
-           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
+           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
            "BLUR_WEIGHT_FLOOR"]
 
 # --------------------------------------------------------------------------
@@ -81,6 +81,10 @@ NORMAL_MIN_LENGTH = 1e-6
 #: The divisor's floor when a normal is normalised (torch's ``clamp_min``): never reached past
 #: :data:`NORMAL_MIN_LENGTH`, kept so the oracle's expression is the kernels'.
 NORMAL_LENGTH_FLOOR = 1e-30
+#: A given normal whose length is within this of 1 is used as it is (rendered, estimated and
+#: half-precision unit normals: bit for bit what every method read before); a longer or shorter
+#: one is normalised first, so the march, the blur and the peers read one unit normal.
+NORMAL_UNIT_TOLERANCE = 1e-2
 
 # --------------------------------------------------------------------------
 # the edge-aware blur (methods.screen.edge_aware_blur)

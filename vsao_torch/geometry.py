@@ -9,6 +9,7 @@ import torch
 from .camera import pixel_rays
 from .checks import check_depth, check_K, foreground
 from .constants import IN_FRONT  # defined there (shared with the kernels), importable from here as before
+from .constants import NORMAL_MIN_LENGTH, NORMAL_UNIT_TOLERANCE
 
 __all__ = ["tangent_frames", "project", "normals_from_depth"]
 
@@ -44,6 +45,39 @@ def project(q, fx, fy, cx, cy, z_ref):
     u = fx[:, None] * q[..., 0] / qz_safe + cx[:, None]
     v = cy[:, None] - fy[:, None] * q[..., 1] / qz_safe
     return u, v, qz, in_front
+
+
+def usable_normals(normals: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Given normals as every method reads them (the conventions' unit
+    view-space normals): on foreground pixels, a normal off unit length by
+    more than :data:`~vsao_torch.constants.NORMAL_UNIT_TOLERANCE` is
+    normalised, and one that is no normal (shorter than
+    :data:`~vsao_torch.constants.NORMAL_MIN_LENGTH`, NaN or infinite) becomes
+    the direction facing the camera at that pixel, ``-x / |x|``; a NaN or
+    infinite normal on background is 0 (no neighbour's weight may read it).
+    Where nothing needs it (rendered and estimated normals) ``normals``
+    itself is returned.
+
+    Args:
+        normals: (B, 3, H, W); depth: (B, 1, H, W); K: (B, 3, 3).
+    """
+    fg = foreground(depth)
+    length = normals.detach().double().norm(dim=1, keepdim=True)  # float64: a huge normal's length is finite
+    none = ~(torch.isfinite(length) & (length > NORMAL_MIN_LENGTH)) & fg
+    off = ((length - 1).abs() > NORMAL_UNIT_TOLERANCE) & fg & ~none
+    stray = ~torch.isfinite(length) & ~fg
+    if not bool((none | off | stray).any()):  # one host read; the common case keeps its bits and its graph
+        return normals
+    B, _, H, W = depth.shape
+    Kd = K.double()
+    j = torch.arange(W, dtype=torch.float64, device=depth.device).view(1, 1, W) + 0.5
+    i = torch.arange(H, dtype=torch.float64, device=depth.device).view(1, H, 1) + 0.5
+    fx, fy, cx, cy = (Kd[:, r, c].view(B, 1, 1) for r, c in ((0, 0), (1, 1), (0, 2), (1, 2)))
+    ray = torch.stack([((j - cx) / fx).expand(B, H, W), (-(i - cy) / fy).expand(B, H, W),
+                       -torch.ones(B, H, W, dtype=torch.float64, device=depth.device)], 1)
+    facing = (-ray / ray.norm(dim=1, keepdim=True)).to(normals.dtype)
+    unit = torch.where(off, normals / length.clamp_min(NORMAL_MIN_LENGTH).to(normals.dtype), normals)
+    return torch.where(none, facing, torch.where(stray, torch.zeros_like(unit), unit))
 
 
 def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields, replace
 
 import torch
 
-from ..checks import check_bins, check_count, check_thickness, check_window
+from ..checks import MAX_SAMPLES, check_bins, check_count, check_thickness, check_window
 
 __all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "TRAVERSALS", "DEFAULT_PRESET", "get_preset",
            "configure"]
@@ -125,8 +125,8 @@ class OrientedPreset(_Mapping):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
                 raise ValueError(f"`{name}` must be a positive finite number, got {v!r}")
-        check_count(self.directions, "directions")
-        check_count(self.steps, "steps")
+        check_count(self.directions, "directions", most=MAX_SAMPLES)
+        check_count(self.steps, "steps", most=MAX_SAMPLES)
         if self.bins is not None:
             check_bins(self.bins)
         if self.thickness is not None and not torch.is_tensor(self.thickness):

@@ -16,7 +16,7 @@ from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..constants import (BAYER4, BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR, GOLDEN_ANGLE, IN_FRONT,
                          LIFT_BINS, LIFT_PIXELS, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH)
-from ..geometry import normals_from_depth, tangent_frames
+from ..geometry import normals_from_depth, tangent_frames, usable_normals
 
 __all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
@@ -159,6 +159,8 @@ def prepare(depth, normals, K, radius, who):
     radius = check_radius(radius, who)
     if normals is None and radius > 0:
         normals = normals_from_depth(depth, K)
+    elif normals is not None:
+        normals = usable_normals(normals, depth, K)  # zero, tiny and huge normals: as the conventions say
     return normals, K, radius
 
 
