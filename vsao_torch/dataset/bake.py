@@ -30,7 +30,7 @@ import numpy as np
 from ..camera import camera_from_dict
 from ..errors import ArgumentError, one_line
 from .core import (FORMATS, Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
-                   method_name, parse_formats, record, registry_ao, write_images)
+                   method_name, output_path, parse_formats, record, registry_ao, write_images)
 from .inputs import expand_inputs, select_shard
 from .manifest import Manifest, RunLog, check_run_settings, device_kind, sweep_temporaries
 from .views import VIEW_MODES, load_cameras, view_cameras
@@ -267,7 +267,7 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
             files = view_files(task.name, v, spec)
             try:
                 write_images(out, files, ao[j, 0], normals[i], depth[i, 0])
-                save_camera(cams[i], os.path.join(out, files["camera"]))
+                save_camera(cams[i], output_path(out, files["camera"]))
             except OSError as e:  # a full disk, a read-only folder: this view fails, the run goes on
                 records[v] = _record(task, v, spec, "failed", f"mesh file {task.path}, view {v}: writing under "
                                      f"{out} failed: {e}", radius=radius)

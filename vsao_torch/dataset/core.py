@@ -20,7 +20,7 @@ from .manifest import package_version
 
 __all__ = ["FORMATS", "Radius", "parse_radius", "resolve_radius", "parse_formats", "check_formats", "check_choice",
            "check_count", "check_device", "check_method", "method_name", "method_kwargs", "registry_ao", "record",
-           "channel_files", "write_images"]
+           "channel_files", "write_images", "output_path", "OutsideOutput"]
 
 #: Files a dataset run writes, by format name (normals only as npy and png).
 FORMATS = ("npy", "png", "exr")
@@ -156,14 +156,32 @@ def channel_files(stem: str, channel: str, formats) -> list[str]:
     return [f"{stem}_{channel}.{f}" for f in formats]
 
 
+class OutsideOutput(OSError):
+    """An output path that would resolve outside the output folder (an OSError: a view that cannot be
+    written fails alone, as on a full disk)."""
+
+
+def output_path(out: str, rel: str) -> str:
+    """``out/rel``, checked to resolve inside ``out`` (issue 21): a name with ``..`` or an absolute one,
+    or a symlinked folder under ``out`` pointing elsewhere, is refused rather than written through."""
+    path = os.path.join(out, rel)
+    root = os.path.realpath(out)
+    real = os.path.realpath(path)
+    if os.path.isabs(rel) or ".." in rel.replace("\\", "/").split("/") or os.path.commonpath([real, root]) != root:
+        raise OutsideOutput(f"output {rel} resolves to {real}, outside --out {out}: expected a path inside it")
+    return path
+
+
 def write_images(out: str, files: dict, ao, normals=None, depth=None) -> None:
     """The AO (H, W), and the depth (H, W) and normals (3, H, W) where ``files`` lists them,
-    each written atomically to every path (relative to ``out``) of its channel."""
+    each written atomically to every path (relative to ``out``) of its channel, each checked to
+    lie inside ``out`` (:func:`output_path`) before anything is written."""
     from ..io import write_ao, write_depth, write_normals
 
-    for p in files["ao"]:
-        write_ao(os.path.join(out, p), ao)
-    for p in files.get("depth", ()):
-        write_depth(os.path.join(out, p), depth, png_mm=p.endswith(".png"))  # PNG depth in millimetres
-    for p in files.get("normals", ()):
-        write_normals(os.path.join(out, p), normals)
+    paths = {c: [output_path(out, p) for p in files.get(c, ())] for c in ("ao", "depth", "normals")}
+    for p in paths["ao"]:
+        write_ao(p, ao)
+    for p in paths["depth"]:
+        write_depth(p, depth, png_mm=p.endswith(".png"))  # PNG depth in millimetres
+    for p in paths["normals"]:
+        write_normals(p, normals)
