@@ -156,3 +156,20 @@ def test_ao_glob_through_dotdot_stays_inside_out(tmp_path):
     recs = manifest_lines(out)
     assert len(recs) == 1 and recs[0]["status"] == "ok" and _inside(out, recs[0])
     assert not (tmp_path / "good" / "d_ao.npy").exists(), "written beside the input, outside --out"
+
+
+def test_names_of_colliding_inputs_are_unique_and_deterministic(tmp_path, capsys):
+    from vsao_torch.dataset.inputs import expand_inputs
+
+    for rel in ("a/duck.obj", "b/duck.obj", "z/a/duck.obj", "c/cube.obj", "c/cube.stl"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x")
+    ext = {".obj", ".stl"}
+    args = [tmp_path / "b/duck.obj", tmp_path / "z", tmp_path / "a/duck.obj", tmp_path / "c"]
+    got = {os.path.relpath(p, tmp_path): n for p, n in expand_inputs(args, ext, "mesh")}
+    # z's a/duck collides with nothing at first and keeps its name; a/duck.obj, renamed onto it, is a/duck~2
+    assert got == {"a/duck.obj": "a/duck~2", "b/duck.obj": "b/duck", "z/a/duck.obj": "a/duck",
+                   "c/cube.obj": "cube-obj", "c/cube.stl": "cube-stl"}
+    assert expand_inputs(args[::-1], ext) == expand_inputs(args, ext)  # the order given changes nothing
+    assert len(set(got.values())) == len(got)
+    assert "a/duck.obj" in capsys.readouterr().err
