@@ -61,7 +61,7 @@ def usable_normals(normals: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) 
     Args:
         normals: (B, 3, H, W); depth: (B, 1, H, W); K: (B, 3, 3).
     """
-    fg = foreground(depth)
+    fg = foreground(depth.detach())  # on a tensor that requires grad, isfinite would save it
     length = normals.detach().double().norm(dim=1, keepdim=True)  # float64: a huge normal's length is finite
     none = ~(torch.isfinite(length) & (length > NORMAL_MIN_LENGTH)) & fg
     off = ((length - 1).abs() > NORMAL_UNIT_TOLERANCE) & fg & ~none
