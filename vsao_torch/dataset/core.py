@@ -166,7 +166,9 @@ def output_path(out: str, rel: str) -> str:
     or a symlinked folder under ``out`` pointing elsewhere, is refused rather than written through."""
     path = os.path.join(out, rel)
     root = os.path.realpath(out)
-    real = os.path.realpath(path)
+    # The folder is resolved, not the name: every write is an atomic rename onto the name, which
+    # replaces a symlink there rather than writing through it.
+    real = os.path.join(os.path.realpath(os.path.dirname(path)), os.path.basename(path))
     if os.path.isabs(rel) or ".." in rel.replace("\\", "/").split("/") or os.path.commonpath([real, root]) != root:
         raise OutsideOutput(f"output {rel} resolves to {real}, outside --out {out}: expected a path inside it")
     return path
