@@ -68,13 +68,7 @@ def usable_normals(normals: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) 
     stray = ~torch.isfinite(length) & ~fg
     if not bool((none | off | stray).any()):  # one host read; the common case keeps its bits and its graph
         return normals
-    B, _, H, W = depth.shape
-    Kd = K.double()
-    j = torch.arange(W, dtype=torch.float64, device=depth.device).view(1, 1, W) + 0.5
-    i = torch.arange(H, dtype=torch.float64, device=depth.device).view(1, H, 1) + 0.5
-    fx, fy, cx, cy = (Kd[:, r, c].view(B, 1, 1) for r, c in ((0, 0), (1, 1), (0, 2), (1, 2)))
-    ray = torch.stack([((j - cx) / fx).expand(B, H, W), (-(i - cy) / fy).expand(B, H, W),
-                       -torch.ones(B, H, W, dtype=torch.float64, device=depth.device)], 1)
+    ray = pixel_rays(K.double(), *depth.shape[-2:])  # float64: rounded once, at the end
     facing = (-ray / ray.norm(dim=1, keepdim=True)).to(normals.dtype)
     unit = torch.where(off, normals / length.clamp_min(NORMAL_MIN_LENGTH).to(normals.dtype), normals)
     return torch.where(none, facing, torch.where(stray, torch.zeros_like(unit), unit))
