@@ -52,19 +52,17 @@ def run_cost(out_dir, sizes=SIZES[:3], bins=(32, 64, 128, 256, 512), radii=(0.25
     rows, gbs = [], {}
     bar = tqdm(total=len(plan), desc="cost", unit="pt", file=sys.stderr, disable=not progress)
     for point in plan:
-        axis, x, radius = point.axis, point.x, point.radius
-        fam, label, p = point.family, point.label, point.params
         w, h = point.size
-        if (w, h) not in gbs:
+        if point.size not in gbs:
             mesh, cam = demo_scene(w, h)
-            gbs[(w, h)] = (render_gbuffer(mesh, cam), EmbreeScene(mesh), cam)
-        gb, escene, cam = gbs[(w, h)]
-        bar.set_postfix_str(f"{axis} {x} {fam} {label}")
-        fn = runner(fam, p, gb, escene, cam, radius, device)
+            gbs[point.size] = (render_gbuffer(mesh, cam), EmbreeScene(mesh), cam)
+        gb, escene, cam = gbs[point.size]
+        bar.set_postfix_str(f"{point.axis} {point.x} {point.family} {point.label}")
+        fn = runner(point.family, point.params, gb, escene, cam, point.radius, device)
         _, ms, times = timing.measure(fn)
         mib = peak_memory(fn, device)
-        rows.append(dict(axis=axis, x=x, family=fam, setting=label, radius=radius, size=f"{w}x{h}",
-                         fg_px=int((gb.depth > 0).sum()), ms=ms, times_ms=times, peak_mib=mib))
+        rows.append(dict(axis=point.axis, x=point.x, family=point.family, setting=point.label, radius=point.radius,
+                         size=f"{w}x{h}", fg_px=int((gb.depth > 0).sum()), ms=ms, times_ms=times, peak_mib=mib))
         bar.update(1)
     bar.close()
     meta = dict(machine=machine_info(device), device=str(device), scene="built-in (vsao demo)")

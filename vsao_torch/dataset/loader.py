@@ -21,6 +21,7 @@ Example:
 """
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping
 
 import torch
@@ -34,8 +35,9 @@ __all__ = ["AddAO", "WithAO"]
 #: Arguments of :func:`~vsao_torch.methods.voxel_ao` that a sample supplies
 #: (by key) or that AddAO names itself, so they are not ``settings``.
 _PER_SAMPLE = ("depth", "normals", "K", "radius", "preset")
-#: voxel_ao's keywords that are not preset settings.
-_CALL_SETTINGS = ("near", "far", "voxels", "differentiable")
+#: voxel_ao's keywords that are not preset settings, read from its signature (one list to keep).
+_CALL_SETTINGS = tuple(name for name, p in inspect.signature(voxel_ao).parameters.items()
+                       if p.kind is p.KEYWORD_ONLY and name not in _PER_SAMPLE)
 
 
 class AddAO:
