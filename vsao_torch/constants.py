@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS",
-           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
+           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
            "BLUR_WEIGHT_FLOOR"]
 
 # --------------------------------------------------------------------------
@@ -85,6 +85,18 @@ NORMAL_LENGTH_FLOOR = 1e-30
 #: half-precision unit normals: bit for bit what every method read before); a longer or shorter
 #: one is normalised first, so the march, the blur and the peers read one unit normal.
 NORMAL_UNIT_TOLERANCE = 1e-2
+#: A unit normal leaning away from the camera by less than this (``-n . v``, v toward the camera) is a
+#: shading normal past a silhouette, not a reversed one: a visible surface faces the camera, and a
+#: normal smoothed across its neighbours' faces (render_gbuffer's crease normals, any renderer's
+#: interpolated vertex normals) leans past the line of sight at the silhouette by at most the smoothing
+#: angle (30 degrees: 0.5; the rendered ones measured lean by 0.19 at most). Negating such a normal, as
+#: a reversed one is negated, turns it *into* the object: every ray then starts inside the mesh's solid
+#: voxels and the pixel goes black (issue 21). It is mirrored across the plane normal to the line of
+#: sight instead, which keeps its outward, sideways part. A normal leaning further is taken as reversed.
+SHADING_NORMAL_LEAN = 0.5
+#: ``n . v`` at least this after the mirror: the frames' own test ``n . v < 0`` (float32 in some
+#: kernels) can then never negate a mirrored normal through rounding (1e-3: 0.06 degrees).
+FACING_MARGIN = 1e-3
 
 # --------------------------------------------------------------------------
 # the edge-aware blur (methods.screen.edge_aware_blur)

@@ -9,7 +9,7 @@ import torch
 from .camera import pixel_rays
 from .checks import check_depth, check_K, foreground
 from .constants import IN_FRONT  # defined there (shared with the kernels), importable from here as before
-from .constants import NORMAL_MIN_LENGTH, NORMAL_UNIT_TOLERANCE
+from .constants import FACING_MARGIN, NORMAL_MIN_LENGTH, NORMAL_UNIT_TOLERANCE, SHADING_NORMAL_LEAN
 
 __all__ = ["tangent_frames", "project", "normals_from_depth"]
 
@@ -55,8 +55,13 @@ def usable_normals(normals: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) 
     :data:`~vsao_torch.constants.NORMAL_MIN_LENGTH`, NaN or infinite) becomes
     the direction facing the camera at that pixel, ``-x / |x|``; a NaN or
     infinite normal on background is 0 (no neighbour's weight may read it).
-    Where nothing needs it (rendered and estimated normals) ``normals``
-    itself is returned.
+    A normal leaning away from the camera by less than
+    :data:`~vsao_torch.constants.SHADING_NORMAL_LEAN` (a smoothed normal past
+    a silhouette) is mirrored across the plane normal to the line of sight,
+    to face the camera by at least a margin, so it keeps pointing out of the
+    object; one leaning further is left to the methods, which negate it as
+    reversed. Where nothing needs it (most rendered and estimated normals)
+    ``normals`` itself is returned.
 
     Args:
         normals: (B, 3, H, W); depth: (B, 1, H, W); K: (B, 3, 3).
@@ -66,8 +71,6 @@ def usable_normals(normals: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) 
     none = ~(torch.isfinite(length) & (length > NORMAL_MIN_LENGTH)) & fg
     off = ((length - 1).abs() > NORMAL_UNIT_TOLERANCE) & fg & ~none
     stray = ~torch.isfinite(length) & ~fg
-    if not bool((none | off | stray).any()):  # one host read; the common case keeps its bits and its graph
-        return normals
     B, _, H, W = depth.shape
     Kd = K.double()
     j = torch.arange(W, dtype=torch.float64, device=depth.device).view(1, 1, W) + 0.5
@@ -75,8 +78,21 @@ def usable_normals(normals: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) 
     fx, fy, cx, cy = (Kd[:, r, c].view(B, 1, 1) for r, c in ((0, 0), (1, 1), (0, 2), (1, 2)))
     ray = torch.stack([((j - cx) / fx).expand(B, H, W), (-(i - cy) / fy).expand(B, H, W),
                        -torch.ones(B, H, W, dtype=torch.float64, device=depth.device)], 1)
-    facing = (-ray / ray.norm(dim=1, keepdim=True)).to(normals.dtype)
+    view = -ray / ray.norm(dim=1, keepdim=True)  # float64, toward the camera
+    # n . v of the unit normal; the margin outlasts rounding the mirrored normal to its dtype
+    lean_dot = (normals.detach().double() * view).sum(1, keepdim=True) / torch.where(none, 1.0, length)
+    margin = max(FACING_MARGIN, 8 * torch.finfo(normals.dtype).eps) if normals.is_floating_point() else FACING_MARGIN
+    lean = fg & ~none & (lean_dot < margin) & (lean_dot > -SHADING_NORMAL_LEAN)
+    if not bool((none | off | stray | lean).any()):  # one host read; the common case keeps its bits and its graph
+        return normals
+    facing = view.to(normals.dtype)
     unit = torch.where(off, normals / length.clamp_min(NORMAL_MIN_LENGTH).to(normals.dtype), normals)
+    # mirrored: n + (max(-d, margin) - d) v, so n . v becomes max(-d, margin), then unit again
+    v = view.to(unit.dtype)
+    d = (unit * v).sum(1, keepdim=True)
+    bent = unit + ((-d).clamp_min(margin) - d) * v
+    bent = bent / bent.norm(dim=1, keepdim=True).clamp_min(NORMAL_MIN_LENGTH)
+    unit = torch.where(lean, bent, unit)
     return torch.where(none, facing, torch.where(stray, torch.zeros_like(unit), unit))
 
 
