@@ -67,7 +67,8 @@ def count(name, gb, ao, ref_ao, ref_depth, methods):
     for m in methods:
         err = (ao[m] - ref_ao).abs()
         bad = fg & (err > GROSS)
-        row[m] = {"gross": int(bad.sum()), "max_err": float(err[fg].max()) if fg.any() else 0.0,
+        row[m] = {"gross": int(bad.sum()), "too_dark": int((bad & (ao[m] < ref_ao)).sum()),
+                  "max_err": float(err[fg].max()) if fg.any() else 0.0,
                   "mae": float(err[fg].mean()) if fg.any() else 0.0,
                   "worst": [list(map(int, p)) for p in bad.nonzero()[:8].tolist()]}
     return row
@@ -126,6 +127,7 @@ def main():
         part = [r for r in rows if r["kind"] == kind]
         fg = sum(r["foreground"] for r in part)
         summary[kind] = {"foreground": fg, **{m: {"gross": sum(r[m]["gross"] for r in part),
+                                                  "too_dark": sum(r[m]["too_dark"] for r in part),
                                                   "fraction": sum(r[m]["gross"] for r in part) / max(fg, 1),
                                                   "max_err": max((r[m]["max_err"] for r in part), default=0.0)}
                                               for m in methods}}
@@ -136,13 +138,13 @@ def main():
     atomic_write_text(os.path.join(a.out, f"mesh_specks{a.tag}.json"), json.dumps(result, indent=1))
     lines = [f"# Gross errors (|AO - reference| > {GROSS}), {W}x{H}, {a.spp}-spp reference", "",
              f"`{result['command']}`", "", "| case | foreground | facing-away normals | " +
-             " | ".join(f"{m}: gross / max err" for m in methods) + " |", "|---|---|---|" + "---|" * len(methods)]
+             " | ".join(f"{m}: gross (too dark) / max err" for m in methods) + " |", "|---|---|---|" + "---|" * len(methods)]
     for r in rows:
         lines.append(f"| {r['case']} | {r['foreground']} | {r['facing_away_normals']} | " +
-                     " | ".join(f"{r[m]['gross']} / {r[m]['max_err']:.2f}" for m in methods) + " |")
+                     " | ".join(f"{r[m]['gross']} ({r[m]['too_dark']}) / {r[m]['max_err']:.2f}" for m in methods) + " |")
     for kind, s in summary.items():
         lines.append(f"| **{kind}** | {s['foreground']} | | " +
-                     " | ".join(f"{s[m]['gross']} ({s[m]['fraction']:.2e}) / {s[m]['max_err']:.2f}" for m in methods)
+                     " | ".join(f"{s[m]['gross']} ({s[m]['too_dark']}), {s[m]['fraction']:.2e} / {s[m]['max_err']:.2f}" for m in methods)
                      + " |")
     atomic_write_text(os.path.join(a.out, f"mesh_specks{a.tag}.md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
