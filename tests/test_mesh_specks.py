@@ -13,7 +13,7 @@ import pytest
 import torch
 import trimesh
 
-from vsao_torch import as_mesh, mesh_voxel_ao, reference_ao, render_gbuffer
+from vsao_torch import Camera, as_mesh, look_at, mesh_voxel_ao, reference_ao, render_gbuffer
 from vsao_torch.dataset.views import view_cameras
 from vsao_torch.embree import EmbreeScene
 from vsao_torch.geometry import usable_normals
@@ -59,3 +59,26 @@ def test_normal_leaning_past_the_silhouette_is_mirrored_not_negated():
     assert n[0] > 0.99 and 0 < n[2] < 0.11 and abs(float(n.norm()) - 1) < 1e-6
     away = -torch.tensor([0.6, 0.0, 0.8]).view(1, 3, 1, 1)
     assert torch.equal(usable_normals(away, depth, K), away)
+
+
+def test_mesh_wound_inconsistently_fills_no_air():
+    """The solid fill pairs each entry (a face turned to the camera) with the
+    exit behind it; with one face wound inward (box A's back), A's front
+    paired with the floor's bottom and filled the air behind A, and the floor
+    between A and box B went black (56 pixels off by > 0.5 before). A mesh
+    whose winding is inconsistent gets the thickness behind each crossing."""
+    floor = trimesh.creation.box((8, 0.1, 8), trimesh.transformations.translation_matrix((0, -0.05, 0)))
+    a = trimesh.creation.box((3, 2, 0.4), trimesh.transformations.translation_matrix((0, 1.0, 1.0)))
+    b = trimesh.creation.box((2, 1, 0.4), trimesh.transformations.translation_matrix((0, 0.5, -1.0)))
+    faces = a.faces.copy()
+    back = np.flatnonzero(a.face_normals[:, 2] < -0.9)
+    faces[back] = faces[back][:, ::-1]
+    mesh = trimesh.util.concatenate([floor, trimesh.Trimesh(a.vertices, faces, process=False), b])
+    assert not mesh.is_winding_consistent
+    cam = Camera.from_fov(64, 48, 50, look_at((0, 6.0, 4.0), (0, 0.0, -0.5)))
+    scene = EmbreeScene.of(mesh)
+    gb = render_gbuffer(mesh, [cam], backend="embree")
+    ao = mesh_voxel_ao(scene, [cam], gb.depth, gb.normals, gb.K, 1.5, "balanced")
+    ref = reference_ao(scene, [cam], 1.5, spp=1024, seed=0)
+    fg = (gb.depth > 0) & (ref.depth > 0)
+    assert (ao - ref.ao).abs()[fg].max() <= 0.5

@@ -303,7 +303,8 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset="balan
                   differentiable: str | None = None, **overrides) -> torch.Tensor:
     """:func:`voxel_ao` over every surface layer of a mesh: the range fitted
     to ``depth``, :func:`~vsao_torch.voxel.mesh.voxelize_mesh` with interiors
-    filled from entry to exit and the preset's thickness behind open surfaces
+    filled from entry to exit (on a mesh wound consistently: see
+    :func:`_solid_fill`) and the preset's thickness behind open surfaces
     (as depth-only input gets behind its visible one), then the preset.
 
     Args:
@@ -320,6 +321,7 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset="balan
     radius = check_radius(radius, "mesh_voxel_ao")
     if radius == 0:
         return voxel_ao(depth, normals, K, radius=0.0, preset=cfg, differentiable=differentiable)
+    mesh, solid = _solid_fill(mesh)
     near, far, fit_bins = resolve_grid(depth, radius, cfg.bins_per_radius, bins=cfg.bins)
     if len(set(fit_bins)) > 1:  # each view as it is alone: see by_bin_count
         K = check_K(K, depth)
@@ -329,9 +331,32 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset="balan
     bins = fit_bins[0]
     t_bins = thickness_bins(float(cfg.thickness_at(radius)), near, far, bins)
     # rasterized once per view (on the depth's device); Embree is its oracle
-    vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=True, thickness_bins=t_bins).to(depth.device)
+    vox = kernels.voxelize_mesh(mesh, cameras, near, far, bins, solid=solid, thickness_bins=t_bins).to(depth.device)
     return voxel_ao(depth, normals, K, radius=radius, preset=cfg, voxels=vox, near=near, far=far,
                     differentiable=differentiable)
+
+
+def _solid_fill(mesh):
+    """``(mesh, solid)``: the mesh loaded once (a path read here, not again
+    per use) and whether its interiors may be filled from entry to exit.
+
+    The fill reads a crossing whose face turns to the camera as an entry, so
+    it needs faces wound consistently: where neighbouring faces disagree (a
+    scanned or exported scene such as pybullet_data's samurai monastery), a
+    flipped face pairs with an exit far behind it and fills the air between
+    -- rays of the surfaces in front start inside that false solid and go
+    black. Such a mesh gets the preset's thickness behind every crossing
+    instead, as open surfaces do. (Consistent but open meshes keep the fill:
+    an entry with no exit behind it keeps the thickness already.)
+    """
+    from ..embree import EmbreeScene
+    from ..kernels.shared import PreparedMesh
+    from ..scenes import as_mesh
+
+    if isinstance(mesh, PreparedMesh):
+        return mesh, True  # already prepared by the caller: its choice
+    tri = mesh.mesh if isinstance(mesh, EmbreeScene) else as_mesh(mesh)
+    return (mesh if isinstance(mesh, EmbreeScene) else tri), bool(tri.is_winding_consistent)
 
 
 class VoxelAO(nn.Module):
