@@ -183,3 +183,59 @@ def per_image(value, B: int, device, name: str) -> torch.Tensor:
     if on_host and not torch.isfinite(t).all():
         raise ValueError(f"`{name}` must be finite, got {t.tolist()}")
     return t.expand(B).contiguous()
+
+
+# ---- the dataset tools' bounds (issue 21): one line per input past them, the others go on ----------
+
+def size_limit(default: int, env: str) -> int:
+    """``default``, or the positive integer in the environment variable ``env`` (a machine with the memory)."""
+    import os
+
+    text = os.environ.get(env)
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ValueError(f"environment variable {env}={text!r}: expected a positive integer")
+    return value
+
+
+def check_pixels(height: int, width: int, where: str) -> None:
+    """Refuse an image of more than :data:`~vsao_torch.constants.MAX_PIXELS` pixels (peak memory grows
+    with them), naming ``where`` and the variable that raises the limit."""
+    from .constants import MAX_PIXELS, MAX_PIXELS_ENV
+
+    most = size_limit(MAX_PIXELS, MAX_PIXELS_ENV)
+    if height * width > most:
+        raise ValueError(f"{where}: {width}x{height} = {height * width} pixels, more than the {most} an image may "
+                         f"have (peak memory grows with the pixels; set {MAX_PIXELS_ENV} to raise the limit)")
+
+
+def check_triangles(count: int, where: str) -> None:
+    """Refuse a mesh of more than :data:`~vsao_torch.constants.MAX_TRIANGLES` triangles."""
+    from .constants import MAX_TRIANGLES, MAX_TRIANGLES_ENV
+
+    most = size_limit(MAX_TRIANGLES, MAX_TRIANGLES_ENV)
+    if count > most:
+        raise ValueError(f"{where}: {count} triangles, more than the {most} a mesh may have (peak memory grows "
+                         f"with the triangles; set {MAX_TRIANGLES_ENV} to raise the limit, or decimate the mesh)")
+
+
+def check_coordinates(bounds, where: str) -> None:
+    """Refuse geometry whose ``bounds`` ((2, 3) corners) reach past
+    :data:`~vsao_torch.constants.MAX_COORDINATE` from the origin (or are not finite)."""
+    import numpy as np
+
+    from .constants import MAX_COORDINATE
+
+    far = float(np.abs(np.asarray(bounds, np.float64)).max())
+    if not far <= MAX_COORDINATE:
+        raise ValueError(f"{where}: a vertex lies {far:.3g} from the origin, past the {MAX_COORDINATE:g} scene units a "
+                         "mesh may reach (the mesh loader's vertex merge overflows past 9.2e10; move or scale the "
+                         "mesh to other units)")
+
+
+__all__ += ["size_limit", "check_pixels", "check_triangles", "check_coordinates"]

@@ -101,3 +101,40 @@ BLUR_SIGMA_DIVISOR = 4
 #: Floor of the summed weight (torch's ``clamp_min``): a pixel whose every tap was dropped keeps a
 #: finite value (its own tap weighs 1 / 16 at least, so only NaN normals reach it).
 BLUR_WEIGHT_FLOOR = 1e-12
+
+# --------------------------------------------------------------------------
+# the dataset tools' bounds (vsao bake, vsao ao; issue 21)
+# --------------------------------------------------------------------------
+
+#: The most views ``vsao bake --views`` places around one mesh. A Fibonacci sphere of a million points
+#: spaces them sqrt(4 pi / 1e6) = 0.2 degrees apart, two pixels of a 512-pixel 50-degree view: more
+#: views repeat each other. Planning a million views takes about 0.5 s and 60 MB; 1e9 ran out of
+#: memory after 46 s instead of saying so.
+MAX_VIEWS = 1_000_000
+
+#: Pixels of one AO batch (a bake's views, ``vsao ao``'s maps of one size): a batch holds fewer images
+#: where theirs would pass it (the bytes are the same: an image's AO does not depend on its batch), and
+#: one image past it is refused. Peak memory grows with the pixels; measured (ru_maxrss slope between
+#: two sizes, CPU, one thread, ``balanced``; ``/tmp``-style script in the CHANGELOG, issue 21): ``vsao
+#: ao`` 120-160 B/px (1000^2 -> 2000^2: 121), ``vsao bake`` (render, mesh layers, AO) 196 B/px
+#: (256^2 -> 768^2). 4096 x 4096 is so about 2 to 3.3 GB over the process's own 0.5 GB; an 8000 x 8000
+#: map (7.2 GB and 192 s before) is refused.
+MAX_PIXELS = 4096 * 4096
+#: Triangles of one mesh past which ``vsao bake`` refuses it. Measured as above: 2400 B a triangle
+#: (icosphere 5 -> 7 on a floor, 2 views of 64 x 64: 20492 -> 327692 triangles, peak 0.66 -> 1.40 GB),
+#: so a million is about 2.4 GB; the 2-million-triangle mesh that peaked at 4.6 GB is refused.
+MAX_TRIANGLES = 1_000_000
+#: Environment variables that raise (or lower) the two limits above, for a machine with the memory.
+MAX_PIXELS_ENV = "VSAO_MAX_PIXELS"
+MAX_TRIANGLES_ENV = "VSAO_MAX_TRIANGLES"
+
+#: The farthest from the origin (any coordinate, scene units) a mesh ``vsao bake`` renders may reach.
+#: Its loader (trimesh) merges vertices on a 1e-8 grid counted in 64-bit integers, which overflow past
+#: 9.2e10: measured, a sphere scaled by 1e11 loads with its faces scrambled (40 % of the foreground
+#: left, GL and Embree alike), one scaled by 1e10 bakes within 1e-6 of the unit one. Nearer, the
+#: distance costs nothing: the bake re-centres each mesh before rendering and voxelizing in float32
+#: (a sphere 1e7 from the origin baked mean AO 0.29 against 1.00 at it, and now bakes the same bytes).
+#: Vertices scaled by 1e30 baked "ok" with no foreground.
+MAX_COORDINATE = 1e10
+
+__all__ += ["MAX_VIEWS", "MAX_PIXELS", "MAX_TRIANGLES", "MAX_PIXELS_ENV", "MAX_TRIANGLES_ENV", "MAX_COORDINATE"]

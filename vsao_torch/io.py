@@ -74,7 +74,10 @@ def _to_numpy_2d(x, name):
     if isinstance(x, torch.Tensor):
         x = x.detach().float().cpu().numpy()
     x = np.asarray(x, dtype=np.float32)
-    x = np.squeeze(x)
+    # only leading axes of size 1 go (B, C of (1, 1, H, W)): a 1 x 1 or 1 x N image is an image (np.squeeze
+    # made a 1 x 64 map one-dimensional and a 1 x 1 view a scalar, and the run stopped; issue 21)
+    while x.ndim > 2 and x.shape[0] == 1:
+        x = x[0]
     if x.ndim != 2:
         raise ValueError(f"{name}: expected one image of shape (H, W) (or (1, 1, H, W)), got shape {x.shape}")
     return x
@@ -278,14 +281,18 @@ def write_normals(path, normals) -> None:
     round(clip(n * 0.5 + 0.5, 0, 1) * 65535) (non-finite components as 0).
 
     Args:
-        normals: (H, W, 3), (3, H, W) or (1, 3, H, W); array or tensor.
+        normals: an array (H, W, 3), or (3, H, W) when its last axis is not 3; a tensor (3, H, W) or
+            (1, 3, H, W), as a G-buffer holds them.
     """
     import torch
 
     ext = _suffix(path, NORMALS_FORMATS)
-    n = normals.detach().float().cpu().numpy() if isinstance(normals, torch.Tensor) else np.asarray(normals)
-    n = np.squeeze(n)
-    if n.ndim == 3 and n.shape[0] == 3 and n.shape[-1] != 3:
+    tensor = isinstance(normals, torch.Tensor)
+    n = normals.detach().float().cpu().numpy() if tensor else np.asarray(normals)
+    while n.ndim > 3 and n.shape[0] == 1:  # leading axes only: an image 1 pixel high or wide stays 3-D
+        n = n[0]
+    # a tensor is channels-first, as the conventions batch it (a width of 3 is no channel axis then)
+    if n.ndim == 3 and n.shape[0] == 3 and (tensor or n.shape[-1] != 3):
         n = np.moveaxis(n, 0, -1)
     if n.ndim != 3 or n.shape[-1] != 3:
         raise ValueError(f"normals: expected (H, W, 3) or (1, 3, H, W), got shape {n.shape}")

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera import camera_from_dict
+from ..constants import MAX_VIEWS
 from ..errors import ArgumentError, one_line
 from .core import (FORMATS, Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
                    method_name, output_path, parse_formats, record, registry_ao, write_images)
@@ -94,6 +95,12 @@ class BakeSpec:
         check_choice("view_mode", self.view_mode, VIEW_MODES)
         for k in ("views", "width", "height", "spp", "batch"):
             check_count(k, getattr(self, k))
+        if self.cameras is None:
+            if self.views > MAX_VIEWS:  # refused before planning: 1e9 views ran out of memory after 46 s
+                raise ArgumentError("views", "{arg} {views}: at most {most} views a mesh (a million Fibonacci "
+                                    "directions are 0.2 degrees apart: more repeat each other)",
+                                    views=self.views, most=MAX_VIEWS)
+        _check_view_size("width" if self.cameras is None else "cameras", *self.view_size)
 
     @property
     def method_name(self) -> str:
@@ -115,8 +122,37 @@ class BakeSpec:
         return s
 
     @property
+    def view_size(self) -> tuple[int, int]:
+        """(width, height) of every view: the spec's, or the camera file's."""
+        if self.cameras is None:
+            return self.width, self.height
+        return int(self.cameras[0]["width"]), int(self.cameras[0]["height"])
+
+    @property
+    def views_per_batch(self) -> int:
+        """Views of one AO batch: ``batch``, fewer where their pixels would pass
+        :data:`~vsao_torch.constants.MAX_PIXELS` (peak memory grows with a batch's pixels; a view's
+        AO does not depend on its batch, so the bytes are the same)."""
+        from ..checks import size_limit
+        from ..constants import MAX_PIXELS, MAX_PIXELS_ENV
+
+        w, h = self.view_size
+        return max(1, min(self.batch, size_limit(MAX_PIXELS, MAX_PIXELS_ENV) // (w * h)))
+
+    @property
     def view_ids(self) -> range:
         return range(len(self.cameras)) if self.cameras is not None else range(self.views)
+
+
+def _check_view_size(argument, width, height) -> None:
+    """The views' size, at most :data:`~vsao_torch.constants.MAX_PIXELS` (memory grows with it), refused naming
+    ``argument`` (a bake's views share one size: no mesh could be done)."""
+    from ..checks import check_pixels  # here: torch loads only once work starts
+
+    try:
+        check_pixels(int(height), int(width), "{arg}")
+    except ValueError as e:
+        raise ArgumentError(argument, str(e).replace("{", "{{").replace("}", "}}").replace("{{arg}}", "{arg}")) from None
 
 
 @dataclass
@@ -141,7 +177,9 @@ def plan_bake(meshes, out, spec: BakeSpec) -> tuple[list[MeshTask], int]:
     records = manifest.records()
     tasks, skipped = [], 0
     for path, name in meshes:
-        todo = [v for v in spec.view_ids if not manifest.is_done(records.get((path, v)), view_files(name, v, spec))]
+        # a view with no record is to do: its file names are only made for the views to verify
+        todo = [v for v in spec.view_ids if (r := records.get((path, v))) is None
+                or not manifest.is_done(r, view_files(name, v, spec))]
         skipped += len(spec.view_ids) - len(todo)
         if todo:
             tasks.append(MeshTask(path, name, todo))
@@ -160,6 +198,29 @@ def _check_mesh(mesh, path) -> None:
         raise ValueError(f"mesh file {path}: {int(bad.sum())} of {len(v)} vertices are NaN or infinite")
     if not mesh.area > 0:
         raise ValueError(f"mesh file {path}: every triangle has zero area")
+    from ..checks import check_coordinates, check_triangles
+
+    check_triangles(len(mesh.faces), f"mesh file {path}")
+    check_coordinates(mesh.bounds, f"mesh file {path}")
+
+
+def _recentred(mesh):
+    """(the mesh moved so its bounds' centre is the origin, that centre, its world bounds). Rendering and voxelizing hold
+    coordinates in float32: a sphere 1e7 from the origin baked mean AO 0.29 against 1.00 at it (issue 21).
+    Cameras move with it (:func:`_shifted`), so depth, normals and AO (view space) are those of the world
+    frame, and camera.json stays in the world frame."""
+    from ..scenes import trimesh
+
+    bounds = np.asarray(mesh.bounds, np.float64)
+    centre = bounds.mean(axis=0)
+    return trimesh.Trimesh(np.asarray(mesh.vertices, np.float64) - centre, mesh.faces, process=False), centre, bounds
+
+
+def _shifted(cam, offset):
+    """``cam`` with its position moved by ``offset`` (the same view of a mesh moved by it)."""
+    m = cam.cam_to_world.copy()
+    m[:3, 3] += offset
+    return dataclasses.replace(cam, cam_to_world=m)
 
 
 _LAST_MESH = {}  # a worker's last mesh, by path: the chunks of one mesh usually come to one worker in turn
@@ -169,8 +230,9 @@ def render_mesh(task: MeshTask, spec: BakeSpec) -> dict:
     """Stage 1 of a bake: the mesh and the G-buffers of ``task.views``.
 
     Returns a picklable dict: ``error`` (None, or one line naming the file and
-    the reason; then nothing else), ``vertices``, ``faces``, ``bounds``,
-    ``cameras`` (dicts), ``depth`` (V, 1, H, W) and ``normals`` (V, 3, H, W)
+    the reason; then nothing else), ``vertices`` (re-centred: ``centre`` added
+    gives world coordinates), ``faces``, ``centre``, ``bounds`` (world),
+    ``cameras`` (dicts, world frame), ``depth`` (V, 1, H, W) and ``normals`` (V, 3, H, W)
     float32 arrays, ``load_s`` and ``render_s``.
     """
     from ..render import render_gbuffer
@@ -184,21 +246,22 @@ def render_mesh(task: MeshTask, spec: BakeSpec) -> dict:
             mesh = as_mesh(task.path)
             _check_mesh(mesh, task.path)
             _LAST_MESH.clear()
-            _LAST_MESH[task.path] = mesh
+            _LAST_MESH[task.path] = mesh = _recentred(mesh)
+        mesh, centre, bounds = mesh
         if spec.cameras is not None:
             cams = [camera_from_dict(spec.cameras[v], f"camera {v}") for v in task.views]
         else:
-            placed = view_cameras(mesh.bounds, spec.views, spec.width, spec.height, mode=spec.view_mode,
-                                  fov_deg=spec.fov, up=spec.up, elevation_deg=spec.elevation, seed=spec.seed)
-            cams = [placed[v] for v in task.views]
+            cams = view_cameras(bounds, spec.views, spec.width, spec.height, mode=spec.view_mode,
+                                fov_deg=spec.fov, up=spec.up, elevation_deg=spec.elevation, seed=spec.seed,
+                                views=task.views)  # this chunk's cameras only: linear in the views
         t1 = time.perf_counter()
-        gb = render_gbuffer(mesh, cams)
+        gb = render_gbuffer(mesh, [_shifted(c, -centre) for c in cams])
         t2 = time.perf_counter()
     except (ValueError, RuntimeError, FileNotFoundError, OSError, MemoryError) as e:
         msg = one_line(e)
         return {"error": msg if task.path in msg else f"mesh file {task.path}: {msg}"}
     return {"error": None, "vertices": np.asarray(mesh.vertices, np.float64), "faces": np.asarray(mesh.faces, np.int64),
-            "bounds": np.asarray(mesh.bounds), "cameras": [c.to_dict() for c in cams],
+            "centre": centre, "bounds": bounds, "cameras": [c.to_dict() for c in cams],
             "depth": gb.depth.numpy(), "normals": gb.normals.numpy(), "load_s": t1 - t0, "render_s": t2 - t1}
 
 
@@ -239,7 +302,9 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
     if rendered["error"]:
         return [_record(task, v, spec, "failed", rendered["error"]) for v in task.views]
     radius = spec.radius.resolve(rendered["bounds"])
-    cams = [camera_from_dict(c) for c in rendered["cameras"]]
+    cams = [camera_from_dict(c) for c in rendered["cameras"]]  # world frame: camera.json
+    centre = rendered.get("centre", np.zeros(3))
+    local = [_shifted(c, -centre) for c in cams]  # the frame ``vertices`` are in (see _recentred)
     depth = torch.from_numpy(rendered["depth"])
     normals = torch.from_numpy(rendered["normals"])
     seen = [bool((d > 0).any()) for d in depth]
@@ -251,7 +316,7 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
         K = torch.stack([cams[i].K for i in keep])
         t0 = time.perf_counter()
         try:
-            x = Inputs(depth[keep], normals[keep], K, mesh, [cams[i] for i in keep])
+            x = Inputs(depth[keep], normals[keep], K, mesh, [local[i] for i in keep])
             ao = _ao(spec, x, [task.views[i] for i in keep], radius)
             error = None
         except (ValueError, RuntimeError, MemoryError) as e:
@@ -269,7 +334,7 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
                 write_images(out, files, ao[j, 0], normals[i], depth[i, 0])
                 save_camera(cams[i], output_path(out, files["camera"]))
                 checksums = file_checksums(out, files)  # what a resume and the shards verify
-            except OSError as e:  # a full disk, a read-only folder: this view fails, the run goes on
+            except (OSError, ValueError) as e:  # a full disk, a read-only folder, an image the writer refuses
                 records[v] = _record(task, v, spec, "failed", f"mesh file {task.path}, view {v}: writing under "
                                      f"{out} failed: {e}", radius=radius)
                 continue
@@ -380,7 +445,7 @@ def start_bake(inputs, out, spec: BakeSpec, shard=(0, 1)):
     check_run_settings(out, spec.settings())
     sweep_temporaries(out)
     tasks, skipped = plan_bake(meshes, out, spec)
-    return meshes, chunk_tasks(tasks, spec.batch), skipped
+    return meshes, chunk_tasks(tasks, spec.views_per_batch), skipped
 
 
 def write_bake_shards(out, meshes, shard=(0, 1), spec: BakeSpec | None = None) -> list[str]:

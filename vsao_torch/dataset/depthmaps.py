@@ -291,6 +291,9 @@ def read_map(path: str, name: str, spec: AoSpec):
     depth = read_depth(path, spec.depth_scale)
     where = f"depth map {path}"
     H, W = depth.shape
+    from ..checks import check_pixels
+
+    check_pixels(H, W, where)  # before the AO, whose peak memory grows with the pixels
     spec.intrinsics.check_size(H, W, where)
     fg = depth > 0
     if not fg.any():
@@ -402,7 +405,7 @@ def _finish_batch(batch: list[ReadMap], spec, out, manifest, log):
                 timings = {"read": round(m.read_ms, 2), "ao": round(ao_ms, 2),
                            "write": round((time.perf_counter() - t1) * 1e3, 2)}
                 rec = {**_record(m.path, spec, "ok", files=files, timings=timings), "checksums": checksums}
-            except OSError as e:  # a full disk, a read-only folder: this map fails, the run goes on
+            except (OSError, ValueError) as e:  # a full disk, a read-only folder, an image the writer refuses
                 rec = _record(m.path, spec, "failed", f"depth map {m.path}: writing under {out} failed: {e}")
             log.add_time("write", time.perf_counter() - t1)
         manifest.append(rec)
@@ -451,6 +454,10 @@ def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = T
     records = manifest.records()
     todo = [(p, n) for p, n in maps if not manifest.is_done(records.get((p, 0)), map_files(n, spec))]
     log = RunLog("ao", len(todo), len(maps) - len(todo), progress, unit="map")
+    from ..checks import size_limit
+    from ..constants import MAX_PIXELS, MAX_PIXELS_ENV
+
+    most = size_limit(MAX_PIXELS, MAX_PIXELS_ENV)  # pixels of one batch: its peak memory grows with them
     by_size = {}  # (H, W) -> read maps waiting for a full batch
     for path, name in todo:
         t0 = time.perf_counter()
@@ -465,7 +472,7 @@ def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = T
             log.add_time("read", time.perf_counter() - t0)
         group = by_size.setdefault(depth.shape, [])
         group.append(ReadMap(path, name, depth, normals, (time.perf_counter() - t0) * 1e3))
-        if len(group) == spec.batch:
+        if len(group) == spec.batch or (len(group) + 1) * depth.size > most:
             _finish_batch(by_size.pop(depth.shape), spec, out, manifest, log)
     for group in by_size.values():
         _finish_batch(group, spec, out, manifest, log)

@@ -44,11 +44,21 @@ def _rotation(seed: int) -> np.ndarray:
     return q
 
 
-def fibonacci_directions(n: int, seed: int = 0) -> np.ndarray:
-    """(n, 3) unit vectors, a Fibonacci sphere turned by a seeded random rotation."""
+def _indices(n: int, views) -> np.ndarray:
+    """The view numbers asked for (all ``n`` when ``views`` is None), checked to lie in [0, n)."""
     if n < 1:
         raise ValueError(f"views: expected a positive number of views, got {n}")
-    k = np.arange(n) + 0.5
+    idx = np.arange(n) if views is None else np.asarray(views, np.int64).reshape(-1)
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise ValueError(f"views: view numbers must lie in [0, {n}), got {idx.min()}..{idx.max()}")
+    return idx
+
+
+def fibonacci_directions(n: int, seed: int = 0, views=None) -> np.ndarray:
+    """(len(views), 3) unit vectors: points ``views`` (default all n) of an n-point Fibonacci sphere
+    turned by a seeded random rotation. Point k depends only on (k, n, seed), so a chunk of views
+    costs its own size, not n (issue 21: every 16-view chunk placed all 100000 cameras)."""
+    k = _indices(n, views) + 0.5
     z = 1.0 - 2.0 * k / n
     phi = k * math.pi * (3.0 - math.sqrt(5.0))  # the golden angle
     s = np.sqrt(1.0 - z * z)
@@ -56,24 +66,27 @@ def fibonacci_directions(n: int, seed: int = 0) -> np.ndarray:
     return d @ _rotation(seed).T
 
 
-def orbit_directions(n: int, elevation_deg: float = 30.0, up=(0.0, 1.0, 0.0), seed: int = 0) -> np.ndarray:
-    """(n, 3) unit vectors at ``elevation_deg`` above the plane normal to ``up``, evenly in azimuth."""
-    if n < 1:
-        raise ValueError(f"views: expected a positive number of views, got {n}")
+def orbit_directions(n: int, elevation_deg: float = 30.0, up=(0.0, 1.0, 0.0), seed: int = 0,
+                     views=None) -> np.ndarray:
+    """(len(views), 3) unit vectors at ``elevation_deg`` above the plane normal to ``up``, evenly in
+    azimuth: views ``views`` (default all n) of n."""
+    idx = _indices(n, views)
     up = np.asarray(up, float) / np.linalg.norm(up)
     a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 0.0, 1.0])
     a /= np.linalg.norm(a)
     b = np.cross(up, a)
-    az = np.random.default_rng(seed).uniform(0, 2 * math.pi) + 2 * math.pi * np.arange(n) / n
+    az = np.random.default_rng(seed).uniform(0, 2 * math.pi) + 2 * math.pi * idx / n
     e = math.radians(elevation_deg)
     return (math.cos(e) * (np.cos(az)[:, None] * a + np.sin(az)[:, None] * b) + math.sin(e) * up)
 
 
 def view_cameras(bounds, n: int, width: int, height: int, *, mode: str = "sphere", fov_deg: float = 50.0,
-                 up=(0.0, 1.0, 0.0), elevation_deg: float = 30.0, seed: int = 0) -> list[Camera]:
+                 up=(0.0, 1.0, 0.0), elevation_deg: float = 30.0, seed: int = 0, views=None) -> list[Camera]:
     """``n`` cameras looking at the centre of ``bounds`` ((2, 3) min and max corners), framing its bounding sphere.
 
     ``fov_deg`` is the vertical field of view; ``up`` the world's up axis (pybullet_data meshes are Z-up).
+    ``views``: only the cameras of these view numbers (in [0, n)), each the one the full list holds
+    there, at a cost linear in their number.
     """
     if mode not in VIEW_MODES:
         raise ValueError(f"view mode must be one of {', '.join(VIEW_MODES)}, got {mode!r}")
@@ -84,7 +97,8 @@ def view_cameras(bounds, n: int, width: int, height: int, *, mode: str = "sphere
         raise ValueError(f"bounds {bounds.tolist()}: expected a box of positive size")
     narrow = math.radians(fov_deg) if height <= width else 2 * math.atan(math.tan(math.radians(fov_deg) / 2) * width / height)
     dist = r / math.sin(narrow / 2)
-    dirs = (fibonacci_directions(n, seed) if mode == "sphere" else orbit_directions(n, elevation_deg, up, seed))
+    dirs = (fibonacci_directions(n, seed, views) if mode == "sphere"
+            else orbit_directions(n, elevation_deg, up, seed, views))
     znear = max(dist - CLIP_MARGIN * r, dist / MAX_FAR_OVER_NEAR)
     zfar = dist + CLIP_MARGIN * r
     return [Camera.from_fov(width, height, fov_deg, look_at(centre + dist * d, centre, up), znear=znear, zfar=zfar)
