@@ -115,7 +115,7 @@ MAX_VIEWS = 1_000_000
 #: Pixels of one AO batch (a bake's views, ``vsao ao``'s maps of one size): a batch holds fewer images
 #: where theirs would pass it (the bytes are the same: an image's AO does not depend on its batch), and
 #: one image past it is refused. Peak memory grows with the pixels; measured (ru_maxrss slope between
-#: two sizes, CPU, one thread, ``balanced``; ``/tmp``-style script in the CHANGELOG, issue 21): ``vsao
+#: two sizes, each in a fresh process after a warm-up, CPU, one thread, ``balanced``): ``vsao
 #: ao`` 120-160 B/px (1000^2 -> 2000^2: 121), ``vsao bake`` (render, mesh layers, AO) 196 B/px
 #: (256^2 -> 768^2). 4096 x 4096 is so about 2 to 3.3 GB over the process's own 0.5 GB; an 8000 x 8000
 #: map (7.2 GB and 192 s before) is refused.

@@ -196,12 +196,12 @@ def _check_mesh(mesh, path) -> None:
     bad = ~np.isfinite(v).all(axis=1)
     if bad.any():
         raise ValueError(f"mesh file {path}: {int(bad.sum())} of {len(v)} vertices are NaN or infinite")
-    if not mesh.area > 0:
-        raise ValueError(f"mesh file {path}: every triangle has zero area")
     from ..checks import check_coordinates, check_triangles
 
+    check_coordinates(mesh.bounds, f"mesh file {path}")  # first: past it the loader scrambles the faces
+    if not mesh.area > 0:
+        raise ValueError(f"mesh file {path}: every triangle has zero area")
     check_triangles(len(mesh.faces), f"mesh file {path}")
-    check_coordinates(mesh.bounds, f"mesh file {path}")
 
 
 def _recentred(mesh):
@@ -296,6 +296,7 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
     import torch
 
     from ..camera import save_camera
+    from ..checks import foreground
     from ..methods.registry import Inputs
     from ..scenes import trimesh
 
@@ -307,7 +308,7 @@ def shade_and_write(task: MeshTask, rendered: dict, spec: BakeSpec, out: str) ->
     local = [_shifted(c, -centre) for c in cams]  # the frame ``vertices`` are in (see _recentred)
     depth = torch.from_numpy(rendered["depth"])
     normals = torch.from_numpy(rendered["normals"])
-    seen = [bool((d > 0).any()) for d in depth]
+    seen = [bool(foreground(d).any()) for d in depth]  # an inf depth is no geometry (conventions)
     records = {v: _record(task, v, spec, "failed", f"mesh file {task.path}, view {v}: the camera sees no geometry",
                           radius=radius) for v, s in zip(task.views, seen) if not s}
     keep = [i for i, s in enumerate(seen) if s]

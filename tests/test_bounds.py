@@ -1,0 +1,137 @@
+"""Issue 21's bounds on the dataset tools: one input never stops or slows the others.
+
+1-pixel and 1 x N images are images (they used to stop the whole run); view planning is linear in the
+views and an absurd ``--views`` is refused at once; pixels, triangles and coordinates past the
+documented limits (:mod:`vsao_torch.constants`) get one failed line each while the other inputs go on;
+a mesh far from the origin bakes what it bakes at the origin (re-centred before float32 rendering)."""
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from vsao_torch.constants import MAX_VIEWS
+from vsao_torch.dataset import views
+from vsao_torch.dataset.bake import BakeSpec, MeshTask, render_mesh
+
+from helpers import manifest_lines, run_vsao
+
+
+def _by(lines, key):
+    return {(os.path.basename(r[key]), r["view"]): r for r in lines}
+
+
+def _scene(offset=(0.0, 0.0, 0.0), scale=1.0):
+    """A sphere resting over a floor slab: contact occlusion to compare, not the 1.0 of a lone convex body."""
+    box = trimesh.creation.box((3.0, 0.2, 3.0))
+    box.apply_translation((0.0, -1.1, 0.0))
+    m = trimesh.util.concatenate([trimesh.creation.icosphere(2), box])
+    m.apply_scale(scale)
+    m.apply_translation(offset)
+    return m
+
+
+def test_one_pixel_views_bake(tmp_path):
+    # a 1 x 1 view used to stop the run with exit 2 ("got shape ()": the writer squeezed it to a scalar)
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "box.obj")
+    run_vsao("bake", tmp_path / "box.obj", "--radius", "0.5", "--views", "1", "--width", "1", "--height", "1",
+             "--out", tmp_path / "o")
+    (r,) = manifest_lines(tmp_path / "o")
+    assert r["status"] == "ok", r["error"]
+    assert np.load(tmp_path / "o" / r["files"]["ao"][0]).shape == (1, 1)
+    assert np.load(tmp_path / "o" / r["files"]["normals"][0]).shape == (1, 1, 3)
+
+
+def test_odd_map_shapes_each_get_their_line(tmp_path):
+    # a 1 x 64 map in --batch 1 stopped the maps after it, unrecorded; one past the pixel limit fails alone
+    shapes = {"a_1x64": (1, 64), "b_1x1": (1, 1), "c_64x1": (64, 1), "d_40x30": (30, 40), "e_3x24": (24, 3)}
+    for name, (h, w) in shapes.items():
+        np.save(tmp_path / f"{name}.npy", np.full((h, w), 2.0, np.float32))
+    p = run_vsao("ao", tmp_path, "--out", tmp_path / "o", "--radius", "0.3", "--fx", "40", "--fy", "40", "--cx", "0",
+                 "--cy", "0", "--batch", "1", "--write-normals", check=False, env={**os.environ, "VSAO_MAX_PIXELS": "1000"})
+    assert p.returncode == 1, p.stderr  # one map failed, the run went on to the end
+    recs = _by(manifest_lines(tmp_path / "o"), "depth")
+    assert len(recs) == len(shapes)
+    big = recs[("d_40x30.npy", 0)]
+    assert big["status"] == "failed" and "1200 pixels" in big["error"] and "VSAO_MAX_PIXELS" in big["error"]
+    for name, (h, w) in shapes.items():
+        if name == "d_40x30":
+            continue
+        r = recs[(name + ".npy", 0)]
+        assert r["status"] == "ok", r["error"]
+        assert np.load(tmp_path / "o" / r["files"]["ao"][0]).shape == (h, w)
+        assert np.load(tmp_path / "o" / r["files"]["normals"][0]).shape == (h, w, 3)  # a width of 3 is no channel axis
+
+
+def test_view_planning_places_only_the_chunks_views(tmp_path, monkeypatch):
+    # each 16-view chunk of --views 100000 placed all 100000 cameras again: quadratic in the views
+    placed = []
+    real = views.look_at
+    monkeypatch.setattr(views, "look_at", lambda *a, **k: placed.append(1) or real(*a, **k))
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "box.obj")
+    spec = BakeSpec(radius=0.5, views=100_000, width=8, height=6)
+    chunk = [99_996, 99_997, 99_998, 99_999]
+    r = render_mesh(MeshTask(str(tmp_path / "box.obj"), "box", chunk), spec)
+    assert r["error"] is None
+    assert len(placed) == len(chunk)
+    # and they are the cameras the whole list holds there, bit for bit
+    every = views.view_cameras([[-0.5] * 3, [0.5] * 3], 100_000, 8, 6)
+    assert all(np.array_equal(np.asarray(c["cam_to_world"]), every[v].cam_to_world) for c, v in zip(r["cameras"], chunk))
+
+
+@pytest.mark.parametrize("args, flag", [(("--views", "1000000000"), "--views"),
+                                        (("--width", "8000", "--height", "8000"), "--width")])
+def test_absurd_sizes_are_refused_at_once(tmp_path, args, flag):
+    # --views 1e9 ran out of memory after 46 s; an 8000 x 8000 view would need several GB a view
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "box.obj")
+    t0 = time.perf_counter()
+    p = run_vsao("bake", tmp_path / "box.obj", "--radius", "0.5", *args, "--out", tmp_path / "o", check=False)
+    assert time.perf_counter() - t0 < 10
+    assert p.returncode == 2
+    (line,) = [s for s in p.stderr.splitlines() if "error" in s]
+    assert flag in line and ("VSAO_MAX_PIXELS" in line if flag == "--width" else str(MAX_VIEWS) in line)
+    assert not (tmp_path / "o").exists()
+
+
+def test_meshes_past_the_limits_fail_alone(tmp_path):
+    # a mesh past the triangle limit, or reaching 1e30 from the origin ("ok" with no foreground before),
+    # gets its own failed line; the box beside them bakes
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "a_box.obj")
+    trimesh.creation.icosphere(2).export(tmp_path / "b_many.obj")  # 320 triangles
+    huge = trimesh.creation.box((1.0, 1.0, 1.0))
+    huge.apply_scale(1e30)
+    huge.export(tmp_path / "c_huge.obj")
+    p = run_vsao("bake", tmp_path, "--radius", "0.1x", "--views", "2", "--width", "16", "--height", "12",
+                 "--out", tmp_path / "o", check=False, env={**os.environ, "VSAO_MAX_TRIANGLES": "100"})
+    assert p.returncode == 1, p.stderr
+    recs = _by(manifest_lines(tmp_path / "o"), "mesh")
+    assert {k: r["status"] for k, r in recs.items()} == {
+        ("a_box.obj", 0): "ok", ("a_box.obj", 1): "ok", ("b_many.obj", 0): "failed", ("b_many.obj", 1): "failed",
+        ("c_huge.obj", 0): "failed", ("c_huge.obj", 1): "failed"}
+    assert "320 triangles" in recs[("b_many.obj", 0)]["error"] and "VSAO_MAX_TRIANGLES" in recs[("b_many.obj", 0)]["error"]
+    assert "from the origin" in recs[("c_huge.obj", 0)]["error"] and "1e+10" in recs[("c_huge.obj", 0)]["error"]
+
+
+def test_far_from_the_origin_bakes_as_at_it(tmp_path):
+    # 1e7 from the origin the float32 render and voxels lost the geometry (mean AO 0.29 / 0.65 for 1.00)
+    offset = np.array([1e7, -1e7, 1e7])
+    _scene().export(tmp_path / "a.obj")
+    _scene(offset).export(tmp_path / "b.obj")
+    run_vsao("bake", tmp_path / "a.obj", tmp_path / "b.obj", "--radius", "0.1x", "--views", "2", "--width", "32",
+             "--height", "24", "--out", tmp_path / "o")
+    recs = _by(manifest_lines(tmp_path / "o"), "mesh")
+    shadowed = 0
+    for v in range(2):
+        a, b = recs[("a.obj", v)]["files"], recs[("b.obj", v)]["files"]
+        ao_a, ao_b = (np.load(tmp_path / "o" / f["ao"][0]) for f in (a, b))
+        depth_a = np.load(tmp_path / "o" / a["depth"][0])
+        shadowed += int((ao_a[depth_a > 0] < 0.9).sum())
+        np.testing.assert_allclose(ao_b, ao_a, atol=1e-4)
+        np.testing.assert_allclose(np.load(tmp_path / "o" / b["depth"][0]), depth_a, rtol=1e-5)
+        # camera.json stays in the world frame: the same view, moved with the mesh
+        cam_a, cam_b = (np.array(json.load(open(tmp_path / "o" / f["camera"]))["cam_to_world"]) for f in (a, b))
+        np.testing.assert_allclose(cam_b[:3, 3], cam_a[:3, 3] + offset, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(cam_b[:3, :3], cam_a[:3, :3], rtol=0, atol=1e-8)
+    assert shadowed > 20  # the floor's contact shadow is there to compare, not only the 1.0 of open surfaces
