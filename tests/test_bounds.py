@@ -50,7 +50,8 @@ def test_odd_map_shapes_each_get_their_line(tmp_path):
     for name, (h, w) in shapes.items():
         np.save(tmp_path / f"{name}.npy", np.full((h, w), 2.0, np.float32))
     p = run_vsao("ao", tmp_path, "--out", tmp_path / "o", "--radius", "0.3", "--fx", "40", "--fy", "40", "--cx", "0",
-                 "--cy", "0", "--batch", "1", "--write-normals", check=False, env={**os.environ, "VSAO_MAX_PIXELS": "1000"})
+                 "--cy", "0", "--batch", "1", "--write-normals", check=False,
+                 env={**os.environ, "VSAO_MAX_PIXELS": "1000"})
     assert p.returncode == 1, p.stderr  # one map failed, the run went on to the end
     recs = _by(manifest_lines(tmp_path / "o"), "depth")
     assert len(recs) == len(shapes)
@@ -78,7 +79,8 @@ def test_view_planning_places_only_the_chunks_views(tmp_path, monkeypatch):
     assert len(placed) == len(chunk)
     # and they are the cameras the whole list holds there, bit for bit
     every = views.view_cameras([[-0.5] * 3, [0.5] * 3], 100_000, 8, 6)
-    assert all(np.array_equal(np.asarray(c["cam_to_world"]), every[v].cam_to_world) for c, v in zip(r["cameras"], chunk))
+    assert all(np.array_equal(np.asarray(c["cam_to_world"]), every[v].cam_to_world)
+               for c, v in zip(r["cameras"], chunk))
 
 
 @pytest.mark.parametrize("args, flag", [(("--views", "1000000000"), "--views"),
@@ -110,7 +112,8 @@ def test_meshes_past_the_limits_fail_alone(tmp_path):
     assert {k: r["status"] for k, r in recs.items()} == {
         ("a_box.obj", 0): "ok", ("a_box.obj", 1): "ok", ("b_many.obj", 0): "failed", ("b_many.obj", 1): "failed",
         ("c_huge.obj", 0): "failed", ("c_huge.obj", 1): "failed"}
-    assert "320 triangles" in recs[("b_many.obj", 0)]["error"] and "VSAO_MAX_TRIANGLES" in recs[("b_many.obj", 0)]["error"]
+    many = recs[("b_many.obj", 0)]["error"]
+    assert "320 triangles" in many and "VSAO_MAX_TRIANGLES" in many
     assert "from the origin" in recs[("c_huge.obj", 0)]["error"] and "1e+10" in recs[("c_huge.obj", 0)]["error"]
 
 

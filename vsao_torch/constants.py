@@ -136,5 +136,11 @@ MAX_TRIANGLES_ENV = "VSAO_MAX_TRIANGLES"
 #: (a sphere 1e7 from the origin baked mean AO 0.29 against 1.00 at it, and now bakes the same bytes).
 #: Vertices scaled by 1e30 baked "ok" with no foreground.
 MAX_COORDINATE = 1e10
+#: A mesh whose bounding-box centre lies farther than this many bounding-box diagonals from the origin
+#: is re-centred before the bake renders and voxelizes it; a nearer one keeps its coordinates, which
+#: float32 then resolves to 16 x 6e-8 = 1e-6 of its size, far below a pixel of a 4096-pixel view
+#: (2.4e-4 of it), and its views stay bitwise what ``render_gbuffer`` and ``mesh_voxel_ao`` compute in
+#: the world frame (as they were before: folders baked then resume with the same bytes).
+RECENTRE_BEYOND = 16
 
-__all__ += ["MAX_VIEWS", "MAX_PIXELS", "MAX_TRIANGLES", "MAX_PIXELS_ENV", "MAX_TRIANGLES_ENV", "MAX_COORDINATE"]
+__all__ += ["MAX_VIEWS", "MAX_PIXELS", "MAX_TRIANGLES", "MAX_PIXELS_ENV", "MAX_TRIANGLES_ENV", "MAX_COORDINATE", "RECENTRE_BEYOND"]

@@ -150,9 +150,9 @@ def _check_view_size(argument, width, height) -> None:
     from ..checks import check_pixels  # here: torch loads only once work starts
 
     try:
-        check_pixels(int(height), int(width), "{arg}")
-    except ValueError as e:
-        raise ArgumentError(argument, str(e).replace("{", "{{").replace("}", "}}").replace("{{arg}}", "{arg}")) from None
+        check_pixels(int(height), int(width), "")
+    except ValueError as e:  # its message starts with the (empty) place: the flag goes there
+        raise ArgumentError(argument, "{arg}{rest}", rest=str(e)) from None
 
 
 @dataclass
@@ -205,14 +205,22 @@ def _check_mesh(mesh, path) -> None:
 
 
 def _recentred(mesh):
-    """(the mesh moved so its bounds' centre is the origin, that centre, its world bounds). Rendering and voxelizing hold
-    coordinates in float32: a sphere 1e7 from the origin baked mean AO 0.29 against 1.00 at it (issue 21).
-    Cameras move with it (:func:`_shifted`), so depth, normals and AO (view space) are those of the world
-    frame, and camera.json stays in the world frame."""
+    """(the mesh moved so its bounds' centre is the origin, that centre, its world bounds).
+
+    Rendering and voxelizing hold coordinates in float32: a sphere 1e7 from the origin baked mean AO
+    0.29 against 1.00 at it (issue 21). Cameras move with the mesh (:func:`_shifted`), so depth, normals
+    and AO (view space) are those of the world frame, and camera.json stays in the world frame. A mesh
+    within :data:`~vsao_torch.constants.RECENTRE_BEYOND` of its sizes from the origin stays where it is
+    (centre 0): its views stay bitwise what the library computes in the world frame, and folders baked
+    before resume with the same bytes.
+    """
+    from ..constants import RECENTRE_BEYOND
     from ..scenes import trimesh
 
     bounds = np.asarray(mesh.bounds, np.float64)
     centre = bounds.mean(axis=0)
+    if np.abs(centre).max() <= RECENTRE_BEYOND * np.linalg.norm(bounds[1] - bounds[0]):
+        return mesh, np.zeros(3), bounds
     return trimesh.Trimesh(np.asarray(mesh.vertices, np.float64) - centre, mesh.faces, process=False), centre, bounds
 
 
