@@ -14,9 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .io import atomic_write_text
+from .errors import one_line
+from .io import atomic_write_text, read_text
 
-__all__ = ["Camera", "camera_from_dict", "load_camera", "save_camera", "look_at", "pixel_rays", "world_rays"]
+__all__ = ["Camera", "camera_from_dict", "load_camera", "save_camera", "look_at", "pixel_rays", "world_rays",
+           "RIGID_TOLERANCE"]
 
 _KEYS = ("width", "height", "fx", "fy", "cx", "cy", "znear", "zfar", "cam_to_world")
 
@@ -58,54 +60,106 @@ class Camera:
         return d
 
 
+#: A ``cam_to_world`` is rigid when its rotation part R has max |R^T R - I| at most this, det R > 0 and
+#: its last row is (0, 0, 0, 1) (to this too): a pose printed with 5 significant digits passes, a
+#: scale or shear of 2e-4 and more does not (the renderer would draw it; depth and normals would be wrong).
+RIGID_TOLERANCE = 1e-4
+
+
+def _is_number(v) -> bool:
+    """A real number, not a bool (``True`` is an int to Python and JSON readers, never a camera value)."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _shown(v) -> str:
+    """A value in a message, cut short (a JSON integer may have any number of digits)."""
+    r = repr(v)
+    return r if len(r) <= 40 else r[:37] + "..."
+
+
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:  # an integer past float's range (JSON has no limit on digits)
+        return False
+
+
 def _check_camera(cam: Camera, where: str) -> None:
     for k in ("width", "height"):
         v = getattr(cam, k)
-        if int(v) != v or v < 1:
-            raise ValueError(f"{where}: '{k}' must be a positive integer, got {v!r}")
+        if not _is_number(v) or not _finite(v) or int(v) != v or v < 1:
+            raise ValueError(f"{where}: '{k}' must be a positive integer, got {_shown(v)}")
         setattr(cam, k, int(v))
+    for k in ("fx", "fy", "cx", "cy", "znear", "zfar"):
+        v = getattr(cam, k)
+        if not _is_number(v) or not _finite(v):
+            raise ValueError(f"{where}: '{k}' must be a finite number, got {_shown(v)}")
+        setattr(cam, k, float(v))
     for k in ("fx", "fy"):
-        v = float(getattr(cam, k))
-        if not math.isfinite(v) or v <= 0:
-            raise ValueError(f"{where}: '{k}' must be a positive focal length in pixels, got {v!r}")
-    for k in ("cx", "cy"):
-        if not math.isfinite(float(getattr(cam, k))):
-            raise ValueError(f"{where}: '{k}' must be finite, got {getattr(cam, k)!r}")
+        if getattr(cam, k) <= 0:
+            raise ValueError(f"{where}: '{k}' must be a positive focal length in pixels, got {_shown(getattr(cam, k))}")
     if not (0 < cam.znear < cam.zfar):
         raise ValueError(f"{where}: expected 0 < 'znear' < 'zfar', got znear={cam.znear}, zfar={cam.zfar}")
     m = cam.cam_to_world
     if m.shape != (4, 4) or not np.all(np.isfinite(m)):
         raise ValueError(f"{where}: 'cam_to_world' must be a finite 4x4 matrix, got shape {m.shape}")
-    if not np.allclose(m[3], [0, 0, 0, 1]) or abs(np.linalg.det(m[:3, :3])) < 1e-9:
-        raise ValueError(f"{where}: 'cam_to_world' must be an invertible rigid pose with last row [0, 0, 0, 1]")
+    r = m[:3, :3]
+    off = float(np.abs(r.T @ r - np.eye(3)).max())
+    if np.abs(m[3] - [0, 0, 0, 1]).max() > RIGID_TOLERANCE or off > RIGID_TOLERANCE or np.linalg.det(r) <= 0:
+        raise ValueError(f"{where}: 'cam_to_world' must be a rigid pose: a rotation (R^T R = I within "
+                         f"{RIGID_TOLERANCE:g}, det +1; got max |R^T R - I| = {off:.3g}, det {np.linalg.det(r):.3g}), "
+                         f"a translation and last row [0, 0, 0, 1] (got {m[3].tolist()})")
+
+
+def _json_types(d: dict, where: str) -> None:
+    """A camera.json object's values of the types the conventions give: integers for the size
+    (JSON ``true`` or ``32.0`` is no width), numbers elsewhere, a 4x4 list of numbers for the pose."""
+    for k in ("width", "height"):
+        if not isinstance(d[k], int) or isinstance(d[k], bool):
+            raise ValueError(f"{where}: '{k}' must be a positive integer, got {_shown(d[k])}")
+    for k in ("fx", "fy", "cx", "cy", "znear", "zfar"):
+        if not _is_number(d[k]):
+            raise ValueError(f"{where}: '{k}' must be a number, got {_shown(d[k])}")
+    m = d["cam_to_world"]
+    if not (isinstance(m, list) and len(m) == 4 and all(
+            isinstance(row, list) and len(row) == 4 and all(_is_number(x) for x in row) for row in m)):
+        raise ValueError(f"{where}: 'cam_to_world' must be a 4x4 list of numbers (rows), got {json.dumps(m)[:120]}")
 
 
 def camera_from_dict(d, where: str = "camera") -> Camera:
-    """A :class:`Camera` from a camera.json object; errors start with ``where`` and name the key."""
+    """A :class:`Camera` from a camera.json object; errors start with ``where`` and name the key.
+
+    The values must have the conventions' JSON types (:func:`_json_types`); a
+    ``cam_to_world`` given as an array (a Camera's own ``to_dict`` turned back) is taken as it is.
+    """
     if not isinstance(d, dict):
         raise ValueError(f"{where}: expected a JSON object with keys {', '.join(_KEYS)}")
     missing = [k for k in _KEYS if k not in d]
     if missing:
         raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
+    if isinstance(d["cam_to_world"], np.ndarray):
+        d = {**d, "cam_to_world": d["cam_to_world"].tolist()}
+    _json_types(d, where)
     try:
         return Camera(**{k: d[k] for k in _KEYS[:-1]}, cam_to_world=np.asarray(d["cam_to_world"], float))
     except ValueError as e:
         raise ValueError(f"{where}: {str(e).removeprefix('Camera: ')}") from None
-    except TypeError as e:
-        raise ValueError(f"{where}: bad value type ({e})") from None
+
+
+#: What a camera file holds, for the errors that name it.
+CAMERA_FILE = "a camera.json object (see the conventions)"
 
 
 def load_camera(path: str | os.PathLike) -> Camera:
     """Read a camera.json (see the conventions). Errors name the file and the key."""
     path = os.fspath(path)
+    where = f"camera file {path}"
+    text = read_text(path, where, CAMERA_FILE)
     try:
-        with open(path) as f:
-            d = json.load(f)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"camera file not found: {path}") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"camera file {path} is not readable JSON: {e}") from None
-    return camera_from_dict(d, f"camera file {path}")
+        d = json.loads(text)
+    except (ValueError, RecursionError) as e:
+        raise ValueError(f"{where} is not readable JSON ({one_line(e)}); expected {CAMERA_FILE}") from None
+    return camera_from_dict(d, where)
 
 
 def save_camera(camera: Camera, path: str | os.PathLike) -> None:

@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 import time
 
-from .errors import ArgumentError
+from .errors import ArgumentError, storage_error
 
 __all__ = ["main"]
 
@@ -143,6 +144,7 @@ def cmd_bake(args) -> int:
 
     spec = spec_from_args(args)
     shard = parse_shard(args.shard)
+    _check_summary(args.summary)
     if args.engine == "ray":
         from .dataset.ray_engine import bake_ray
 
@@ -159,8 +161,23 @@ def cmd_ao(args) -> int:
     from .dataset.inputs import parse_shard
 
     spec = spec_from_args(args)
+    _check_summary(args.summary)
     summary = ao_depth_maps(args.depth, args.out, spec, shard=parse_shard(args.shard), progress=not args.quiet)
     return _finish_run(args, summary)
+
+
+def _check_summary(path) -> None:
+    """Refuse a ``--summary`` that cannot be written before the run, not after its hours: a folder, or a
+    path through a file (its temporary file would land beside the folder, outside anything asked)."""
+    if not path:
+        return
+    if os.path.isdir(path):
+        raise storage_error(IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), path), f"--summary {path}")
+    up = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(up):  # the nearest part of the path that exists must be a folder
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise storage_error(NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), up), f"--summary {path}")
 
 
 def _finish_run(args, summary: dict) -> int:
@@ -170,7 +187,11 @@ def _finish_run(args, summary: dict) -> int:
 
         from .io import atomic_write_text
 
-        atomic_write_text(args.summary, json.dumps(summary, indent=1) + "\n")
+        try:
+            atomic_write_text(args.summary, json.dumps(summary, indent=1) + "\n")
+        except OSError as e:
+            raise storage_error(e, f"--summary {args.summary}", "the run itself is finished and recorded in "
+                                f"--out {args.out}; only the summary is not written") from None
     return 1 if summary["failed"] else 0
 
 
@@ -350,6 +371,9 @@ def main(argv=None) -> int:
     except (FileNotFoundError, ValueError, RuntimeError, ModuleNotFoundError) as e:
         print(f"vsao {args.command}: error: {_message(e)}", file=sys.stderr)
         return 2
+    except OSError as e:  # a filesystem failure (full, read-only, a file where a folder should be): exit 1
+        print(f"vsao {args.command}: error: {storage_error(e)}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

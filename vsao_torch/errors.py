@@ -4,7 +4,10 @@ name its flag (``--radius``) where the library names the argument (``radius``).
 """
 from __future__ import annotations
 
-__all__ = ["one_line", "ArgumentError", "ArgumentPathError"]
+import errno
+import os
+
+__all__ = ["one_line", "ArgumentError", "ArgumentPathError", "StorageError", "storage_error"]
 
 #: Of a library's own message (quoted inside ours), the characters kept: enough to say what went wrong.
 MAX_QUOTED = 300
@@ -66,3 +69,56 @@ class ArgumentPathError(ArgumentError, FileNotFoundError):
 
 def _rebuild(cls, argument, template, values):
     return cls(argument, template, **values)
+
+
+# What a filesystem failure means and what to do about it, by errno (issue 21: one line, never a traceback)
+_FULL = "free space (or give another path) and run again"
+_IN_THE_WAY = "move it away or give another path"
+_STORAGE = {
+    errno.ENOSPC: ("the disk is full", _FULL),
+    errno.EDQUOT: ("the disk quota is used up", _FULL),
+    errno.EFBIG: ("a file size limit was reached: ulimit -f, or the filesystem's largest file",
+                  "raise the limit (or give another path) and run again"),
+    errno.EROFS: ("a read-only filesystem", "give a path on a writable one"),
+    errno.EACCES: ("no permission to write there", "make it writable or give another path"),
+    errno.EPERM: ("no permission to write there", "make it writable or give another path"),
+    errno.ENOTDIR: ("a file on this path where a folder is needed", _IN_THE_WAY),
+    errno.EEXIST: ("a file where a folder is needed", _IN_THE_WAY),
+    errno.EISDIR: ("a folder where a file is needed", "give a file's path"),
+}
+
+
+class StorageError(OSError):
+    """A filesystem failure (full, read-only, a file where a folder should be) as one line that
+    names the path and what to do; ``errno`` is the failure's. Made by :func:`storage_error`."""
+
+    def __init__(self, code, message: str, path=None):
+        super().__init__(code, message)
+        self.filename = path
+
+    def __str__(self):
+        return self.strerror
+
+    def __reduce__(self):  # OSError pickles (errno, strerror) only
+        return type(self), (self.errno, self.strerror, self.filename)
+
+
+def storage_error(e: OSError, where: str | None = None, stopped: str | None = None, path=None) -> StorageError:
+    """``e`` as one :class:`StorageError` line: ``[where: ]path: reason (what it means): what to do[; stopped]``.
+
+    Args:
+        where: what was being written, as the user named it (``--out o``); the path is left
+            out when ``where`` already ends with it.
+        stopped: for a run that cannot go on, where it stopped (what is done and recorded).
+        path: the path, when ``e`` names none (a failed ``write`` on a descriptor).
+    A :class:`StorageError` already made is returned as it is.
+    """
+    if isinstance(e, StorageError):
+        return e
+    path = os.fspath(path if path is not None else (e.filename2 or e.filename or "?"))
+    reason, todo = _STORAGE.get(e.errno, (None, "check the path and run again"))
+    what = e.strerror or one_line(e, typed=True)
+    head = where if where and (where == path or where.endswith(" " + path)) else \
+        (f"{where}: {path}" if where else path)
+    line = f"{head}: {what}" + (f" ({reason})" if reason else "") + f": {todo}"
+    return StorageError(e.errno, line + (f"; {stopped}" if stopped else ""), path)

@@ -18,7 +18,7 @@ import numpy as np
 from .errors import one_line
 
 __all__ = ["write_ao", "read_ao", "write_depth", "read_depth", "write_normals", "read_normals", "atomic_path",
-           "atomic_write_text", "AO_FORMATS", "DEPTH_FORMATS", "NORMALS_FORMATS", "PNG_DEPTH_SCALE"]
+           "atomic_write_text", "read_text", "AO_FORMATS", "DEPTH_FORMATS", "NORMALS_FORMATS", "PNG_DEPTH_SCALE"]
 
 AO_FORMATS = (".png", ".npy", ".exr")
 DEPTH_FORMATS = (".npy", ".exr", ".png")
@@ -48,19 +48,43 @@ def atomic_path(path):
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    # host and pid in the name let a later run tell a dead writer's leftovers from a live one's
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=temp_prefix(), suffix=os.path.splitext(path)[1])
-    os.close(fd)
+    tmp = None
     try:
+        # host and pid in the name let a later run tell a dead writer's leftovers from a live one's
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=temp_prefix(), suffix=os.path.splitext(path)[1])
+        os.close(fd)
         yield tmp
         # mkstemp makes the file 0600; give it the mode a plain open() would
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
+    except OSError as e:
+        # a full disk or a read-only folder names the file being written, not its temporary name
+        # (a failed write() names none)
+        if e.errno is not None and (e.filename is None or os.path.basename(os.fspath(e.filename)).startswith(".tmp-")):
+            raise OSError(e.errno, e.strerror, path) from e  # OSError picks the subclass by errno
+        raise
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def read_text(path, where: str, expected: str) -> str:
+    """A small text input (a camera or intrinsics file) as a string; a file that is not there raises
+    FileNotFoundError, a folder, an unreadable or a binary file ValueError, each naming ``where`` and
+    saying what was ``expected``."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{where}: file not found") from None
+    except OSError as e:
+        raise ValueError(f"{where}: not readable ({e.strerror or one_line(e)}); expected {expected}") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{where}: not a text file (byte {e.start} is not UTF-8); expected {expected}") from None
 
 
 def atomic_write_text(path, text: str) -> None:

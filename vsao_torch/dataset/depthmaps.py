@@ -36,7 +36,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ArgumentError, ArgumentPathError, one_line
-from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals
+from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals, read_text
 from .core import (Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
                    method_kwargs, method_name, parse_formats, record, registry_ao, write_images)
 from .inputs import expand_inputs, select_shard
@@ -138,15 +138,10 @@ def load_intrinsics(path, convention: str | None = None) -> tuple[Intrinsics, st
     """
     path = os.fspath(path)
     where = f"--intrinsics {path}"
-    try:
-        text = open(path).read()
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{where}: file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ValueError(f"{where}: not readable ({e})") from None
+    text = read_text(path, where, INTRINSICS_FILE)
     try:
         data = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         data = None
     if isinstance(data, dict) and "cam_to_world" in data:  # a camera.json; its reader names what is wrong
         from ..camera import camera_from_dict
@@ -162,20 +157,48 @@ def load_intrinsics(path, convention: str | None = None) -> tuple[Intrinsics, st
                              f"(and optionally width, height), or a camera.json")
         if ("width" in data) != ("height" in data):
             raise ValueError(f"{where}: give both 'width' and 'height', or neither")
-        try:
-            vals = [float(data[k]) for k in ("fx", "fy", "cx", "cy")]
-        except (TypeError, ValueError):
-            raise ValueError(f"{where}: fx, fy, cx, cy must be numbers") from None
-        try:
-            return _from_opencv(*vals, data.get("width"), data.get("height"), convention), convention
-        except ValueError as e:
-            raise ValueError(f"{where}: {str(e).removeprefix('intrinsics: ')}") from None
+        bad = [k for k in ("fx", "fy", "cx", "cy") if not _is_number(data[k])]
+        if bad:  # JSON true, "30" or null is no focal length (float() would take the first two)
+            raise ValueError(f"{where}: fx, fy, cx, cy must be numbers, got {', '.join(f'{k}={data[k]!r}' for k in bad)}")
+        vals = [data[k] for k in ("fx", "fy", "cx", "cy")]
+        size = [data.get(k) for k in ("width", "height")]
+        bad = [f"{k}={v!r}" for k, v in zip(("width", "height"), size) if v is not None and not _is_int(v)]
+        if bad:
+            raise ValueError(f"{where}: width and height must be positive integers, got {', '.join(bad)}")
+        return _named(where, lambda: _from_opencv(*vals, *size, convention)), convention
     if data is None:
+        if not text.strip():
+            raise ValueError(f"{where}: the file is empty; expected {INTRINSICS_FILE}")
         try:
-            data = np.loadtxt(path, ndmin=2)
+            data = np.loadtxt(text.splitlines(), ndmin=2)
         except ValueError:
-            raise ValueError(f"{where}: neither JSON nor a text matrix of numbers") from None
-    return _from_opencv(*_matrix_intrinsics(data, where), None, None, convention), convention
+            raise ValueError(f"{where}: neither JSON nor a text matrix of numbers; expected {INTRINSICS_FILE}") from None
+    elif not (isinstance(data, list) and data and all(isinstance(r, list) and len(r) == len(data[0])
+                                                      and all(_is_number(x) for x in r) for r in data)):
+        raise ValueError(f"{where}: expected {INTRINSICS_FILE}, got JSON {type(data).__name__}")
+    return _named(where, lambda: _from_opencv(*_matrix_intrinsics(data, where), None, None, convention)), convention
+
+
+#: What an intrinsics file holds, for the errors that name it.
+INTRINSICS_FILE = ("a camera.json, a JSON object with fx, fy, cx, cy (optionally width, height), or a text 3x3 K "
+                   "(or 4x4, as ScanNet's intrinsic_depth.txt)")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _named(where: str, make):
+    """``make()``, its refusal (a singular K, fx = 0, a NaN) naming the file: the checks name only ``intrinsics``."""
+    try:
+        return make()
+    except (ValueError, OverflowError) as e:  # OverflowError: a JSON integer past float's range
+        msg = str(e)
+        raise ValueError(msg if msg.startswith(where) else f"{where}: {msg.removeprefix('intrinsics: ')}") from None
 
 
 def intrinsics_from_args(args) -> tuple[Intrinsics, str]:
@@ -191,7 +214,8 @@ def intrinsics_from_args(args) -> tuple[Intrinsics, str]:
         raise ValueError(f"intrinsics: give --intrinsics FILE, or all of --fx --fy --cx --cy (missing "
                          f"{' '.join(missing)})")
     convention = args.convention or "opencv"
-    return _from_opencv(given["fx"], given["fy"], given["cx"], given["cy"], None, None, convention), convention
+    return _named("--fx --fy --cx --cy", lambda: _from_opencv(given["fx"], given["fy"], given["cx"], given["cy"],
+                                                             None, None, convention)), convention
 
 
 def parse_ao_radius(text) -> float:

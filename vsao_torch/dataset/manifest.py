@@ -32,7 +32,7 @@ import os
 import sys
 import time
 
-from ..errors import ArgumentError, one_line  # noqa: F401 (one_line: a public name here before errors.py)
+from ..errors import ArgumentError, one_line, storage_error  # noqa: F401 (one_line: public here before errors.py)
 from ..io import atomic_write_text
 
 __all__ = ["Manifest", "RunLog", "MANIFEST", "RUN_FILE", "package_version", "device_kind", "one_line",
@@ -138,6 +138,8 @@ class Manifest:
         self.path = os.path.join(self.folder, MANIFEST)
         #: Lines skipped by the last :meth:`records` (not a record; a last line still being written not counted).
         self.bad_lines = 0
+        #: Records :meth:`append` wrote, to say where a run that cannot go on stopped.
+        self.appended = 0
 
     def records(self) -> dict:
         """The last valid record of each (input, view).
@@ -219,9 +221,20 @@ class Manifest:
         return record is not None and record.get("status") == "ok" and self.untrusted(record, expected) is None
 
     def append(self, record: dict) -> None:
+        """Append one record as one whole line, flushed to disk.
+
+        A write that fails (a full disk, a file size limit, a read-only
+        folder) leaves no part of the line behind and raises a
+        :class:`~vsao_torch.errors.StorageError` saying how many records this
+        object appended before it: the run cannot go on, and the same command
+        resumes from there.
+        """
         line = (json.dumps(record, sort_keys=True) + "\n").encode()
-        os.makedirs(self.folder, exist_ok=True)
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        try:
+            os.makedirs(self.folder, exist_ok=True)
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        except OSError as e:
+            raise self._stopped(e, record) from None
         try:
             size = os.fstat(fd).st_size
             if size:  # a line cut short by a kill: start ours on a line of its own
@@ -229,10 +242,33 @@ class Manifest:
                     f.seek(size - 1)
                     if f.read(1) != b"\n":
                         line = b"\n" + line
-            os.write(fd, line)
-            os.fsync(fd)
+            done = 0
+            try:
+                while done < len(line):  # a short write (the disk filling up) is followed by the error
+                    done += os.write(fd, line[done:])
+                os.fsync(fd)
+            except OSError as e:
+                self._undo(fd, size, done)
+                raise self._stopped(e, record) from None
+            self.appended += 1
         finally:
             os.close(fd)
+
+    @staticmethod
+    def _undo(fd, size: int, written: int) -> None:
+        """Cut a line this process failed to finish, if it is still the file's end (a line another
+        run appended after it stays; then the reader skips the piece as a bad line)."""
+        try:
+            if written and os.fstat(fd).st_size == size + written:
+                os.ftruncate(fd, size)
+        except OSError:
+            pass
+
+    def _stopped(self, e: OSError, record: dict) -> Exception:
+        src = record.get("mesh", record.get("depth"))
+        return storage_error(e, path=self.path, stopped=(
+            f"the run stopped before recording {src} view {record.get('view')}, after recording "
+            f"{self.appended} view(s) in {MANIFEST}; the same command resumes from there"))
 
 
 def check_run_settings(folder, settings: dict) -> None:
@@ -258,8 +294,11 @@ def check_run_settings(folder, settings: dict) -> None:
             raise ArgumentError("out", "{arg} {folder} holds a run with other settings ({what}); use another {arg} "
                                 "folder, or the same settings to resume", folder=folder, what=what)
         return
-    os.makedirs(folder, exist_ok=True)
-    atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True) + "\n")
+    try:  # the first write of a run: --out a file, below a file, read-only, full
+        os.makedirs(folder, exist_ok=True)
+        atomic_write_text(path, json.dumps(settings, indent=1, sort_keys=True) + "\n")
+    except OSError as e:
+        raise storage_error(e, f"--out {folder}", "nothing was written") from None
 
 
 def sweep_temporaries(folder, wait_s: float = 0.0) -> int:

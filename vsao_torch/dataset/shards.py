@@ -25,6 +25,7 @@ import os
 import sys
 import tarfile
 
+from ..errors import storage_error
 from ..io import atomic_path
 from .manifest import CHECKSUM, Manifest
 
@@ -112,16 +113,21 @@ def write_shards(out, inputs: set | None = None, prefix: str = "shard", samples_
         written.append(rel)
         batch.clear()
 
-    for r in recs:
-        data, why = _view_bytes(m, r)
-        if data is None:
-            refused.append((_key(r), why))
-            continue
-        batch.append((r, data))
-        if len(batch) == samples_per_shard:
+    try:
+        for r in recs:
+            data, why = _view_bytes(m, r)
+            if data is None:
+                refused.append((_key(r), why))
+                continue
+            batch.append((r, data))
+            if len(batch) == samples_per_shard:
+                flush()
+        if batch:
             flush()
-    if batch:
-        flush()
+    except OSError as e:  # a full disk, a read-only folder: the views are safe, only the shards are not complete
+        raise storage_error(e, stopped=(
+            f"{len(written)} WebDataset shard(s) written of about {-(-len(recs) // samples_per_shard)}; every view "
+            f"done so far is recorded in {m.path}; the same command writes the shards again")) from None
     if refused:
         (src, view), why = refused[0]
         print(f"vsao: {m.path}: {len(refused)} view(s) left out of the WebDataset shards, their records not "

@@ -23,6 +23,8 @@ import os
 import numpy as np
 
 from ..camera import Camera, camera_from_dict, look_at
+from ..errors import one_line
+from ..io import read_text
 from .core import parse_radius, resolve_radius  # noqa: F401 (public here before core.py)
 
 __all__ = ["view_cameras", "fibonacci_directions", "orbit_directions", "load_cameras", "parse_radius", "resolve_radius",
@@ -97,18 +99,16 @@ def load_cameras(path) -> list[Camera]:
     Each object has the keys of the conventions' camera.json. Errors name the file and the entry.
     """
     path = os.fspath(path)
-    try:
-        text = open(path).read()
-    except FileNotFoundError:
-        raise FileNotFoundError(f"--cameras {path}: file not found") from None
+    expected = "a camera.json object, a JSON list of them or JSONL (one per line)"
+    text = read_text(path, f"--cameras {path}", expected)
     try:
         data = json.loads(text)
         entries = data if isinstance(data, list) else [data]
-    except json.JSONDecodeError:
+    except (ValueError, RecursionError):
         try:
             entries = [json.loads(line) for line in text.splitlines() if line.strip()]
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--cameras {path}: neither JSON nor JSONL ({e})") from None
+        except (ValueError, RecursionError) as e:
+            raise ValueError(f"--cameras {path}: neither JSON nor JSONL ({one_line(e)}); expected {expected}") from None
     if not entries:
         raise ValueError(f"--cameras {path}: no cameras in the file")
     cams = [camera_from_dict(e, f"--cameras {path}, camera {i}") for i, e in enumerate(entries)]
