@@ -155,6 +155,24 @@ def test_manifest_append_past_a_size_limit_leaves_no_half_line_and_says_where_it
     assert [x["mesh"] for x in manifest_lines(out)[-1:]] == [c]
 
 
+def test_vsao_ao_manifest_append_past_a_size_limit_says_which_map_it_stopped_at(tmp_path):
+    maps, out = tmp_path / "maps", tmp_path / "o"
+    maps.mkdir()
+    for n in ("m1", "m2"):
+        np.save(maps / f"{n}.npy", np.full((24, 32), 2.0, np.float32))
+    out.mkdir()
+    pad = json.dumps({"depth": "pad", "view": 0, "status": "failed", "error": "pad", "files": {}}) + "\n"
+    (out / "manifest.jsonl").write_text(pad * 100)  # larger than a map's AO file
+    before = (out / "manifest.jsonl").read_bytes()
+    args = ["ao", maps, "--out", out, "--radius", "0.5", "--fx", "30", "--fy", "30", "--cx", "16", "--cy", "12",
+            "--quiet"]
+    r = run_vsao(*args, check=False, preexec_fn=size_limit(len(before) + 10))
+    one_line_error(r, 1, out / "manifest.jsonl", "File too large", f"before recording {maps / 'm1.npy'},",
+                   "after recording 0 map(s)")
+    assert (out / "manifest.jsonl").read_bytes() == before and no_temporaries(out)
+    assert "2 ok, 0 failed" in run_vsao(*args).stderr
+
+
 def test_shard_writer_past_a_size_limit_is_one_line_and_leaves_no_partial_shard(tmp_path, meshes):
     a, b, c = meshes
     out = tmp_path / "o"

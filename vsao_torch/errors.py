@@ -115,10 +115,13 @@ def storage_error(e: OSError, where: str | None = None, stopped: str | None = No
     """
     if isinstance(e, StorageError):
         return e
-    path = os.fspath(path if path is not None else (e.filename2 or e.filename or "?"))
+    path = path if path is not None else (e.filename2 or e.filename)
+    path = None if path is None else os.fspath(path)
     reason, todo = _STORAGE.get(e.errno, (None, "check the path and run again"))
     what = e.strerror or one_line(e, typed=True)
-    head = where if where and (where == path or where.endswith(" " + path)) else \
-        (f"{where}: {path}" if where else path)
+    if path is None or (where and (where == path or where.endswith(" " + path))):
+        head = where or "writing failed"
+    else:
+        head = f"{where}: {path}" if where else path
     line = f"{head}: {what}" + (f" ({reason})" if reason else "") + f": {todo}"
     return StorageError(e.errno, line + (f"; {stopped}" if stopped else ""), path)

@@ -265,10 +265,11 @@ class Manifest:
             pass
 
     def _stopped(self, e: OSError, record: dict) -> Exception:
-        src = record.get("mesh", record.get("depth"))
+        item = f"{record['mesh']} view {record.get('view')}" if "mesh" in record else record.get("depth")
+        unit = "view" if "mesh" in record else "map"
         return storage_error(e, path=self.path, stopped=(
-            f"the run stopped before recording {src} view {record.get('view')}, after recording "
-            f"{self.appended} view(s) in {MANIFEST}; the same command resumes from there"))
+            f"the run stopped before recording {item}, after recording {self.appended} {unit}(s) in "
+            f"{MANIFEST}; the same command resumes from there"))
 
 
 def check_run_settings(folder, settings: dict) -> None:
