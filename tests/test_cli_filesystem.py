@@ -331,9 +331,14 @@ def test_bad_intrinsics_file_names_the_file_and_what_was_expected(tmp_path, cont
     assert not (tmp_path / "o").exists()
 
 
-def test_camera_values_have_their_json_types_and_poses_are_rigid():
+def test_camera_values_have_their_json_types_and_poses_are_rigid(tmp_path):
     """The checks behind the command's, on the library's reader (cheap: no subprocess)."""
-    from vsao_torch.camera import RIGID_TOLERANCE, Camera, camera_from_dict
+    from vsao_torch.camera import RIGID_TOLERANCE, Camera, camera_from_dict, load_camera
+
+    (tmp_path / "bin.json").write_bytes(b"\x00\x01\xff\xfe")
+    for p, says in ((tmp_path / "bin.json", "not a text file"), (tmp_path, "not readable")):
+        with pytest.raises(ValueError, match=f"camera file {p}: {says}.*; expected a camera.json object"):
+            load_camera(p)
 
     assert camera_from_dict(camera()).width == 32
     reflected = np.diag([-1.0, 1, 1, 1])
