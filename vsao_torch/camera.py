@@ -78,21 +78,24 @@ def _shown(v) -> str:
 
 
 def _finite(v) -> bool:
+    """A finite real number: anything ``float()`` takes (a numpy or torch scalar) but a bool or a string."""
+    if isinstance(v, (bool, np.bool_, str, bytes)):
+        return False
     try:
         return math.isfinite(float(v))
-    except OverflowError:  # an integer past float's range (JSON has no limit on digits)
+    except (OverflowError, TypeError, ValueError):  # OverflowError: an integer past float's range (JSON's has none)
         return False
 
 
 def _check_camera(cam: Camera, where: str) -> None:
     for k in ("width", "height"):
         v = getattr(cam, k)
-        if not _is_number(v) or not _finite(v) or int(v) != v or v < 1:
+        if not _finite(v) or int(v) != v or v < 1:
             raise ValueError(f"{where}: '{k}' must be a positive integer, got {_shown(v)}")
         setattr(cam, k, int(v))
     for k in ("fx", "fy", "cx", "cy", "znear", "zfar"):
         v = getattr(cam, k)
-        if not _is_number(v) or not _finite(v):
+        if not _finite(v):
             raise ValueError(f"{where}: '{k}' must be a finite number, got {_shown(v)}")
         setattr(cam, k, float(v))
     for k in ("fx", "fy"):
