@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS",
+__all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
            "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
            "BLUR_WEIGHT_FLOOR"]
 
@@ -65,6 +65,13 @@ LIFT_BINS = 1.05
 #: pixel centre where the column's bin was taken. The screen peers' tangent-plane surface
 #: (:class:`vsao_torch.methods.screen.Surface`) bounds its depth by the same reach.
 LIFT_PIXELS = 0.71
+#: Fraction of the lift the step march keeps where the lifted origin lands in a set bin of the column
+#: it projects into: the tangent plane the lift clears models the surface across half a pixel, so a
+#: lift into solid means a concave spot (a neighbouring column's solid at the pixel's own depth, under
+#: an overhang), where every ray would be blocked at its first step (issue 21: AO 0.005 against a
+#: reference 0.54). Half keeps the one-bin clearance of a surface facing the camera nearly intact
+#: (a smaller one lets the pixel's own bin block it) and was enough on the cases measured.
+LIFT_PULLBACK = 0.5
 
 # --------------------------------------------------------------------------
 # the pixel frame and the projection

@@ -107,7 +107,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic, overload
 
-from ..constants import BAYER4, IN_FRONT, LIFT_BINS, LIFT_PIXELS, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH, STEP_SPAN
+from ..constants import BAYER4, IN_FRONT, LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH, STEP_SPAN
 from .shared import direction_table, step_table  # the tables (importable from here, as before)
 from .threads import num_threads, run_jobs, thread_pool
 
@@ -137,7 +137,7 @@ _Frame = namedtuple("_Frame", "b i j fx fy cx cy x0 x1 x2 xn n0 n1 n2")
 #: The flat column pyramid (voxel.pyramid.flatten_pyramid): rows of NW words, level l's first row at
 #: offsets[l], dims[l] = (ceil(H / 2^l), ceil(W / 2^l)), levels 0 .. L.
 _Pyramid = namedtuple("_Pyramid", "table offsets dims NW L")
-_Setup = namedtuple("_Setup", "b fx fy cx cy nb bs o0 o1 o2 n0 n1 n2 t0 t1 t2 c0 c1 c2 rank jrank")
+_Setup = namedtuple("_Setup", "b fx fy cx cy nb bs o0 o1 o2 n0 n1 n2 t0 t1 t2 c0 c1 c2 rank jrank x0 x1 x2 eps")
 
 _KERNEL = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")  # the row kernels
 _HELPER = dict(cache=True, inline="always", error_model="numpy")  # inlined in numba's IR, then optimised with the caller
@@ -293,7 +293,29 @@ def _pixel_setup(p, zz, px, n_xy, steps):
     rank = px.bayer[i % 4, j % 4]  # rotation rank (methods.screen.pixel_noise)
     jrank = px.bayer[(i + 2) % 4, (j + 1) % 4]  # jitter rank
     return _Setup(f.b, f.fx, f.fy, f.cx, f.cy, nb, bs, o0, o1, o2, f.n0, f.n1, f.n2, t0, t1, t2, c0, c1, c2, rank,
-                  jrank)
+                  jrank, f.x0, f.x1, f.x2, eps)
+
+
+@njit(**_HELPER)
+def _pull_back(q, zz, H, W, vx, like):
+    """The step march's setup ``q`` with LIFT_PULLBACK of its lift where the lifted origin lies in
+    a set bin of the column it projects into (methods.vsao.march_voxels_torch: a concave spot)."""
+    T = like.dtype.type
+    qz = -q.o2
+    in_front = qz > T(IN_FRONT) * zz  # geometry.project
+    qz_safe = qz if in_front else T(1)
+    jj = np.floor(q.fx * q.o0 / qz_safe + q.cx)
+    ii = np.floor(q.cy - q.fy * q.o1 / qz_safe)
+    bo = np.floor((qz - q.nb) / q.bs)
+    if not (in_front and ii >= 0 and ii < H and jj >= 0 and jj < W and bo >= 0 and bo <= T(vx.NW * 32 - 1)):
+        return q
+    k = np.int64(bo)
+    base = q.b * H * W * vx.NW + (np.int64(ii) * W + np.int64(jj)) * vx.ps
+    if (np.int64(vx.tabf[base + (k >> 5) * vx.ws]) >> (k & 31)) & 1 == 0:
+        return q
+    eps = q.eps * T(LIFT_PULLBACK)
+    return _Setup(q.b, q.fx, q.fy, q.cx, q.cy, q.nb, q.bs, q.x0 + eps * q.n0, q.x1 + eps * q.n1, q.x2 + eps * q.n2,
+                  q.n0, q.n1, q.n2, q.t0, q.t1, q.t2, q.c0, q.c1, q.c2, q.rank, q.jrank, q.x0, q.x1, q.x2, eps)
 
 
 @njit(**_HELPER)
@@ -416,7 +438,7 @@ def _march_steps_rows(r0, rstep, px, vx, tsflat, tspflat, first, out):
             zz = _depth(px.z, p, out)
             if not zz > T(0):
                 continue
-            q = _pixel_setup(p, zz, px, out[p], S)
+            q = _pull_back(_pixel_setup(p, zz, px, out[p], S), zz, px.H, W, vx, out)
             _pixel_codes(zz, px.dtab, q, tsflat[q.jrank], tspflat[q.jrank], first, px.H, W, vx.NW * 32, dscr, code)
             img0 = q.b * px.H * W * vx.NW
             visible = 0
@@ -666,10 +688,11 @@ def _ray_blocked_typed(grid, q, H, W, radius, zmin, wx, wy, wz):
 
 
 @njit(**_KERNEL)
-def _march_exact_rows(r0, rstep, px, grid, out):
+def _march_exact_rows(r0, rstep, px, grid, vx0, out):
     """An exact traversal over rows r0, r0 + rstep, ... (out and px as
     _march_steps_rows'): the DDA through the voxels where ``grid`` is the
-    :data:`_Voxels`, the pyramid walk where it is the :data:`_Pyramid`."""
+    :data:`_Voxels`, the pyramid walk where it is the :data:`_Pyramid`; vx0: the
+    :data:`_Voxels` of level 0, where the lift's origin is tested (_pull_back)."""
     T = out.dtype.type
     W = px.W
     M = px.dtab.shape[1]
@@ -678,7 +701,7 @@ def _march_exact_rows(r0, rstep, px, grid, out):
             zz = _depth(px.z, p, out)
             if not zz > T(0):
                 continue
-            q = _pixel_setup(p, zz, px, out[p], 0)
+            q = _pull_back(_pixel_setup(p, zz, px, out[p], 0), zz, px.H, W, vx0, out)
             zmin = T(IN_FRONT) * zz
             visible = 0
             for m in range(M):
@@ -767,7 +790,7 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
     out_t.sqrt_()
     vx = _Voxels(NW, tabf, 1, H * W)
     if traversal == "dda":
-        run_jobs(pool, _march_exact_rows, [(r0, rs, px, vx, out) for r0, rs in jobs])
+        run_jobs(pool, _march_exact_rows, [(r0, rs, px, vx, vx, out) for r0, rs in jobs])
     elif traversal == "pyramid":
         if pyramid is None:
             raise ValueError("traversal 'pyramid' needs `pyramid`: (table, offsets) of voxel.pyramid.flatten_pyramid")
@@ -775,7 +798,7 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
         L = offsets.numel() - 2
         dims = np.array([[-(-H // 2 ** lv), -(-W // 2 ** lv)] for lv in range(L + 1)], dtype=np.int64)
         pyr = _Pyramid(table.numpy(), offsets.numpy(), dims, NW, L)
-        run_jobs(pool, _march_exact_rows, [(r0, rs, px, pyr, out) for r0, rs in jobs])
+        run_jobs(pool, _march_exact_rows, [(r0, rs, px, pyr, _Voxels(NW, pyr.table, NW, 1), out) for r0, rs in jobs])
     else:
         tstab = step_table(steps, float(radius), dtype).numpy()
         M, S = directions, steps

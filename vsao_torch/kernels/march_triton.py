@@ -79,6 +79,9 @@ def _march_kernel(vox_ptr, depth_ptr, nrm_ptr, par_ptr, dtab_ptr, tstab_ptr, bay
     eps, rz, n_xy = tc.ray_lift(zz, xn, bs, fx, cos_view, n2)
     w_z = mu * n2 + mu_c * n_xy
     eps = eps + tl.maximum(tc.div(0.5 * w_z * cos_view, rz) - mu, 0.0) * step_len
+    # LIFT_PULLBACK of it where the origin lies in a set bin of its column (screen.pull_back_lift)
+    eps = tc.pulled_back(eps, fg, zz, x0, x1, x2, n0, n1, n2, fx, fy, cx, cy, nb, bs, in_front_rel, vox_ptr, b64, H, W,
+                         NW, PIXEL_MAJOR=False)
     o0 = x0 + eps * n0
     o1 = x1 + eps * n1
     o2 = x2 + eps * n2

@@ -116,6 +116,13 @@ def _traverse_kernel(vox_ptr, tab_ptr, off_ptr, depth_ptr, nrm_ptr, par_ptr, dta
     fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view = tc.pixel_frame(depth_ptr, nrm_ptr, b64, i_px, j_px, in_img, pix,
                                                                   HW, fx, fy, cx, cy, DT)
     eps, _, _ = tc.ray_lift(zz, xn, bs, fx, cos_view, n2)
+    # LIFT_PULLBACK of it where the origin lies in a set bin of its column (screen.pull_back_lift)
+    if PYRAMID:
+        eps = tc.pulled_back(eps, fg, zz, x0, x1, x2, n0, n1, n2, fx, fy, cx, cy, nb, bs, in_front_rel, tab_ptr, b64,
+                             H, W, NW, PIXEL_MAJOR=True)
+    else:
+        eps = tc.pulled_back(eps, fg, zz, x0, x1, x2, n0, n1, n2, fx, fy, cx, cy, nb, bs, in_front_rel, vox_ptr, b64,
+                             H, W, NW, PIXEL_MAJOR=False)
     o0 = x0 + eps * n0
     o1 = x1 + eps * n1
     o2 = x2 + eps * n2

@@ -30,7 +30,7 @@ import torch
 from .. import constants as C  # read as module attributes in the jitted code: folded as literals
 
 __all__ = ["lazy_jit", "bind", "kernel_loader", "BAYER4", "div", "sqrt", "tile_pixels", "load_march_params",
-           "pixel_frame", "ray_lift", "tangent_frame", "bayer_rank", "ray_direction", "word_bits", "store_ao",
+           "pixel_frame", "ray_lift", "pulled_back", "tangent_frame", "bayer_rank", "ray_direction", "word_bits", "store_ao",
            "direction_tables", "check_tile", "check_device", "check_march_inputs", "march_params"]
 
 #: 4x4 ordered-dither ranks, row-major, as the oracles' per-pixel rotation and jitter
@@ -186,6 +186,30 @@ def ray_lift(zz, xn, bs, fx, cos_view, n2):
     n_xy = sqrt(tl.maximum(1 - n2 * n2, 0.0))
     eps = div(C.LIFT_BINS * bs * cos_view, rz) + C.LIFT_PIXELS * div(zz, fx) * n_xy
     return eps, rz, n_xy
+
+
+@lazy_jit
+def pulled_back(eps, fg, zz, x0, x1, x2, n0, n1, n2, fx, fy, cx, cy, nb, bs, in_front_rel, word_ptr, b64, H, W, NW,
+                PIXEL_MAJOR: tl.constexpr):
+    """``eps`` times LIFT_PULLBACK where the lifted origin lies in a set bin of the column it projects
+    into (methods.screen.pull_back_lift: a concave spot). word_ptr: level-0 words, (B, NW, H, W)
+    planes, or PIXEL_MAJOR rows of NW words (the flattened pyramid)."""
+    oz = -(x2 + eps * n2)
+    front = oz > in_front_rel * zz
+    oz_safe = tl.where(front, oz, 1)
+    jo = tl.floor(div(fx * (x0 + eps * n0), oz_safe) + cx)
+    io = tl.floor(cy - div(fy * (x1 + eps * n1), oz_safe))
+    bo = tl.floor(div(oz - nb, bs))
+    inside = fg & front & (io >= 0) & (io < H) & (jo >= 0) & (jo < W) & (bo >= 0) & (bo <= NW * 32 - 1)
+    k = tl.where(inside, bo, 0).to(tl.int32)
+    pix = (tl.where(inside, io, 0).to(tl.int32) * W + tl.where(inside, jo, 0).to(tl.int32)).to(tl.int64)
+    w = (k >> 5).to(tl.int64)
+    if PIXEL_MAJOR:
+        addr = (b64 * H * W + pix) * NW + w
+    else:
+        addr = b64 * NW * H * W + w * H * W + pix
+    word = tl.load(word_ptr + addr, mask=inside, other=0)
+    return tl.where(inside & (((word >> (k & 31)) & 1) != 0), eps * C.LIFT_PULLBACK, eps)
 
 
 @lazy_jit

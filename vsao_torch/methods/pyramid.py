@@ -128,7 +128,7 @@ def pyramid_rays(voxels, near, far, depth, normals, K, radius, directions, *, ma
     for idx in foreground_indices(z_img).split(CHUNK):
         f = pixel_frame(idx, H, W, z_img, normals, K)
         N = idx.numel()
-        fixed, j, i, live = column_rays(f, near, far, bins, radius, directions)
+        fixed, j, i, live = column_rays(f, near, far, bins, radius, directions, table, H, W)
         fixed = torch.cat([fixed, torch.stack([j, i], 1)], 1)  # j, i: the origin's, kept
         zero = torch.zeros_like(j)
         pos = torch.stack([zero, j, i, zero, zero], 1)  # t, J, I, level, last cell empty

@@ -15,13 +15,13 @@ from torch import nn
 from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..constants import (BAYER4, BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR, GOLDEN_ANGLE, IN_FRONT,
-                         LIFT_BINS, LIFT_PIXELS, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH)
-from ..geometry import normals_from_depth, tangent_frames, usable_normals
+                         LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH)
+from ..geometry import normals_from_depth, project, tangent_frames, usable_normals
 
 __all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
            "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
-           "ScreenAOModule", "ray_lift", "column_rays"]
+           "ScreenAOModule", "ray_lift", "pull_back_lift", "column_rays"]
 
 #: Foreground pixels per chunk: keeps each step's temporaries in cache
 #: (measured 3.4x faster at 640x480, VSAO balanced, than one pass); results
@@ -341,6 +341,25 @@ def ray_lift(f, bin_size, radius, directions, steps=None):
     return lift
 
 
+def pull_back_lift(f, lift, table, near_b, bin_size, H, W, NW):
+    """``lift`` (N,), times :data:`~vsao_torch.constants.LIFT_PULLBACK` where the
+    lifted origin lies in a set bin of the column it projects into: the tangent
+    plane the lift clears models the surface across half a pixel only, so an
+    origin in solid marks a concave spot (a neighbouring column's solid at the
+    pixel's own depth, under an overhang), where every ray would be blocked at
+    its first step. ``table``: the voxels pixel-major, row b H W + i W + j of NW
+    int32 words first (the pyramid's level 0 too); near_b, bin_size (N,)."""
+    o = f.x + lift[:, None] * f.n
+    u, v, oz, in_front = project(o[:, None, :], f.fx, f.fy, f.cx, f.cy, f.z)
+    jj, ii, bo = torch.floor(u[:, 0]), torch.floor(v[:, 0]), torch.floor((oz[:, 0] - near_b) / bin_size)
+    inside = in_front[:, 0] & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W) & (bo >= 0) & (bo <= NW * 32 - 1)
+    zero = torch.zeros_like(bo)
+    row = f.b * (H * W) + torch.where(inside, ii, zero).long() * W + torch.where(inside, jj, zero).long()
+    bo = torch.where(inside, bo, zero).long()
+    occupied = inside & (((table[row * NW + bo // 32] >> (bo % 32).int()) & 1) != 0)
+    return torch.where(occupied, lift * LIFT_PULLBACK, lift)
+
+
 class StepRays(NamedTuple):
     """The step march's rays of N pixels, shared by the hard torch march, the
     soft march and so the kernels' oracle: q_s = o + t_s w_m."""
@@ -411,14 +430,15 @@ def cross_v(V, r: ColumnRay, inf):
     return torch.where(r.sv * slope < 0, ((r.cy - V) * r.z0 - r.fy * r.oy) / slope, inf)
 
 
-def column_rays(f, near, far, bins, radius, directions):
+def column_rays(f, near, far, bins, radius, directions, table, H, W):
     """The rays of the exact traversals (DDA and pyramid), one row per ray
     (ray m of pixel n at n * M + m): what stays fixed along each, where it
     starts, and which start in front of the camera.
 
     Args:
         f: the :class:`PixelFrame` of N pixels; near, far: (B,) the voxel
-            range; bins: bins per column; radius: R; directions: M.
+            range; bins: bins per column; radius: R; directions: M; table:
+            the voxels pixel-major, as :func:`pull_back_lift` reads them, of H x W images.
     Returns:
         ``(fixed, j, i, live)``: fixed (N M, 16) float64, the columns of a
         :class:`ColumnRay` (``ColumnRay(*fixed.unbind(1))``); j, i (N M,) the
@@ -426,7 +446,8 @@ def column_rays(f, near, far, bins, radius, directions):
     """
     N, M = f.z.shape[0], directions
     near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
-    o = f.x + ray_lift(f, bin_size, radius, directions)[:, None] * f.n
+    lift = pull_back_lift(f, ray_lift(f, bin_size, radius, directions), table, near_b, bin_size, H, W, bins // 32)
+    o = f.x + lift[:, None] * f.n
     rot, _ = pixel_noise(f.i, f.j)
     w = cosine_directions(directions, 2 * math.pi * rot, f.n).reshape(N * M, 3)
     wx, wy, wz = w.unbind(1)

@@ -34,7 +34,7 @@ from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, configure, get_preset
 from .pyramid import march_voxels_pyramid_torch
 from .screen import ColumnRay, column_rays, cross_u, cross_v, edge_aware_blur, finish, half_back_depths, prepare, \
-    ray_lift, run_per_pixel, step_rays, tone
+    pull_back_lift, ray_lift, run_per_pixel, step_rays, tone
 from .soft import gradient_mode, soft_oriented_ao, straight_through
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
@@ -205,7 +205,9 @@ def march_voxels_torch(voxels, near, far, depth, normals, K, radius, directions,
 
     def per_chunk(idx, f):
         near_b, bin_size = near[f.b], ((far - near) / bins)[f.b]
-        rays = step_rays(f, ray_lift(f, bin_size, radius, directions, steps), radius, directions, steps)
+        lift = ray_lift(f, bin_size, radius, directions, steps)
+        lift = pull_back_lift(f, lift, table, near_b, bin_size, H, W, NW)
+        rays = step_rays(f, lift, radius, directions, steps)
         visible = torch.zeros(idx.numel(), dtype=torch.float64, device=dev)
         for m in range(directions):
             q = rays.origin[:, None, :] + rays.ts[..., None] * rays.dirs[:, m, None, :]  # (N, S, 3)
@@ -263,7 +265,7 @@ def march_voxels_dda_torch(voxels, near, far, depth, normals, K, radius, directi
 
     def per_chunk(idx, f):
         N, M = idx.numel(), directions
-        fixed, j, i, live = column_rays(f, near, far, bins, radius, directions)
+        fixed, j, i, live = column_rays(f, near, far, bins, radius, directions, table, H, W)
         pos = torch.stack([torch.zeros_like(j), j, i], 1)  # where each ray is: t, column j, row i
         ray = torch.arange(N * M, device=dev)
         fixed, pos, ray = fixed[live], pos[live], ray[live]
