@@ -6,7 +6,9 @@ as `vsao bake` places them.
 The specks came from smoothed normals past a silhouette: a visible surface
 faces the camera, but a normal interpolated across its neighbours' faces
 leans past the line of sight there, and negating it (as a reversed normal is
-negated) turned it into the mesh, so every ray started inside its solid voxels.
+negated) turned it into the mesh, so every ray started inside its solid voxels. A concave spot under an
+overhang did the same with a right normal: the lift put the ray origin in the
+neighbouring column's solid (the march now keeps LIFT_PULLBACK of the lift there).
 """
 import numpy as np
 import pytest
@@ -19,9 +21,9 @@ from vsao_torch.embree import EmbreeScene
 from vsao_torch.geometry import usable_normals
 from vsao_torch.scenes import pybullet_data_path
 
-#: the first 5 of 6 sphere views: the 6th of the bunny at this size has one pixel off by 0.53 from a
-#: cause still open (a neighbour column's solid span at the pixel's own depth, where its normal points:
-#: a concave pixel under an overhang, not a silhouette)
+#: all 6 sphere views: the 6th of the bunny at this size had a pixel off by 0.53 (a concave spot whose
+#: lifted ray origin lay in a neighbouring column's solid at the pixel's own depth: LIFT_PULLBACK),
+#: not a silhouette
 W, H, VIEWS = 64, 48, 6
 #: the radius as a fraction of the bounding-box diagonal (`vsao bake --radius 0.1x`)
 RADIUS = 0.1
@@ -35,7 +37,7 @@ def _mesh(name):
 def test_isolated_mesh_has_no_gross_error(name):
     mesh = _mesh(name)
     scene = EmbreeScene.of(mesh)
-    cams = view_cameras(mesh.bounds, VIEWS, W, H)[:5]
+    cams = view_cameras(mesh.bounds, VIEWS, W, H)
     radius = RADIUS * float(np.linalg.norm(mesh.extents))
     # Embree's G-buffer: the same crease normals as GL's, and no GL needed
     gb = render_gbuffer(mesh, cams, backend="embree")
