@@ -123,6 +123,7 @@ import torch
 from torch.utils.checkpoint import checkpoint
 
 from ..checks import check_count, check_thickness, check_voxels, foreground, per_image
+from ..constants import LIFT_PULLBACK
 from ..geometry import project
 from ..voxel import depth_bins
 from ..voxel.grid import resolve_grid
@@ -312,7 +313,17 @@ def _chunk_visibility(z, n_view, K, idx, columns, own, near, far, bin_size, rays
     f = pixel_frame(idx, H, W, z, n_view, K)
     bs = bin_size[f.b]
     radius, M, S, width = rays.radius, rays.directions, rays.steps, rays.width
-    lift = ray_lift(f, bs, radius, M, S) + SOFT_LIFT * width
+    lift = ray_lift(f, bs, radius, M, S)
+    if own is not None:  # mesh layers: the hard march's pull-back (screen.pull_back_lift), on the runs
+        o = (f.x + lift[:, None] * f.n).detach()
+        u, v, oz, in_front = project(o[:, None, :], f.fx, f.fy, f.cx, f.cy, f.z)
+        jj, ii, bo = torch.floor(u[:, 0]), torch.floor(v[:, 0]), torch.floor((oz[:, 0] - near[f.b]) / bs)
+        inside = in_front[:, 0] & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W)
+        row = f.b * (H * W) + ii.long().clamp(0, H - 1) * W + jj.long().clamp(0, W - 1)
+        first, last = columns[row].long().unbind(-1)  # (N, R) bins, -1 for no run
+        occupied = inside & ((first >= 0) & (first <= bo[:, None]) & (bo[:, None] <= last)).any(1)
+        lift = torch.where(occupied, lift * LIFT_PULLBACK, lift)
+    lift = lift + SOFT_LIFT * width
     o, dirs, ts = step_rays(f, lift, radius, M, S)
     N = idx.numel()
     q = o[:, None, None, :] + ts[:, None, :, None] * dirs[:, :, None, :]  # (N, M, S, 3)
