@@ -83,6 +83,18 @@ def test_view_planning_places_only_the_chunks_views(tmp_path, monkeypatch):
                for c, v in zip(r["cameras"], chunk))
 
 
+@pytest.mark.parametrize("mode", ["sphere", "orbit"])
+def test_a_chunks_cameras_are_the_whole_lists_whatever_its_size(mode):
+    # a resume redoes single views: each must be the camera the whole list holds, bit for bit
+    # (a BLAS product over all rows rounded view 0 of 8 otherwise than over one row)
+    box = [[-0.3, -0.2, -0.1], [0.5, 0.4, 0.7]]
+    for n in (1, 2, 7, 8, 33):
+        every = [c.cam_to_world for c in views.view_cameras(box, n, 8, 6, mode=mode, seed=3)]
+        for chunk in [[k] for k in range(n)] + [list(range(n // 2, n))]:
+            some = views.view_cameras(box, n, 8, 6, mode=mode, seed=3, views=chunk)
+            assert all(np.array_equal(c.cam_to_world, every[k]) for c, k in zip(some, chunk)), (n, chunk)
+
+
 @pytest.mark.parametrize("args, flag", [(("--views", "1000000000"), "--views"),
                                         (("--width", "8000", "--height", "8000"), "--width")])
 def test_absurd_sizes_are_refused_at_once(tmp_path, args, flag):

@@ -65,7 +65,10 @@ def fibonacci_directions(n: int, seed: int = 0, views=None) -> np.ndarray:
     phi = k * math.pi * (3.0 - math.sqrt(5.0))  # the golden angle
     s = np.sqrt(1.0 - z * z)
     d = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
-    return d @ _rotation(seed).T
+    R = _rotation(seed)
+    # d @ R.T written out: a BLAS product may round a row differently with the number of rows (one row
+    # takes another path), and a chunk's camera must be bit for bit the one of the whole list
+    return d[:, 0:1] * R[:, 0] + d[:, 1:2] * R[:, 1] + d[:, 2:3] * R[:, 2]
 
 
 def orbit_directions(n: int, elevation_deg: float = 30.0, up=(0.0, 1.0, 0.0), seed: int = 0,
