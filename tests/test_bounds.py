@@ -150,3 +150,20 @@ def test_far_from_the_origin_bakes_as_at_it(tmp_path):
         np.testing.assert_allclose(cam_b[:3, 3], cam_a[:3, 3] + offset, rtol=0, atol=1e-6)
         np.testing.assert_allclose(cam_b[:3, :3], cam_a[:3, :3], rtol=0, atol=1e-8)
     assert shadowed > 20  # the floor's contact shadow is there to compare, not only the 1.0 of open surfaces
+
+
+def test_a_depth_scale_or_focal_length_past_float32_is_refused(tmp_path):
+    # --depth-scale 1e-300 made an all-inf depth reported "ok"; --fx 1e300 an inf K failing every map
+    from PIL import Image
+
+    Image.fromarray(np.full((24, 32), 1500, np.uint16)).save(tmp_path / "d.png")
+    intr = ("--fx", "30", "--fy", "30", "--cx", "16", "--cy", "12")
+    p = run_vsao("ao", tmp_path / "d.png", "--out", tmp_path / "o", *intr, "--radius", "0.5",
+                 "--depth-scale", "1e-300", "--quiet", check=False)
+    assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
+    (rec,) = manifest_lines(tmp_path / "o")
+    assert rec["status"] == "failed" and "depth_scale 1e-300" in rec["error"] and "float32" in rec["error"]
+    p = run_vsao("ao", tmp_path / "d.png", "--out", tmp_path / "o2", "--fx", "1e300", "--fy", "1e300",
+                 "--cx", "16", "--cy", "12", "--radius", "0.5", "--quiet", check=False)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "'fx' must lie in" in p.stderr, p.stderr
+    assert not (tmp_path / "o2").exists()

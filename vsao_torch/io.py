@@ -297,7 +297,13 @@ def read_depth(path, depth_scale: float | None = None) -> np.ndarray:
     a, full = _read_single_channel(path, "depth", DEPTH_FORMATS, _EXR_DEPTH_NAMES)
     scale = depth_scale if depth_scale is not None else (PNG_DEPTH_SCALE if full else 1.0)
     d = a.astype(np.float64) / scale  # float64, then one rounding to float32: x / 1 stays exact
-    return np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
+    valid = np.isfinite(d) & (d > 0)
+    top = float(d[valid].max()) if valid.any() else 0.0
+    if top > np.finfo(np.float32).max:  # would round to inf: a wrong scale, not a hole
+        raise ValueError(f"depth map {os.fspath(path)}: a stored value / depth_scale {scale:g} is {top:.3g}, past "
+                         f"float32's {np.finfo(np.float32).max:.3g}: expected a depth_scale giving scene units "
+                         "(stored value / depth_scale = depth)")
+    return np.where(valid, d, 0).astype(np.float32)
 
 
 def write_normals(path, normals) -> None:

@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..checks import FOCAL_RANGE
 from ..errors import ArgumentError, ArgumentPathError, one_line
 from ..io import DEPTH_FORMATS, NORMALS_FORMATS, read_depth, read_normals, read_text
 from .core import (Radius, channel_files, check_choice, check_count, check_device, check_formats, check_method,
@@ -79,10 +80,14 @@ class Intrinsics:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"intrinsics: '{k}' must be a positive focal length in pixels, got {v!r}")
+            if not FOCAL_RANGE[0] <= v <= FOCAL_RANGE[1]:  # the operators' own range (float32 projections)
+                raise ValueError(f"intrinsics: '{k}' must lie in [{FOCAL_RANGE[0]:g}, {FOCAL_RANGE[1]:g}] pixels, "
+                                 f"got {v!r}")
         for k in ("cx", "cy"):
             v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise ValueError(f"intrinsics: '{k}' must be a finite number of pixels, got {v!r}")
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and abs(v) <= FOCAL_RANGE[1]):
+                raise ValueError(f"intrinsics: '{k}' must be a finite number of pixels (at most "
+                                 f"{FOCAL_RANGE[1]:g} from the corner), got {v!r}")
         for k in ("width", "height"):
             v = getattr(self, k)
             if v is not None and (isinstance(v, bool) or int(v) != v or v < 1):
