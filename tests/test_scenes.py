@@ -1,5 +1,6 @@
 """The evaluation suite covers the hard cases it claims to: thin parts,
-grazing cameras, meshes that are not watertight; every view sees its scene."""
+grazing cameras, meshes that are not watertight, clutter, interiors, CAD
+parts, isolated meshes, close-ups; every view sees its scene."""
 import numpy as np
 import pytest
 
@@ -7,24 +8,53 @@ import vsao_torch as vs
 
 
 @pytest.fixture(scope="module")
-def suite():
-    return {name: (mesh, cams, radius) for name, mesh, cams, radius in vs.scene_suite(64, 48)}
+def suite_list():
+    return vs.scene_suite(64, 48)
 
 
-def test_names_and_views(suite):
-    assert len(suite) == len(set(suite)) >= 16
+@pytest.fixture(scope="module")
+def suite(suite_list):
+    return {name: (mesh, cams, radius) for name, mesh, cams, radius in suite_list}
+
+
+def test_names_and_views(suite, suite_list):
+    names = [s[0] for s in suite_list]
+    assert len(names) == len(set(names)) >= 26
     for name, (mesh, cams, radius) in suite.items():
-        assert len(cams) == 3, name  # views 0, 1 tune; view 2 is held out
+        assert len(cams) == 3, name  # all three views are scored; whole scenes are held out
         eyes = np.stack([c.cam_to_world[:3, 3] for c in cams])
         assert np.linalg.norm(eyes[:, None] - eyes[None], axis=-1)[np.triu_indices(3, 1)].min() > 0, name
         assert radius > 0 and np.isfinite(radius)
 
 
+def test_every_scene_has_a_kind_and_the_kinds_cover_the_hard_cases(suite):
+    from vsao_torch.scenes import REQUIRED_KINDS, SCENE_KINDS
+
+    assert set(SCENE_KINDS) == set(suite)
+    kinds = list(SCENE_KINDS.values())
+    assert REQUIRED_KINDS <= set(kinds)
+    # Four folds each get a thin, a cluttered and a scanned scene.
+    for kind in ("thin", "clutter", "scanned"):
+        assert kinds.count(kind) >= 4, kind
+
+
+def test_the_first_sixteen_scenes_stay_as_they_were(suite_list):
+    """Cached references and other tests use them: new scenes are appended."""
+    first = ["open_plane", "box_on_plane", "sphere_on_plane", "room_corner", "stairs", "city_block",
+             "torus_on_plane", "samurai_monastery", "kiva_shelf", "stadium", "husky_robot", "thin_chair",
+             "duck_grazing", "mug_on_plane", "terrain_scan", "floor_grazing"]
+    assert [s[0] for s in suite_list[:16]] == first
+    name, mesh, cams, radius = suite_list[0]
+    assert radius == 1.0 and len(mesh.faces) == 12
+    np.testing.assert_array_equal(cams[0].cam_to_world, vs.scenes._orbit((0, 0, 0), 6.0, (30,), 35, 64, 48)[0]
+                                  .cam_to_world)
+
+
 def test_hard_cases_are_there(suite):
     open_meshes = [n for n, (m, _, _) in suite.items() if not m.is_watertight]
-    assert {"duck_grazing", "terrain_scan"} <= set(open_meshes)
+    assert {"duck_grazing", "terrain_scan", "rock_scan"} <= set(open_meshes)
     # Grazing: the view axis meets the floor (y = 0) at under 5 degrees.
-    for name in ("duck_grazing", "floor_grazing"):
+    for name in ("duck_grazing", "floor_grazing", "laikago_grazing"):
         for cam in suite[name][1]:
             forward = -cam.cam_to_world[:3, 2]
             assert 0 < -forward[1] < np.sin(np.radians(5)), name
@@ -32,14 +62,19 @@ def test_hard_cases_are_there(suite):
     mesh, _, radius = suite["thin_chair"]
     legs = [b for b in mesh.split(only_watertight=False) if b.extents[1] > 0.5 and max(b.extents[[0, 2]]) < 0.1]
     assert len(legs) >= 4 and max(max(b.extents[[0, 2]]) for b in legs) < radius / 10
+    # Isolated: no floor, so the background shows around the mesh.
+    for name in ("soccerball_isolated", "a1_trunk_isolated"):
+        depth = vs.render_gbuffer(suite[name][0], suite[name][1]).depth
+        assert ((depth > 0).float().mean((1, 2, 3)) < 0.9).all(), name
+    # Interior: seen from inside a closed room, every pixel is geometry.
+    assert (vs.render_gbuffer(suite["room_interior"][0], suite["room_interior"][1]).depth > 0).all()
 
 
 def test_every_view_sees_foreground(suite):
-    for name in ("thin_chair", "duck_grazing", "mug_on_plane", "terrain_scan", "floor_grazing"):
-        mesh, cams, _ = suite[name]
-        for cam in cams:
-            depth = vs.render_gbuffer(mesh, cam).depth
-            assert (depth > 0).float().mean() > 0.3, name
+    for name, (mesh, cams, _) in suite.items():
+        depth = vs.render_gbuffer(mesh, cams).depth
+        share = (depth > 0).float().mean((1, 2, 3))
+        assert (share > 0.3).all(), (name, share.tolist())
 
 
 def test_import_does_not_load_trimesh_until_a_mesh_is_needed():
