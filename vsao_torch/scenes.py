@@ -158,6 +158,12 @@ def _chair(leg: float = 0.035):
     return trimesh.util.concatenate(parts)
 
 
+def _load(*parts):
+    """A pybullet_data mesh without its materials: the appended scenes need only
+    geometry, and decoding (and, on copy, hashing) textures tripled their build time."""
+    return as_mesh(trimesh.load(pybullet_data_path(*parts), force=None, skip_materials=True))
+
+
 def _bar(p0, p1, radius, sections=8):
     """A thin cylinder from ``p0`` to ``p1`` (a bone, a rib, a rod)."""
     return trimesh.creation.cylinder(radius, segment=np.array([p0, p1], float), sections=sections)
@@ -199,7 +205,7 @@ def _urdf_pose(xyz, rpy):
 def _bicycle():
     """pybullet's bike.urdf assembled (frame, handlebar, wheels at their joints), Z-up."""
     def part(f, pose):
-        return as_mesh(pybullet_data_path("bicycle", "files", f)).apply_transform(pose)
+        return _load("bicycle", "files", f).apply_transform(pose)
     upright = _urdf_pose((0, 0, 0), (1.57, 0, 0))
     bar = _urdf_pose((0.70, 0, 0.22), (0, -0.261799387799149, 0))
     bar_visual = _urdf_pose((-0.03313875198364258, 0.0, -0.23958677053451538),
@@ -254,7 +260,7 @@ def _scattered(indices, size, spread, height_of, seed):
     n = len(indices)
     cols = int(np.ceil(np.sqrt(n)))
     for j, i in enumerate(indices):
-        m = _y_up(as_mesh(pybullet_data_path("random_urdfs", f"{i:03d}", f"{i:03d}.obj")))
+        m = _y_up(_load("random_urdfs", f"{i:03d}", f"{i:03d}.obj"))
         m.apply_translation(-m.bounds.mean(0))
         m.apply_scale(size * rng.uniform(0.7, 1.2) / max(m.extents))
         m.apply_transform(trimesh.transformations.rotation_matrix(rng.uniform(0, 2 * np.pi), (0, 1, 0)))
@@ -281,7 +287,7 @@ def _floor_clutter():
 def _dominoes():
     """pybullet's domino (scaled 8x: 20 x 5 x 41 cm slabs) standing along an S curve,
     every fifth one fallen against its neighbour, and lego bricks, on a floor."""
-    domino = as_mesh(pybullet_data_path("domino", "domino.obj"))
+    domino = _load("domino", "domino.obj")
     domino = _y_up(domino.apply_scale(8.0))
     domino.apply_translation((-domino.bounds.mean(0)[0], -domino.bounds[0, 1], -domino.bounds.mean(0)[2]))
     parts = [_floor(6)]
@@ -294,7 +300,7 @@ def _dominoes():
             m.apply_transform(trimesh.transformations.rotation_matrix(np.radians(25), (1, 0, 0), (0, 0, 0)))
         m.apply_transform(trimesh.transformations.rotation_matrix(yaw, (0, 1, 0)))
         parts.append(m.apply_translation((x, 0, z)))
-    lego = as_mesh(pybullet_data_path("lego", "lego.obj"))  # already Y-up
+    lego = _load("lego", "lego.obj")  # already Y-up
     for k, (x, z) in enumerate([(-0.6, 0.55), (-0.35, 0.6), (0.5, -0.6), (0.75, -0.5)]):
         m = lego.copy().apply_scale(0.5)
         m.apply_translation((x - m.bounds.mean(0)[0], -m.bounds[0, 1], z - m.bounds.mean(0)[2]))
@@ -348,7 +354,7 @@ def _differential():
              "diff_spider_shaft.stl")
     parts = [_floor(6)]
     for k, f in enumerate(files):
-        m = as_mesh(pybullet_data_path("differential", f)).apply_scale(0.01)
+        m = _load("differential", f).apply_scale(0.01)
         if m.extents[2] > 2 * max(m.extents[:2]):  # shafts lie down
             m.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0)))
         m = _y_up(m)
@@ -360,10 +366,10 @@ def _differential():
 
 def _laikago():
     """pybullet's laikago chassis lying on a floor with its four hip motors beside it."""
-    chassis = _y_up(as_mesh(pybullet_data_path("laikago", "chassis_zup.obj")))
+    chassis = _y_up(_load("laikago", "chassis_zup.obj"))
     chassis.apply_translation((-chassis.bounds.mean(0)[0], -chassis.bounds[0, 1], -chassis.bounds.mean(0)[2]))
     parts = [_floor(4), chassis]
-    hip = _y_up(as_mesh(pybullet_data_path("laikago", "hip_motor.obj")))
+    hip = _y_up(_load("laikago", "hip_motor.obj"))
     for x, z in ((-0.45, 0.35), (0.45, 0.35), (-0.2, -0.4), (0.4, -0.38)):
         m = hip.copy()
         m.apply_translation((x - m.bounds.mean(0)[0], -m.bounds[0, 1], z - m.bounds.mean(0)[2]))
@@ -379,7 +385,7 @@ def _isolated(mesh):
 
 def _lego_closeup():
     """Lego bricks (pybullet's lego, 32 x 23 x 32 cm with its studs) stacked on a plate."""
-    lego = as_mesh(pybullet_data_path("lego", "lego.obj"))  # already Y-up
+    lego = _load("lego", "lego.obj")  # already Y-up
     lego.apply_translation((-lego.bounds.mean(0)[0], -lego.bounds[0, 1], -lego.bounds.mean(0)[2]))
     parts = [_floor(4)]
     h = lego.extents[1] * 0.7  # studs sink into the brick above
@@ -458,16 +464,16 @@ def scene_suite(width: int = 240, height: int = 180):
     add("floor_clutter", _floor_clutter(), (0, 0.1, 0), 2.2, 35, 0.15, az=(10, 140, 260))
     add("domino_clutter", _dominoes(), (0, 0.15, 0), 2.4, 30, 0.15, az=(15, 110, 220))
     add("room_interior", _room(), (0, 0.8, 0), 1.5, 15, 0.4, az=(0, 120, 240))
-    add("teddy_on_floor", _on_floor(as_mesh(pybullet_data_path("teddy2_VHACD_CHs.obj")), 1.0), (0, 0.4, 0), 2.0,
+    add("teddy_on_floor", _on_floor(_load("teddy2_VHACD_CHs.obj"), 1.0), (0, 0.4, 0), 2.0,
         20, 0.25, az=(10, 140, 250))
-    add("bunny_near_floor", _on_floor(_y_up(as_mesh(pybullet_data_path("bunny.obj"))), 1.0), (0, 0.3, 0), 1.6, 8,
+    add("bunny_near_floor", _on_floor(_y_up(_load("bunny.obj")), 1.0), (0, 0.3, 0), 1.6, 8,
         0.25, az=(30, 150, 270))
     add("rock_scan", _rock(), (0, 0.2, 0), 2.4, 25, 0.3, az=(0, 120, 240))
     add("differential_parts", _differential(), (0, 0.1, 0), 2.4, 40, 0.15, az=(20, 150, 250))
     add("laikago_grazing", _laikago(), (0, 0.08, 0), 0.9, 3, 0.12, az=(30, 160, 280))
-    add("soccerball_isolated", _isolated(as_mesh(pybullet_data_path("soccerball.obj"))), (0, 0, 0), 1.25, 20, 0.25,
+    add("soccerball_isolated", _isolated(_load("soccerball.obj")), (0, 0, 0), 1.25, 20, 0.25,
         az=(0, 120, 240))
-    add("a1_trunk_isolated", _isolated(as_mesh(pybullet_data_path("a1", "meshes", "trunk.obj"))), (0, 0, 0), 0.38,
+    add("a1_trunk_isolated", _isolated(_load("a1", "meshes", "trunk.obj")), (0, 0, 0), 0.38,
         25, 0.08, az=(30, 150, 215))
     add("lego_closeup", _lego_closeup(), (0.15, 0.12, 0.15), 0.9, 35, 0.08, az=(20, 130, 250))
     add("panel_closeup", _panel(), (0, 0.02, 0), 0.6, 30, 0.06, az=(10, 130, 240))
