@@ -80,12 +80,12 @@ def test_bench_runs_and_writes_tables(tmp_path):
     files exist and every method family has points scored against the reference."""
     out = tmp_path / "b"
     r = _vsao("bench", "--out", str(out), "--scenes", "box_on_plane", "--sizes", "64x48", "--ref-spp", "64",
-              "--repeats", "1", "--skip-cost")
+              "--repeats", "1", "--skip-cost", "--views", "0")
     assert r.returncode == 0, r.stderr
     data = json.loads((out / "trade.json").read_text())
     fams = {row["family"] for row in data["rows"]}
     assert fams == {"vsao", "vsao mesh", "ssao", "hbao", "gtao", "vbao", "embree"}
-    assert all(0 < row["ssim"] <= 1 and row["ms"] > 0 for row in data["rows"])
+    assert all(0 < row["ssim"] <= 1 and row["ms"] > 0 and row["view"] == 0 for row in data["rows"])
     assert "Xeon" in data["machine"] or "cores" in data["machine"]
     assert (out / "trade_pareto.png").stat().st_size > 0 and "SSIM >= 0.95" in (out / "trade.md").read_text()
     (out / "trade.md").unlink()

@@ -115,7 +115,9 @@ def test_gaussian_ssim_is_wang_et_al():
     assert vs.ssim(a, b, gaussian=True) == pytest.approx(want, abs=0)
     assert vs.ssim(a, b, gaussian=True) != vs.ssim(a, b)
     s = vs.score(torch.tensor(a), torch.tensor(b), None)
-    assert set(s) == {"ssim", "ssim_gaussian", "mae", "contact_mae"}
+    assert set(s) == {"ssim", "ssim_gaussian", "mae", "contact_mae", "gross"}
+    assert s["gross"] == pytest.approx(float((np.abs(a - b) > 0.5).mean()))
+    assert vs.score(a, a, None)["gross"] == 0 and vs.score(np.zeros((8, 8)), np.ones((8, 8)), None)["gross"] == 1
     assert math.isnan(vs.score(a[:8, :8], b[:8, :8], None)["ssim_gaussian"])
     with pytest.raises(ValueError, match="11x11"):
         vs.ssim(a[:8, :8], b[:8, :8], gaussian=True)

@@ -7,13 +7,19 @@ uniform 7x7 window (every figure of this project uses it), with
 population covariances), as papers report it. ``mae``: mean |a - b| over
 foreground pixels. ``contact_mae``: the same over contact pixels, where the
 reference is below 0.9 (creases and contact shadows, where AO matters).
+``gross``: the share of foreground pixels off by more than 0.5 (an occluder
+missed or invented: the errors a viewer sees as specks or holes).
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-__all__ = ["ssim", "mae", "contact_mae", "score"]
+__all__ = ["ssim", "mae", "contact_mae", "gross", "score"]
+
+#: |ao - ref| above which a pixel counts as a gross error (``gross``): half the
+#: range, so the pixel is nearer the wrong end than the right one.
+GROSS_ERROR = 0.5
 
 #: Side of the Gaussian SSIM window: 2 * round(3.5 sigma) + 1 at sigma 1.5.
 GAUSSIAN_WINDOW = 11
@@ -70,9 +76,16 @@ def contact_mae(ao, ref, mask=None, threshold: float = 0.9) -> float:
     return mae(a, r, m & (r < threshold))
 
 
+def gross(ao, ref, mask=None, threshold: float = GROSS_ERROR) -> float:
+    """Fraction of foreground pixels with |ao - ref| > ``threshold``; NaN if the mask is empty."""
+    a, r, m = _prep(ao, ref, mask)
+    return float((np.abs(a - r)[m] > threshold).mean()) if m.any() else float("nan")
+
+
 def score(ao, ref, mask) -> dict:
     """``ssim`` (uniform 7x7 window), ``ssim_gaussian`` (Wang et al.'s window;
-    NaN below 11x11 pixels), ``mae`` and ``contact_mae``."""
+    NaN below 11x11 pixels), ``mae``, ``contact_mae`` and ``gross`` (share of
+    foreground pixels off by more than 0.5)."""
     small = min(_np(ao).shape) < GAUSSIAN_WINDOW
     return {"ssim": ssim(ao, ref, mask), "ssim_gaussian": float("nan") if small else ssim(ao, ref, mask, gaussian=True),
-            "mae": mae(ao, ref, mask), "contact_mae": contact_mae(ao, ref, mask)}
+            "mae": mae(ao, ref, mask), "contact_mae": contact_mae(ao, ref, mask), "gross": gross(ao, ref, mask)}

@@ -3,7 +3,8 @@ bench``, ``benchmarks/trade.py``): timed side by side in one process with the
 same threads, scored against a high-spp Embree reference on the same pixels.
 
 - :mod:`.timing`: the timer, peak memory, the machine's description;
-- :mod:`.trade`: the trade study over the scene suite;
+- :mod:`.trade`: the trade study over the scene suite (every view);
+- :mod:`.folds`: the hold-out by scene (k-fold cross-validation over scenes);
 - :mod:`.cost`: time and memory against resolution, bins and radius;
 - :mod:`.report`: tables and plots from measured rows.
 """
@@ -18,13 +19,14 @@ import torch
 
 from ..io import atomic_write_text
 from .cost import run_cost
+from .folds import DEFAULT_FOLDS, FOLD_SEED, best_by, cross_validate, fixed, scene_folds
 from .report import cost_figure, cost_tables, fastest_reaching, pareto_figure, trade_tables
 from .timing import Timing, machine_info, measure, peak_memory
-from .trade import LIGHT_SCENES, SIZES, cached_reference, run_trade, trade_settings
+from .trade import FAMILIES, LIGHT_SCENES, SIZES, VIEWS, cached_reference, run_trade, trade_settings
 
 __all__ = ["trade_settings", "run_trade", "run_cost", "cached_reference", "measure", "peak_memory", "machine_info",
            "fastest_reaching", "trade_tables", "cost_tables", "pareto_figure", "cost_figure", "add_arguments",
-           "run", "main"]
+           "run", "main", "scene_folds", "cross_validate", "fixed", "best_by"]
 
 
 def _size(s):
@@ -42,9 +44,16 @@ def _size(s):
 def add_arguments(p):
     p.add_argument("--out", default="vsao_bench", help="output folder (default: ./vsao_bench)")
     p.add_argument("--full", action="store_true",
-                   help="the full sweep: every suite scene, 320x240 to 1920x1080, more settings (hours on 2 cores)")
-    p.add_argument("--scenes", nargs="+", default=None,
-                   help=f"suite scenes (default: {' '.join(LIGHT_SCENES)}; with --full all)")
+                   help="the full sweep: 320x240 to 1920x1080, radius x0.5 x1 x2, more settings (many hours on 2 cores)")
+    p.add_argument("--scenes", nargs="+", default=None, help="suite scenes (default: the whole suite)")
+    p.add_argument("--quick", action="store_true", help=f"six scenes: {' '.join(LIGHT_SCENES)}")
+    p.add_argument("--views", nargs="+", type=int, default=list(VIEWS), choices=VIEWS,
+                   help="views scored per scene (default: 0 1 2; each setting is timed on the first only)")
+    p.add_argument("--families", nargs="+", default=None, choices=FAMILIES,
+                   help="only these method families (default: all)")
+    p.add_argument("--folds", type=int, default=DEFAULT_FOLDS,
+                   help=f"folds of the hold-out by scene (default {DEFAULT_FOLDS}; at most the number of scenes)")
+    p.add_argument("--fold-seed", type=int, default=FOLD_SEED, help="seed of the fold assignment (default: %(default)s)")
     p.add_argument("--sizes", nargs="+", type=_size, default=None,
                    help="resolutions WxH (default: 320x240; with --full 320x240 640x480 1280x720 1920x1080)")
     p.add_argument("--radius-scales", nargs="+", type=float, default=None,
@@ -71,13 +80,22 @@ def run(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     if not args.skip_trade:
-        scenes = args.scenes or (None if args.full else list(LIGHT_SCENES))  # None: the whole suite
+        if args.scenes and args.quick:
+            raise ValueError("--quick names its own scenes: give --scenes or --quick, not both")
+        if args.folds < 2:
+            raise ValueError(f"--folds must be >= 2, got {args.folds}")
+        scenes = args.scenes or (list(LIGHT_SCENES) if args.quick else None)  # None: the whole suite
         sizes = args.sizes or (list(SIZES) if args.full else [(320, 240)])
         scales = args.radius_scales or ([0.5, 1.0, 2.0] if args.full else [1.0])
         if any(not v > 0 for v in scales):
             raise ValueError(f"--radius-scales must be positive, got {scales}")
-        rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp,
-                               timing=Timing(args.device, args.repeats), radius_scales=scales)
+        rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp, views=args.views,
+                               timing=Timing(args.device, args.repeats), radius_scales=scales,
+                               families=args.families)
+        meta.update(folds=args.folds, fold_seed=args.fold_seed)
+        from .trade import write_json
+
+        write_json(os.path.join(args.out, "trade.json"), dict(meta, rows=rows))  # the folds, for --replot
         md = trade_tables(rows, meta)
         atomic_write_text(os.path.join(args.out, "trade.md"), md)
         pareto_figure(rows, os.path.join(args.out, "trade_pareto.png"),

@@ -25,15 +25,32 @@ def _case(r):
     return r.get("case", r["size"])
 
 
-def _mean_by_setting(rows, size):
-    """(family, setting) -> mean SSIM, MAE and ms over the scenes of case ``size``."""
+def _nanmean(vals):
+    vals = [v for v in vals if v is not None and not (isinstance(v, float) and np.isnan(v))]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+_SCORES = ("ssim", "ssim_gaussian", "mae", "contact_mae", "gross")
+
+
+def _by_scene(rows, size):
+    """(scene, family, setting) -> means over the scene's views of case ``size``
+    (``ms``: of its timed view; rows without ``view`` are one view each)."""
     acc = {}
     for r in rows:
         if _case(r) == size:
-            acc.setdefault((r["family"], r["setting"]), []).append(r)
-    return {k: dict(ssim=float(np.mean([r["ssim"] for r in v])), mae=float(np.mean([r["mae"] for r in v])),
-                    ssim_gaussian=float(np.mean([r.get("ssim_gaussian", np.nan) for r in v])),
-                    ms=float(np.mean([r["ms"] for r in v])), n=len(v)) for k, v in acc.items()}
+            acc.setdefault((r["scene"], r["family"], r["setting"]), []).append(r)
+    return {k: dict(**{m: _nanmean([r.get(m) for r in v]) for m in _SCORES}, ms=_nanmean([r["ms"] for r in v]),
+                    kind=v[0].get("kind", "other"), views=len(v)) for k, v in acc.items()}
+
+
+def _mean_by_setting(rows, size):
+    """(family, setting) -> mean SSIM, MAE, gross share and ms over the scenes of case ``size``."""
+    acc = {}
+    for (_, fam, setting), m in _by_scene(rows, size).items():
+        acc.setdefault((fam, setting), []).append(m)
+    return {k: dict(**{m: _nanmean([x[m] for x in v]) for m in _SCORES}, ms=_nanmean([x["ms"] for x in v]), n=len(v))
+            for k, v in acc.items()}
 
 
 def fastest_reaching(means, target):
@@ -45,13 +62,75 @@ def fastest_reaching(means, target):
     return best
 
 
+def _pct(v):
+    return "-" if np.isnan(v) else f"{100 * v:.2f} %"
+
+
+def _cv_cells(cv):
+    m, w = cv["mean"], cv["worst"]
+    return (f"{m['ssim']:.4f} / {w['ssim']:.4f} | {m['mae']:.4f} / {w['mae']:.4f} | "
+            f"{_pct(m['gross'])} / {_pct(w['gross'])}")
+
+
+def _held_out_tables(case_rows, means, scenes, meta):
+    """The hold-out by scene: folds, every fixed setting's held-out mean and
+    worst fold, each family's best setting chosen on the training folds, and
+    the table per scene kind."""
+    from .folds import DEFAULT_FOLDS, FOLD_SEED, best_by, cross_validate, fixed, scene_folds
+    from .trade import DEFAULTS
+
+    k = min(int(meta.get("folds", DEFAULT_FOLDS)), len(scenes))
+    if k < 2:
+        return ["Hold-out by scene: needs at least two scenes (one scene: no fold to hold out).", ""]
+    kinds = {r["scene"]: r.get("kind", "other") for r in case_rows}
+    folds = scene_folds(scenes, k, int(meta.get("fold_seed", FOLD_SEED)), kinds)
+    md = [f"Hold-out by scene: {k} folds, stratified by scene kind (`vsao_torch.bench.scene_folds`); every view "
+          "of a held-out scene is scored, none is seen by a choice. Cells: mean over folds / worst fold.", ""]
+    md += [f"- fold {i}: {', '.join(f)}" for i, f in enumerate(folds)] + [""]
+    md += ["Fixed settings, held out by scene:", "",
+           "| method | setting | ms | SSIM (all) | MAE (all) | > 0.5 off (all) | SSIM held out | MAE held out "
+           "| > 0.5 off held out |", "|---|---|---|---|---|---|---|---|---|"]
+    for (fam, setting), m in sorted(means.items(), key=lambda kv: (FAMILIES.index(kv[0][0]), kv[1]["ms"])):
+        cv = cross_validate(case_rows, fixed((fam, setting)), folds)
+        md.append(f"| {fam} | {setting} | {m['ms']:.0f} | {m['ssim']:.4f} | {m['mae']:.4f} | {_pct(m['gross'])} "
+                  f"| {_cv_cells(cv)} |")
+    md += ["", "Best setting of each family, chosen by mean SSIM on the training folds and scored on the held-out "
+           "fold (the cross-validated estimate of picking a family's best):", "",
+           "| method | SSIM held out | MAE held out | > 0.5 off held out | chosen per fold |", "|---|---|---|---|---|"]
+    for fam in FAMILIES:
+        if not any(f == fam for f, _ in means):
+            continue
+        cv = cross_validate(case_rows, best_by(lambda r: (r["family"], r["setting"]), "ssim",
+                                               allowed=lambda r, fam=fam: r["family"] == fam), folds)
+        md.append(f"| {fam} | {_cv_cells(cv)} | {'; '.join(f['setting'][1] for f in cv['folds'])} |")
+    by_scene = _by_scene(case_rows, _case(case_rows[0]))
+    fams = [f for f in FAMILIES if (f, DEFAULTS.get(f)) in means]
+    md += ["", "Per scene kind, each family at its default setting: SSIM / MAE / > 0.5 off (mean over the kind's "
+           "scenes and their views):", "",
+           "| kind | scenes | " + " | ".join(f"{f} {DEFAULTS[f]}" for f in fams) + " |", "|---" * (len(fams) + 2) + "|"]
+    for kind in sorted(set(kinds.values())):
+        names = [n for n in scenes if kinds[n] == kind]
+        cells = []
+        for f in fams:
+            pts = [by_scene[(n, f, DEFAULTS[f])] for n in names if (n, f, DEFAULTS[f]) in by_scene]
+            cells.append(f"{_nanmean([p['ssim'] for p in pts]):.3f} / {_nanmean([p['mae'] for p in pts]):.3f} / "
+                         f"{_pct(_nanmean([p['gross'] for p in pts]))}" if pts else "-")
+        md.append(f"| {kind} | {len(names)} | " + " | ".join(cells) + " |")
+    md.append("")
+    return md
+
+
 def trade_tables(rows, meta) -> str:
     sizes = list(dict.fromkeys(_case(r) for r in rows))
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    md = [f"Machine: {meta['machine']}.", f"Scenes: {', '.join(scenes)} (view {meta['view']}); reference "
-          f"{meta['ref_spp']} spp Embree. ms = median after a warm-up (mean over scenes). SSIM: scikit-image's "
-          "uniform 7x7 window (the targets); SSIM (G): Wang et al.'s Gaussian window (sigma 1.5), as papers "
-          "report it.", ""]
+    views = meta.get("views", [meta.get("view")])
+    timed = meta.get("timed_view", views[0])
+    md = [f"Machine: {meta['machine']}.", f"Scenes: {', '.join(scenes)} (views {', '.join(map(str, views))}); "
+          f"reference {meta['ref_spp']} spp Embree. Scores: mean over each scene's views, then over scenes. "
+          f"ms = median after a warm-up, timed on view {timed} of each scene only (time depends on the setting, "
+          "not the view), mean over scenes. SSIM: scikit-image's uniform 7x7 window (the targets); SSIM (G): "
+          "Wang et al.'s Gaussian window (sigma 1.5), as papers report it. > 0.5 off: share of foreground "
+          "pixels with |AO - reference| > 0.5.", ""]
     for size in sizes:
         means = _mean_by_setting(rows, size)
         md += [f"### {size}: fastest setting reaching a mean SSIM", "",
@@ -68,21 +147,25 @@ def trade_tables(rows, meta) -> str:
             (_, bs), bm = max(pts.items(), key=lambda kv: kv[1]["ssim"])
             md.append(f"| {fam} | " + " | ".join(cells) + f" | {bm['ssim']:.3f} ({bs}, {bm['ms']:.0f} ms) |")
         md += ["", f"All settings at {size} (means over scenes):", "",
-               "| method | setting | ms | SSIM | SSIM (G) | MAE |", "|---|---|---|---|---|---|"]
+               "| method | setting | ms | SSIM | SSIM (G) | MAE | > 0.5 off |", "|---|---|---|---|---|---|---|"]
         for (fam, setting), m in sorted(means.items(), key=lambda kv: (FAMILIES.index(kv[0][0]), kv[1]["ms"])):
             md.append(f"| {fam} | {setting} | {m['ms']:.0f} | {m['ssim']:.4f} | {m['ssim_gaussian']:.4f} "
-                      f"| {m['mae']:.4f} |")
+                      f"| {m['mae']:.4f} | {_pct(m['gross'])} |")
         md.append("")
-    md += ["Per scene, best SSIM of each family (setting):", "",
-           "| scene | size | " + " | ".join(FAMILIES) + " |", "|---" * (len(FAMILIES) + 2) + "|"]
+        md += [f"### {size}: held out by scene", ""]
+        md += _held_out_tables([r for r in rows if _case(r) == size], means, scenes, meta)
+    md += ["Per scene, best SSIM of each family (setting; mean over the scene's views):", "",
+           "| scene | kind | size | " + " | ".join(FAMILIES) + " |", "|---" * (len(FAMILIES) + 3) + "|"]
     for size in sizes:
+        by_scene = _by_scene(rows, size)
         for scene in scenes:
             cells = []
             for fam in FAMILIES:
-                pts = [r for r in rows if r["scene"] == scene and _case(r) == size and r["family"] == fam]
-                b = max(pts, key=lambda r: r["ssim"]) if pts else None
-                cells.append(f"{b['ssim']:.3f} ({b['setting']})" if b else "-")
-            md.append(f"| {scene} | {size} | " + " | ".join(cells) + " |")
+                pts = [(k[2], m) for k, m in by_scene.items() if k[0] == scene and k[1] == fam]
+                b = max(pts, key=lambda p: p[1]["ssim"]) if pts else None
+                cells.append(f"{b[1]['ssim']:.3f} ({b[0]})" if b else "-")
+            kind = next((m["kind"] for k, m in by_scene.items() if k[0] == scene), "-")
+            md.append(f"| {scene} | {kind} | {size} | " + " | ".join(cells) + " |")
     return "\n".join(md) + "\n"
 
 
@@ -125,9 +208,9 @@ def _series(rows, size, scene=None):
         return {f: [(m["ms"], m["ssim"]) for (g, _), m in means.items() if g == f]
                 for f in FAMILIES if any(g == f for g, _ in means)}
     out = {}
-    for r in rows:
-        if _case(r) == size and r["scene"] == scene:
-            out.setdefault(r["family"], []).append((r["ms"], r["ssim"]))
+    for (sc, fam, _), m in _by_scene(rows, size).items():
+        if sc == scene:
+            out.setdefault(fam, []).append((m["ms"], m["ssim"]))
     return {f: out[f] for f in FAMILIES if f in out}
 
 
