@@ -1,18 +1,28 @@
-"""Tune the oriented presets on the suite's tuning views (0 and 1 of every
-scene; view 2 is never loaded): every (directions, steps, bins per R)
-setting of a grid, depth only and with mesh layers -> mean SSIM, MAE and
-time, and each mode's Pareto front, so that `fast`, `balanced` and
-`accurate` can be set on it.
+"""Tune the oriented presets held out by scene: every (directions, steps,
+bins per R) setting of a grid, depth only and with mesh layers, scored on
+every view (0, 1, 2) of every suite scene -> mean SSIM, MAE, share of
+pixels off by > 0.5 and time; each mode's Pareto front; and each preset's
+choice cross-validated by scene.
 
     python benchmarks/tune_presets.py [--out benchmarks/results/tune] [--width 240 --height 180] [--spp 1024]
 
-Every setting is scored on every tuning view; time (median of 3 after a
-warm-up; time depends on the setting far more than on the scene) is taken on
-view 0 of the --time-scenes, summed over the steps a preset takes: range
-fit + packing + march + blur for depth only; the mesh layers' voxelization (once per bins setting; it does not depend on the
-rays) + march + blur with mesh layers. References (1024 spp) are cached under
-OUT/../cache, shared with benchmarks/accuracy_suite.py. Writes tune.json and
-tune.md to OUT.
+Choosing a preset's setting: the setting of best mean SSIM on the training
+folds among those no slower than today's preset (its time x (1 +
+BUDGET_SLACK)), so `fast` stays fast. That choice is made k times, each
+time without the held-out fold's scenes (`vsao_torch.bench.scene_folds`,
+stratified by kind), and scored on the held-out fold: the table reports the
+mean over folds and the worst fold, beside today's preset scored the same
+way, and the setting the rule picks on all scenes (what a preset would be
+set to; its cross-validated numbers are the estimate of how it does on
+scenes it has not seen). No view of a held-out scene reaches a choice.
+
+Time (median of 3 after a warm-up; time depends on the setting far more
+than on the scene or the view) is taken on view 0 of the --time-scenes,
+summed over the steps a preset takes: range fit + packing + march + blur for
+depth only; the mesh layers' voxelization (once per bins setting; it does
+not depend on the rays) + march + blur with mesh layers. References (1024
+spp) are cached under OUT/../cache, shared with benchmarks/accuracy_suite.py.
+Writes tune.json and tune.md to OUT.
 """
 import argparse
 import itertools
@@ -24,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vsao_torch import render_gbuffer, score
-from vsao_torch.bench import cached_reference, machine_info
+from vsao_torch.bench import best_by, cached_reference, cross_validate, fixed, machine_info, scene_folds
 from vsao_torch.bench.timing import measure
 from vsao_torch.embree import EmbreeScene
 from vsao_torch.io import atomic_write_text
@@ -34,7 +44,10 @@ from vsao_torch.scenes import scene_suite
 from vsao_torch import kernels
 from vsao_torch.voxel import fit_voxel_range, thickness_bins
 
-TUNING_VIEWS = (0, 1)
+VIEWS = (0, 1, 2)  # every view: whole scenes are held out, not views
+#: A preset's time budget: today's preset's time plus this share, so a choice
+#: does not trade the preset's speed for SSIM (fast stays fast).
+BUDGET_SLACK = 0.10
 DIRECTIONS = (4, 6, 8, 12, 16, 24)
 STEPS = (4, 6, 8, 10, 16)  # 6, 10 and 16: today's presets
 BINS_PER_RADIUS = (12, 24, 48)
@@ -60,30 +73,41 @@ def main():
     ap.add_argument("--time-scenes", nargs="*", default=["kiva_shelf", "city_block", "thin_chair"],
                     help="scenes whose view 0 is timed (time depends on the setting, not the scene)")
     ap.add_argument("--thickness", type=float, default=0.5, help="depth-only thickness, fraction of R")
+    ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene")
+    ap.add_argument("--directions", type=int, nargs="+", default=list(DIRECTIONS), help="grid (default: DIRECTIONS)")
+    ap.add_argument("--steps", type=int, nargs="+", default=list(STEPS), help="grid (default: STEPS)")
+    ap.add_argument("--bins-per-radius", type=int, nargs="+", default=list(BINS_PER_RADIUS),
+                    help="grid (default: BINS_PER_RADIUS)")
     a = ap.parse_args()
     cache = os.path.join(os.path.dirname(a.out), "cache")
     os.makedirs(cache, exist_ok=True)
     os.makedirs(a.out, exist_ok=True)
     suite = [s for s in scene_suite(a.width, a.height) if not a.scenes or s[0] in a.scenes]
-    grid = list(itertools.product(DIRECTIONS, STEPS, BINS_PER_RADIUS))
+    # Today's presets are always on the grid: each is the baseline of its choice.
+    directions = sorted(set(a.directions) | {PRESETS[p].directions for p in ("fast", "balanced", "accurate")})
+    steps_grid = sorted(set(a.steps) | {PRESETS[p].steps for p in ("fast", "balanced", "accurate")})
+    bprs = sorted(set(a.bins_per_radius) | {PRESETS[p].bins_per_radius for p in ("fast", "balanced", "accurate")})
+    grid = list(itertools.product(directions, steps_grid, bprs))
+    names = [s[0] for s in suite]
+    time_scenes = [n for n in a.time_scenes if n in names] or names[:1]
     rows = []
-    bar = tqdm(total=len(suite) * len(TUNING_VIEWS), desc="tuning views", file=sys.stderr)
+    bar = tqdm(total=len(suite) * len(VIEWS), desc="views", file=sys.stderr)
     for name, mesh, cams, radius in suite:
         escene = EmbreeScene(mesh)
-        for v in TUNING_VIEWS:
+        for v in VIEWS:
             cam = cams[v]
             gb = render_gbuffer(mesh, cam)
             ref, _ = cached_reference(cache, name, v, escene, cam, radius, a.spp)
             fg = gb.depth > 0
             d, n, K = gb.depth, gb.normals, gb.K
-            timed = name in a.time_scenes and v == 0
-            for bpr in BINS_PER_RADIUS:
+            timed = name in time_scenes and v == 0
+            for bpr in bprs:
                 near, far, bins = fit_voxel_range(d, radius, bpr)
                 t_bins = thickness_bins(a.thickness * radius, near, far, bins)
                 # As mesh_voxel_ao voxelizes: rasterized where the kernels serve, else Embree multi-hit.
                 vox, vox_ms, _ = measure(
                     lambda: kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness_bins=t_bins), repeats=3)
-                for dirs, steps in itertools.product(DIRECTIONS, STEPS):
+                for dirs, steps in itertools.product(directions, steps_grid):
                     cfg = OrientedPreset(directions=dirs, steps=steps, bins_per_radius=bpr,
                                          thickness_per_radius=a.thickness)
                     run_d = lambda: oriented_ao(d, n, K, radius=radius, config=cfg)  # noqa: E731
@@ -99,32 +123,69 @@ def main():
                                          bins_per_radius=bpr, ms=ms, **score(ao, ref, fg)))
             bar.update(1)
     bar.close()
+    # Time per setting: mean over the timed views (it depends on the setting, not the scene).
+    ms = {}
+    for x in rows:
+        if not np.isnan(x["ms"]):
+            ms.setdefault((x["mode"], x["directions"], x["steps"], x["bins_per_radius"]), []).append(x["ms"])
+    ms = {k: float(np.mean(v)) for k, v in ms.items()}
+    key = lambda x: (x["mode"], x["directions"], x["steps"], x["bins_per_radius"])  # noqa: E731
+    folds = scene_folds(names, min(a.folds, len(names)))
     table = []
     for mode in ("depth", "mesh"):
         for dirs, steps, bpr in grid:
-            r = [x for x in rows if x["mode"] == mode and (x["directions"], x["steps"], x["bins_per_radius"])
-                 == (dirs, steps, bpr)]
-            table.append(dict(mode=mode, directions=dirs, steps=steps, bins_per_radius=bpr,
-                              **{k: float(np.nanmean([x[k] for x in r])) for k in ("ssim", "mae", "contact_mae",
-                                                                                    "ms")}))
-    machine = machine_info()
-    atomic_write_text(os.path.join(a.out, "tune.json"), json.dumps(
-        dict(machine=machine, size=[a.width, a.height], spp=a.spp, views=list(TUNING_VIEWS),
-             scenes=[s[0] for s in suite], rows=rows, table=table), indent=1))
-    md = [f"Preset tuning on views {TUNING_VIEWS} of {len(suite)} suite scenes, {a.width}x{a.height}, "
-          f"{a.spp}-spp references; {machine}. Means over views.", ""]
+            k = (mode, dirs, steps, bpr)
+            r = [x for x in rows if key(x) == k]
+            cv = cross_validate(rows, fixed(k), folds, key=key)
+            table.append(dict(mode=mode, directions=dirs, steps=steps, bins_per_radius=bpr, ms=ms.get(k, float("nan")),
+                              **{m: float(np.nanmean([x[m] for x in r])) for m in ("ssim", "mae", "contact_mae",
+                                                                                   "gross")},
+                              cv_mean=cv["mean"], cv_worst=cv["worst"]))
+    choices = []
     for mode in ("depth", "mesh"):
-        pts = [t for t in table if t["mode"] == mode]
-        md += [f"Pareto front, {mode}:", "", "| directions x steps, bins/R | SSIM | MAE | contact MAE | ms |",
-               "|---|---|---|---|---|"]
-        md += [f"| {p['directions']}x{p['steps']}, {p['bins_per_radius']} | {p['ssim']:.4f} | {p['mae']:.4f} | "
-               f"{p['contact_mae']:.4f} | {p['ms']:.1f} |" for p in pareto(pts)]
-        md += ["", f"Today's presets, {mode}:", "", "| preset | SSIM | MAE | ms |", "|---|---|---|---|"]
         for name in ("fast", "balanced", "accurate"):
             c = PRESETS[name]
-            hit = [p for p in pts if (p["directions"], p["steps"], p["bins_per_radius"]) ==
-                   (c.directions, c.steps, c.bins_per_radius)]
-            md += [f"| {name} | {p['ssim']:.4f} | {p['mae']:.4f} | {p['ms']:.1f} |" for p in hit]
+            today = (mode, c.directions, c.steps, c.bins_per_radius)
+            budget = ms.get(today, float("nan")) * (1 + BUDGET_SLACK)
+            rule = best_by(key, "ssim", allowed=lambda x, budget=budget: ms.get(key(x), np.inf) <= budget
+                           and x["mode"] == mode)
+            cv = cross_validate(rows, rule, folds, key=key)
+            base = cross_validate(rows, fixed(today), folds, key=key)
+            choices.append(dict(mode=mode, preset=name, budget_ms=budget, today=list(today), today_cv=base,
+                                chosen_per_fold=[list(f["setting"]) for f in cv["folds"]], cv=cv,
+                                chosen_on_all=list(rule(rows))))
+    machine = machine_info()
+    atomic_write_text(os.path.join(a.out, "tune.json"), json.dumps(
+        dict(machine=machine, size=[a.width, a.height], spp=a.spp, views=list(VIEWS), folds=folds,
+             budget_slack=BUDGET_SLACK, scenes=names, rows=rows, table=table, choices=choices), indent=1))
+
+    def cv_cells(cv):
+        m, w = cv["mean"], cv["worst"]
+        return (f"{m['ssim']:.4f} / {w['ssim']:.4f} | {m['mae']:.4f} / {w['mae']:.4f} | "
+                f"{100 * m['gross']:.2f} / {100 * w['gross']:.2f} %")
+
+    md = [f"Preset tuning on every view ({', '.join(map(str, VIEWS))}) of {len(suite)} suite scenes, held out by "
+          f"scene ({len(folds)} folds stratified by kind), {a.width}x{a.height}, {a.spp}-spp references; {machine}. "
+          "SSIM / MAE / > 0.5 off: mean over every scene and view (all), and cross-validated by scene: mean over "
+          "folds / worst fold (held out). ms: view 0 of the time scenes.", ""]
+    md += [f"- fold {i}: {', '.join(f)}" for i, f in enumerate(folds)] + [""]
+    for mode in ("depth", "mesh"):
+        pts = [t for t in table if t["mode"] == mode]
+        md += [f"Pareto front, {mode} (SSIM over all scenes; held out: the setting fixed, scored per fold):", "",
+               "| directions x steps, bins/R | ms | SSIM (all) | MAE (all) | SSIM held out | MAE held out "
+               "| > 0.5 off held out |", "|---|---|---|---|---|---|---|"]
+        md += [f"| {p['directions']}x{p['steps']}, {p['bins_per_radius']} | {p['ms']:.1f} | {p['ssim']:.4f} | "
+               f"{p['mae']:.4f} | " + cv_cells(dict(mean=p["cv_mean"], worst=p["cv_worst"])) + " |"
+               for p in pareto(pts)]
+        md += ["", f"Presets, {mode}: best SSIM on the training folds within the preset's time budget "
+               f"(today's time + {100 * BUDGET_SLACK:.0f} %), scored on the held-out fold:", "",
+               "| preset | budget ms | today | today held out (SSIM / MAE / > 0.5 off) | rule held out | "
+               "chosen per fold | chosen on all scenes |", "|---|---|---|---|---|---|---|"]
+        for ch in (c for c in choices if c["mode"] == mode):
+            fmt = lambda k: f"{k[1]}x{k[2]}, {k[3]}"  # noqa: E731
+            md.append(f"| {ch['preset']} | {ch['budget_ms']:.1f} | {fmt(ch['today'])} | "
+                      f"{cv_cells(ch['today_cv']).replace(' | ', ', ')} | {cv_cells(ch['cv']).replace(' | ', ', ')} | "
+                      f"{'; '.join(fmt(k) for k in ch['chosen_per_fold'])} | {fmt(ch['chosen_on_all'])} |")
         md.append("")
     atomic_write_text(os.path.join(a.out, "tune.md"), "\n".join(md) + "\n")
     print("\n".join(md))
