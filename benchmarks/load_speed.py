@@ -1,0 +1,103 @@
+"""Every method family at its default setting on a loaded machine: median ms
+alone, beside one busy process and beside two, and the slowdown ratios.
+
+A dataset job shares its machine with training and loaders; a method whose
+time collapses when one other process runs (torch ops whose worker threads
+spin and wait for each other) is slower in practice than its quiet-machine
+figure says. The built-in demo scene at 320x240, R = 1, 2 torch threads (the
+CPU kernels follow torch's count); the trade's defaults
+(`vsao_torch.bench.trade.DEFAULTS`: vsao depth balanced, vsao mesh balanced,
+SSAO, HBAO, GTAO, VBAO at their registry defaults, Embree at 64 spp, the spp
+whose SSIM matches vsao mesh balanced's).
+
+A busy process is a Python subprocess spinning on arithmetic (one core's
+worth of load, as a data loader or a second job): started before each
+measurement (and given BUSY_WARMUP_S to start spinning) and killed after it.
+On 2 cores, a fair share beside one busy process is 1.5x the time alone
+(3 runnable threads on 2 cores), beside two 2x.
+
+    python benchmarks/load_speed.py [--out benchmarks/results] [--repeats 7]
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import torch
+
+from vsao_torch import demo_scene, render_gbuffer
+from vsao_torch.bench import machine_info, measure
+from vsao_torch.bench.trade import DEFAULTS, runner, trade_settings
+from vsao_torch.embree import EmbreeScene
+from vsao_torch.io import atomic_write_text
+
+#: Seconds a busy process is given to start spinning before the timing starts.
+BUSY_WARMUP_S = 0.3
+#: The busy process: pure-Python arithmetic, one core's worth of load.
+BUSY_CODE = "x = 0.0\nwhile True:\n    x = (x + 1.000001) * 0.999999\n"
+#: Loads measured: busy processes beside the method.
+LOADS = (0, 1, 2)
+
+
+def busy(n):
+    """``n`` busy subprocesses, started now."""
+    procs = [subprocess.Popen([sys.executable, "-c", BUSY_CODE]) for _ in range(n)]
+    if procs:
+        time.sleep(BUSY_WARMUP_S)
+    return procs
+
+
+def stop(procs):
+    for p in procs:  # our own children, by their handle
+        p.kill()
+        p.wait()
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
+    ap.add_argument("--repeats", type=int, default=7, help="timed runs after the warm-up, per load")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    mesh, cam = demo_scene(a.width, a.height)
+    gb = render_gbuffer(mesh, cam)
+    escene = EmbreeScene(mesh)
+    settings = {(f, label): params for f, label, params in trade_settings()}
+    rows = []
+    for family, label in DEFAULTS.items():
+        fn = runner(family, settings[(family, label)], gb, escene, cam, 1.0, "cpu")
+        fn()  # compile and warm caches alone, so no load pays the first call
+        ms = {}
+        for n in LOADS:
+            procs = busy(n)
+            try:
+                ms[n] = measure(fn, repeats=a.repeats, budget_s=None)[1]
+            finally:
+                stop(procs)
+        rows.append(dict(family=family, setting=label, ms={str(n): ms[n] for n in LOADS},
+                         slowdown={str(n): ms[n] / ms[0] for n in LOADS if n}))
+        print(f"{family} {label}: " + ", ".join(f"{ms[n]:.1f} ms beside {n}" for n in LOADS), file=sys.stderr)
+    machine = machine_info()
+    meta = dict(machine=machine, size=[a.width, a.height], threads=a.threads, repeats=a.repeats,
+                busy="a Python subprocess spinning on float arithmetic", radius=1.0, scene="demo_scene")
+    os.makedirs(a.out, exist_ok=True)
+    atomic_write_text(os.path.join(a.out, "load_speed.json"), json.dumps(dict(meta, rows=rows), indent=1))
+    md = [f"`python benchmarks/load_speed.py` - {machine}; built-in scene {a.width}x{a.height}, R = 1, "
+          f"{a.threads} torch threads; median of {a.repeats} runs after a warm-up, alone and beside 1 and 2 busy "
+          "processes (each a Python loop on one core's worth of arithmetic, started before and killed after "
+          "each measurement). Fair share on 2 cores: 1.5x beside one, 2x beside two.", "",
+          "| method | setting | alone ms | beside 1 ms | beside 2 ms | slowdown beside 1 | slowdown beside 2 |",
+          "|---|---|---|---|---|---|---|"]
+    md += [f"| {r['family']} | {r['setting']} | {r['ms']['0']:.1f} | {r['ms']['1']:.1f} | {r['ms']['2']:.1f} | "
+           f"{r['slowdown']['1']:.2f}x | {r['slowdown']['2']:.2f}x |" for r in rows]
+    atomic_write_text(os.path.join(a.out, "load_speed.md"), "\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()
