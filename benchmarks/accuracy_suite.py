@@ -1,7 +1,10 @@
 """Score every VSAO preset and variant against a high-spp Embree reference on
 the scene suite (vsao_torch.scenes.scene_suite): SSIM, foreground MAE and
-contact MAE per scene and view, means over the tuning views (0, 1) and the
-held-out view (2) reported apart.
+contact MAE and the share of pixels off by > 0.5 per scene and view; means
+over every view, and held out by scene (k folds stratified by kind,
+`vsao_torch.bench.scene_folds`: each preset's mean over the folds and its
+worst fold). The presets are fixed here; what was tuned or fitted on which
+scenes is benchmarks/tune_presets.py's and benchmarks/soft_fit.py's to say.
 
     python benchmarks/accuracy_suite.py [--spp 1024] [--width 240 --height 180] [--out benchmarks/results]
 
@@ -18,14 +21,11 @@ import numpy as np
 from tqdm import tqdm
 
 from vsao_torch import render_gbuffer, score
-from vsao_torch.bench import cached_reference, machine_info
+from vsao_torch.bench import cached_reference, cross_validate, fixed, machine_info, scene_folds
 from vsao_torch.embree import EmbreeScene
 from vsao_torch.io import atomic_path, atomic_write_text
 from vsao_torch.methods.registry import METHODS, Inputs
 from vsao_torch.scenes import scene_suite
-
-HELD_OUT = {2}
-
 
 #: name -> (registry method, settings): the VSAO variants scored.
 VARIANTS = {
@@ -60,6 +60,7 @@ def main():
     ap.add_argument("--width", type=int, default=240)
     ap.add_argument("--height", type=int, default=180)
     ap.add_argument("--scenes", nargs="*", default=None, help="names to run (default: all)")
+    ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene")
     a = ap.parse_args()
     cache = os.path.join(a.out, "cache")
     os.makedirs(cache, exist_ok=True)
@@ -79,38 +80,40 @@ def main():
                 ao = fn()
                 ms = (time.perf_counter() - t) * 1e3
                 s = score(ao, ref, fg)
-                rows.append(dict(scene=name, view=v, held_out=v in HELD_OUT, method=method, ms=ms, **s))
+                rows.append(dict(scene=name, view=v, method=method, ms=ms, **s))
                 if v == 2:
                     grid.append((name, method, ao[0, 0].numpy(), ref[0, 0].numpy()))
             bar.update(1)
     bar.close()
     names = list(dict.fromkeys(r["method"] for r in rows))
 
-    def mean(method, held, key):
-        vals = [r[key] for r in rows if r["method"] == method and r["held_out"] == held and np.isfinite(r[key])]
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    folds = scene_folds(scenes, min(a.folds, len(scenes))) if len(scenes) > 1 else [scenes]
+
+    def mean(method, key, scene=None):
+        vals = [r[key] for r in rows if r["method"] == method and scene in (None, r["scene"]) and np.isfinite(r[key])]
         return float(np.mean(vals)) if vals else float("nan")
 
-    summary = {m: {("held_out" if h else "tuning"): {k: mean(m, h, k) for k in ("ssim", "mae", "contact_mae", "ms")}
-                   for h in (False, True)} for m in names}
+    summary = {m: dict(all={k: mean(m, k) for k in ("ssim", "mae", "contact_mae", "gross", "ms")},
+                       held_out=cross_validate(rows, fixed(m), folds, key=lambda r: r["method"])) for m in names}
     machine = machine_info()
     atomic_write_text(os.path.join(a.out, "accuracy_suite.json"),
-                      json.dumps(dict(machine=machine, spp=a.spp, size=[a.width, a.height], rows=rows,
+                      json.dumps(dict(machine=machine, spp=a.spp, size=[a.width, a.height], folds=folds, rows=rows,
                                       summary=summary), indent=1))
-    md = [f"Suite at {a.width}x{a.height}, reference {a.spp} spp (Embree); {machine}.", "",
-          "| method | SSIM tuning | SSIM held-out | MAE tuning | MAE held-out | contact MAE held-out | ms (mean) |",
-          "|---|---|---|---|---|---|---|"]
+    md = [f"Suite at {a.width}x{a.height}, every view, reference {a.spp} spp (Embree); {machine}. Held out by "
+          f"scene: {len(folds)} folds, mean over folds / worst fold.", "",
+          "| method | SSIM | MAE | contact MAE | > 0.5 off | SSIM held out | MAE held out | ms (mean) |",
+          "|---|---|---|---|---|---|---|---|"]
     for m in names:
-        t, h = summary[m]["tuning"], summary[m]["held_out"]
-        md.append(f"| {m} | {t['ssim']:.4f} | {h['ssim']:.4f} | {t['mae']:.4f} | {h['mae']:.4f} | "
-                  f"{h['contact_mae']:.4f} | {(t['ms'] + h['ms']) / 2:.0f} |")
-    md += ["", "Per scene (held-out view 2), SSIM / MAE:", "",
+        t, cv = summary[m]["all"], summary[m]["held_out"]
+        md.append(f"| {m} | {t['ssim']:.4f} | {t['mae']:.4f} | {t['contact_mae']:.4f} | {100 * t['gross']:.2f} % | "
+                  f"{cv['mean']['ssim']:.4f} / {cv['worst']['ssim']:.4f} | {cv['mean']['mae']:.4f} / "
+                  f"{cv['worst']['mae']:.4f} | {t['ms']:.0f} |")
+    md += ["", "Per scene (mean over its views), SSIM / MAE:", "",
            "| scene | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
-    for scene in dict.fromkeys(r["scene"] for r in rows):
-        cells = []
-        for m in names:
-            r = [x for x in rows if x["scene"] == scene and x["method"] == m and x["view"] == 2]
-            cells.append(f"{r[0]['ssim']:.3f} / {r[0]['mae']:.3f}" if r else "-")
-        md.append(f"| {scene} | " + " | ".join(cells) + " |")
+    for scene in scenes:
+        md.append(f"| {scene} | " + " | ".join(f"{mean(m, 'ssim', scene):.3f} / {mean(m, 'mae', scene):.3f}"
+                                              for m in names) + " |")
     atomic_write_text(os.path.join(a.out, "accuracy_suite.md"), "\n".join(md) + "\n")
     print("\n".join(md))
     _figure(grid, names, os.path.join(a.out, "accuracy_grid.png"))

@@ -1,8 +1,11 @@
 r"""Fit the oriented estimator's free parameters to Embree references by
-gradient descent on the suite's tuning views (0 and 1 of every scene of
-vsao_torch.scenes.scene_suite; view 2 is never seen by a fit), and score
-the HARD estimator with them (what a preset would run) on the held-out
-view 2, as benchmarks/accuracy_suite.py scores it (so its table compares).
+gradient descent, held out by scene: k folds of the scenes of
+vsao_torch.scenes.scene_suite (stratified by kind,
+vsao_torch.bench.scene_folds); each fold's fit sees every view of the other
+folds' scenes only, and the HARD estimator with its parameters (what a
+preset would run) is scored on every view of the fold's scenes. Reported:
+the mean over folds and the worst fold, as benchmarks/accuracy_suite.py
+reports its held-out columns (so its table compares).
 
     python benchmarks/soft_fit.py [--out benchmarks/results] [--iters 8] [--accurate-iters 3] [--threads 1]
 
@@ -41,7 +44,8 @@ forward with its exact gradient; the tone is fitted to the soft output) and
 
 References (1024 spp) are read from OUT/cache, shared with the accuracy
 suite (computed there if missing). Writes soft_fit.json, soft_fit.md and
-soft_fit.png (loss curves and the grid) to OUT. 12 minutes on 2 cores.
+soft_fit.png (loss curves and the grid) to OUT. k fits over three quarters of
+99 views each: hours on 2 cores (--scenes and --folds make it smaller).
 """
 import argparse
 import dataclasses
@@ -59,15 +63,13 @@ from tqdm import tqdm
 
 import vsao_torch as vs
 from vsao_torch import kernels
-from vsao_torch.bench import cached_reference, machine_info
+from vsao_torch.bench import cached_reference, machine_info, scene_folds
 from vsao_torch.io import atomic_path, atomic_write_text
 from vsao_torch.methods.presets import get_preset
 from vsao_torch.methods.soft import soft_oriented_ao, straight_through
 from vsao_torch.scenes import scene_suite
 from vsao_torch.voxel import fit_voxel_range, thickness_bins
 
-TUNING_VIEWS = (0, 1)
-HELD_OUT_VIEW = 2
 #: scikit-image's SSIM: 7x7 uniform window, K1 = 0.01, K2 = 0.03, data range 1.
 SSIM_WINDOW, SSIM_C1, SSIM_C2 = 7, 0.01 ** 2, 0.03 ** 2
 #: scikit-image's default sample covariance over a window's 49 pixels.
@@ -179,21 +181,24 @@ class Views:
         self.ref_stats = ssim_stats(self.ref, self.fg)
 
 
-def load(cache, width, height, spp):
-    """(tuning Views, held-out Views) of every suite scene."""
-    tuning, held, refs_t, refs_h = [], [], [], []
+def load(cache, width, height, spp, scenes=None):
+    """scene -> (items, references) of every view of every suite scene (or of ``scenes``)."""
+    per = {}
     for name, mesh, cams, radius in scene_suite(width, height):
+        if scenes and name not in scenes:
+            continue
         gb = vs.render_gbuffer(mesh, cams)
+        items, refs = per.setdefault(name, ([], []))
         for v, cam in enumerate(cams):
             ref, _ = cached_reference(cache, name, v, mesh, cam, radius, spp)
-            it = (name, v, radius, mesh, cam, gb.depth[v:v + 1], gb.normals[v:v + 1], gb.K[v:v + 1])
-            if v in TUNING_VIEWS:
-                tuning.append(it)
-                refs_t.append(ref)
-            elif v == HELD_OUT_VIEW:
-                held.append(it)
-                refs_h.append(ref)
-    return Views(tuning, refs_t), Views(held, refs_h)
+            items.append((name, v, radius, mesh, cam, gb.depth[v:v + 1], gb.normals[v:v + 1], gb.K[v:v + 1]))
+            refs.append(ref)
+    return per
+
+
+def views_of(per, names):
+    """Views of every view of the scenes ``names``."""
+    return Views([it for n in names for it in per[n][0]], [r for n in names for r in per[n][1]])
 
 
 def hard_ao(views, preset, tau):
@@ -280,24 +285,10 @@ def mean(rows, key):
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-    ap.add_argument("--iters", type=int, default=8, help="descent steps per balanced fit")
-    ap.add_argument("--accurate-iters", type=int, default=3, help="descent steps of accurate (0: skip it)")
-    ap.add_argument("--width", type=int, default=240)
-    ap.add_argument("--height", type=int, default=180)
-    ap.add_argument("--spp", type=int, default=1024)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (default 1: on 2 shared cores, 2 threads made a view's march swing from "
-                         "0.2 s to 17 s as other work took a core; 1 thread held 0.25 s)")
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
-    t_start = time.perf_counter()
-    cache = os.path.join(a.out, "cache")
-    os.makedirs(cache, exist_ok=True)
-    tuning, held = load(cache, a.width, a.height, a.spp)
-    print(f"{len(tuning.items)} tuning views, {len(held.items)} held-out views", file=sys.stderr)
+def fit_fold(tuning, held, a):
+    """One fold: the fits on ``tuning``, the grid check, and every variant
+    scored on ``tuning`` and ``held`` (the fold's held-out scenes).
+    Returns (fits, grid, variants)."""
 
     # The loss's SSIM is the reported one: checked on every tuning view.
     today = hard_ao(tuning, "balanced", get_preset("balanced").thickness_per_radius)
@@ -364,62 +355,121 @@ def main():
         tau = st[preset]["tau"]
         add(f"{preset}, mesh layers: depth fit's T only", preset, "mesh", tau, 1.0, 1.0, mesh_ao(tuning, preset, tau),
             mesh_ao(held, preset, tau))
+    return fits, grid, variants
+
+
+def merge_folds(variants):
+    """One variant per label: its held-out rows of every fold (each view once:
+    the folds partition the scenes), its per-fold fitted values, and the
+    summary: tuning mean over folds; held out mean over folds and worst fold."""
+    out = {}
     for v in variants:
-        v["summary"] = {part: {k: mean(v[part], k) for k in ("ssim", "mae", "contact_mae")}
-                        for part in ("tuning", "held_out")}
+        m = out.setdefault(v["label"], dict(label=v["label"], preset=v["preset"], mode=v["mode"], per_fold=[],
+                                            held_out=[]))
+        m["held_out"] += v["held_out"]
+        m["per_fold"].append(dict(fold=v["fold"], tau=v["tau"], exponent=v["exponent"], gain=v["gain"],
+                                  tuning={k: mean(v["tuning"], k) for k in ("ssim", "mae", "contact_mae")},
+                                  held_out={k: mean(v["held_out"], k) for k in ("ssim", "mae", "contact_mae")}))
+    for m in out.values():
+        pf = m["per_fold"]
+        m.update(tau=float(np.mean([f["tau"] for f in pf])), exponent=float(np.mean([f["exponent"] for f in pf])),
+                 gain=float(np.mean([f["gain"] for f in pf])))
+        m["summary"] = dict(
+            tuning={k: float(np.mean([f["tuning"][k] for f in pf])) for k in ("ssim", "mae", "contact_mae")},
+            held_out={k: float(np.mean([f["held_out"][k] for f in pf])) for k in ("ssim", "mae", "contact_mae")},
+            worst={"ssim": min(f["held_out"]["ssim"] for f in pf), "mae": max(f["held_out"]["mae"] for f in pf),
+                   "contact_mae": max(f["held_out"]["contact_mae"] for f in pf)})
+    return list(out.values())
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
+    ap.add_argument("--iters", type=int, default=8, help="descent steps per balanced fit")
+    ap.add_argument("--accurate-iters", type=int, default=3, help="descent steps of accurate (0: skip it)")
+    ap.add_argument("--width", type=int, default=240)
+    ap.add_argument("--height", type=int, default=180)
+    ap.add_argument("--spp", type=int, default=1024)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (default 1: on 2 shared cores, 2 threads made a view's march swing from "
+                         "0.2 s to 17 s as other work took a core; 1 thread held 0.25 s)")
+    ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene")
+    ap.add_argument("--scenes", nargs="*", default=None, help="suite scenes (default: all)")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    t_start = time.perf_counter()
+    cache = os.path.join(a.out, "cache")
+    os.makedirs(cache, exist_ok=True)
+    per = load(cache, a.width, a.height, a.spp, a.scenes)
+    names = list(per)
+    folds = scene_folds(names, min(a.folds, len(names)))
+    fits, grid, variants = [], [], []
+    for i, test in enumerate(folds):
+        tuning, held = views_of(per, [n for n in names if n not in test]), views_of(per, test)
+        print(f"fold {i}: {len(tuning.items)} tuning views, {len(held.items)} held-out views ({', '.join(test)})",
+              file=sys.stderr)
+        f, g, v = fit_fold(tuning, held, a)
+        fits += [dict(x, fold=i) for x in f]
+        grid += [dict(x, fold=i) for x in g]
+        variants += [dict(x, fold=i) for x in v]
+    variants = merge_folds(variants)
 
     machine = machine_info()
     total_s = time.perf_counter() - t_start
     atomic_write_text(os.path.join(a.out, "soft_fit.json"), json.dumps(
-        dict(machine=machine, size=[a.width, a.height], spp=a.spp, tuning_views=list(TUNING_VIEWS),
-             held_out_view=HELD_OUT_VIEW, loss="(1 - SSIM) + MAE, means over views", fits=fits, grid=grid,
+        dict(machine=machine, size=[a.width, a.height], spp=a.spp, folds=folds, loss="(1 - SSIM) + MAE, means over views", fits=fits, grid=grid,
              variants=variants, total_s=total_s), indent=1))
-    md = report(fits, grid, variants, machine, a, total_s)
+    md = report(fits, grid, variants, machine, a, total_s, folds)
     atomic_write_text(os.path.join(a.out, "soft_fit.md"), "\n".join(md) + "\n")
     print("\n".join(md))
     figure(fits, grid, os.path.join(a.out, "soft_fit.png"))
 
 
-def report(fits, grid, variants, machine, a, total_s):
-    md = [f"Fit on views {TUNING_VIEWS} of every suite scene, scored on view {HELD_OUT_VIEW}; {a.width}x{a.height}, "
+def report(fits, grid, variants, machine, a, total_s, folds):
+    md = [f"Held out by scene: {len(folds)} folds (stratified by kind); each fold fitted on every view of the other "
+          f"folds' scenes and scored on every view of its own; {a.width}x{a.height}, "
           f"{a.spp}-spp Embree references; {machine}; {total_s / 60:.1f} min in all. Loss (1 - SSIM) + MAE. "
           "Every score below is of the hard estimator, `ao = (1 - k (1 - VSAO(T = tau R))).clamp(0, 1) ** p`.", "",
-          "Fits (tau = T / R):", "",
-          "| preset | gradient | steps | tau | p | k | hard loss start -> end | minutes |",
-          "|---|---|---|---|---|---|---|---|"]
+          ""] + [f"- fold {i}: {', '.join(f)}" for i, f in enumerate(folds)] + ["", "Fits (tau = T / R):", "",
+          "| fold | preset | gradient | steps | tau | p | k | hard loss start -> end | minutes |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for f in fits:
         c = f["curve"]
-        md.append(f"| {f['preset']} | {'soft' if f['mode'] == 'True' else 'straight-through'} | {f['iters']} | "
+        md.append(f"| {f['fold']} | {f['preset']} | {'soft' if f['mode'] == 'True' else 'straight-through'} | {f['iters']} | "
                   f"{f['tau']:.3f} | {f['exponent']:.3f} | {f['gain']:.3f} | {c[0]['hard_loss']:.5f} -> "
                   f"{c[-1]['hard_loss']:.5f} | {f['s'] / 60:.1f} |")
-    md += ["", "Mean SSIM and MAE (foreground) over views; held-out = view 2 of every scene (compare "
-               "accuracy_suite.md):", "",
-           "| estimator | tau | p | k | SSIM tuning | SSIM held-out | MAE tuning | MAE held-out | contact MAE held-out |",
+    md += ["", "Mean SSIM and MAE (foreground) over views; tuning: mean over folds of the fit's own scenes; held "
+               "out: mean over folds / worst fold (compare accuracy_suite.md). tau, p, k: mean over the folds' fits:", "",
+           "| estimator | tau | p | k | SSIM tuning | SSIM held out | MAE tuning | MAE held out | contact MAE held out |",
            "|---|---|---|---|---|---|---|---|---|"]
     for v in variants:
-        t, h = v["summary"]["tuning"], v["summary"]["held_out"]
+        t, h, w = v["summary"]["tuning"], v["summary"]["held_out"], v["summary"]["worst"]
         md.append(f"| {v['label']} | {v['tau']:.3f} | {v['exponent']:.3f} | {v['gain']:.3f} | {t['ssim']:.4f} | "
-                  f"{h['ssim']:.4f} | {t['mae']:.4f} | {h['mae']:.4f} | {h['contact_mae']:.4f} |")
+                  f"{h['ssim']:.4f} / {w['ssim']:.4f} | {t['mae']:.4f} | {h['mae']:.4f} / {w['mae']:.4f} | "
+                  f"{h['contact_mae']:.4f} |")
     md += [""] + verdicts(variants)
     shown = [v for v in variants if "today" in v["label"] or "(fitted)" in v["label"] or "p, k" in v["label"]]
-    md += ["", "Per scene, held-out view 2, SSIM / MAE:", "",
+    md += ["", "Per scene, held out (its fold's fit; mean over its views), SSIM / MAE:", "",
            "| scene | " + " | ".join(v["label"] for v in shown) + " |", "|---" * (len(shown) + 1) + "|"]
-    for i, r in enumerate(shown[0]["held_out"]):
-        md.append(f"| {r['scene']} | " + " | ".join(f"{v['held_out'][i]['ssim']:.3f} / {v['held_out'][i]['mae']:.3f}"
-                                                  for v in shown) + " |")
+    for scene in dict.fromkeys(r["scene"] for r in shown[0]["held_out"]):
+        cells = []
+        for v in shown:
+            rows = [r for r in v["held_out"] if r["scene"] == scene]
+            cells.append(f"{mean(rows, 'ssim'):.3f} / {mean(rows, 'mae'):.3f}")
+        md.append(f"| {scene} | " + " | ".join(cells) + " |")
     md += ["", "Descent (tone fitted at every iterate; loss of the forward fitted, and of the hard one):", "",
-           "| fit | iteration | tau | p | k | loss | hard loss | d loss / d log tau | s |",
+           "| fit (fold) | iteration | tau | p | k | loss | hard loss | d loss / d log tau | s |",
            "|---|---|---|---|---|---|---|---|---|"]
     for f in fits:
         for c in f["curve"]:
             grad = f"{c['grad_log_tau']:+.4f}" if "grad_log_tau" in c else "-"
-            md.append(f"| {f['preset']}, {'soft' if f['mode'] == 'True' else 'straight-through'} | {c['iteration']} | "
+            md.append(f"| {f['preset']}, {'soft' if f['mode'] == 'True' else 'straight-through'} ({f['fold']}) | {c['iteration']} | "
                       f"{c['tau']:.3f} | {c['exponent']:.3f} | {c['gain']:.3f} | {c['loss']:.5f} | "
                       f"{c['hard_loss']:.5f} | {grad} | {c['s']:.0f} |")
-    md += ["", "Grid check, balanced, hard march, (p, k) fitted at each tau:", "",
-           "| tau | loss, tone fitted | loss, no tone | p | k |", "|---|---|---|---|---|"]
-    md += [f"| {g['tau']} | {g['loss']:.5f} | {g['loss_raw']:.5f} | {g['exponent']:.3f} | {g['gain']:.3f} |"
-           for g in grid]
+    md += ["", "Grid check, balanced, hard march, (p, k) fitted at each tau on each fold's tuning scenes:", "",
+           "| fold | tau | loss, tone fitted | loss, no tone | p | k |", "|---|---|---|---|---|---|"]
+    md += [f"| {g['fold']} | {g['tau']} | {g['loss']:.5f} | {g['loss_raw']:.5f} | {g['exponent']:.3f} | "
+           f"{g['gain']:.3f} |" for g in grid]
     return md
 
 
@@ -433,7 +483,7 @@ def verdicts(variants):
         h = v["summary"]["held_out"]
         if "(fitted)" in v["label"] or "p, k" in v["label"]:
             win = h["ssim"] > base["ssim"] and h["mae"] < base["mae"]
-            out.append(f"- {v['label']}: held-out SSIM {h['ssim'] - base['ssim']:+.4f}, MAE {h['mae'] - base['mae']:+.4f} "
+            out.append(f"- {v['label']}: held-out SSIM (mean over folds) {h['ssim'] - base['ssim']:+.4f}, MAE {h['mae'] - base['mae']:+.4f} "
                        f"against today: {'wins' if win else 'does not win'}.")
     return out
 
@@ -447,7 +497,7 @@ def figure(fits, grid, path):
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.8))
     for f in fits:
         c = f["curve"]
-        label = f"{f['preset']}, {'soft' if f['mode'] == 'True' else 'straight-through'}"
+        label = f"{f['preset']}, {'soft' if f['mode'] == 'True' else 'straight-through'}, fold {f['fold']}"
         line, = ax0.plot([r["iteration"] for r in c], [r["hard_loss"] for r in c], "o-", label=label + " (hard)")
         if f["mode"] == "True":
             ax0.plot([r["iteration"] for r in c], [r["loss"] for r in c], "x--", color=line.get_color(),
@@ -458,8 +508,10 @@ def figure(fits, grid, path):
     ax0.set_xlabel("iteration")
     ax0.set_ylabel("(1 - SSIM) + MAE, tuning views")
     ax0.legend(fontsize=7)
-    ax1.plot([g["tau"] for g in grid], [g["loss"] for g in grid], "k.-", label="grid: hard, tone fitted")
-    ax1.plot([g["tau"] for g in grid], [g["loss_raw"] for g in grid], "k:", label="grid: hard, no tone")
+    for fold in dict.fromkeys(g["fold"] for g in grid):
+        pts = [g for g in grid if g["fold"] == fold]
+        ax1.plot([g["tau"] for g in pts], [g["loss"] for g in pts], "k.-", label=f"grid: hard, tone fitted, fold {fold}")
+        ax1.plot([g["tau"] for g in pts], [g["loss_raw"] for g in pts], "k:", label=f"grid: hard, no tone, fold {fold}")
     ax1.set_xscale("log")
     ax1.set_xticks(GRID, [f"{g:g}" for g in GRID], fontsize=7)
     ax1.minorticks_off()
