@@ -94,10 +94,10 @@ def test_cross_validation_never_shows_a_held_out_scene_to_the_choice():
 
 
 def test_bench_reports_the_hold_out_by_scene(tmp_path):
-    """Two scenes, every view, two families, tiny images: the fold tables print."""
+    """Two scenes, every view, two families (the cheap ones), tiny images: the fold tables print."""
     out = tmp_path / "b"
     r = run_vsao("bench", "--out", out, "--scenes", "box_on_plane", "thin_chair", "--sizes", "32x24",
-                 "--ref-spp", "8", "--repeats", "1", "--skip-cost", "--families", "vsao", "hbao")
+                 "--ref-spp", "8", "--repeats", "1", "--skip-cost", "--families", "hbao", "embree")
     for text in ("held out by scene", "fold 0: ", "fold 1: ", "Best setting of each family", "Per scene kind",
                  "timed on view 0 of each scene only", "| thin | 1 |"):
         assert text in r.stdout, text
