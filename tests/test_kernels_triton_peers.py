@@ -1,0 +1,238 @@
+"""The Triton kernels of the screen-space peers (:mod:`vsao_torch.kernels.peers_triton`: SSAO, HBAO,
+GTAO, VBAO) against their torch oracles' raw per-pixel pass (``run_peer`` before the blur and
+``finish``), on CPU under the Triton interpreter (``TRITON_INTERPRET=1``, in a subprocess: the
+variable must be set before triton is first imported), and compiled for sm_90 without a GPU.
+
+Inputs: a batch of two analytic views (a floor and a sphere resting on it; an upper region that
+sees nothing, background; a NaN pixel) with different intrinsics, 20 x 14, normals estimated from
+depth (``screen.prepare``), each method at its defaults and at one direction (sample) and one step,
+GTAO also with a hard cut (falloff 0), VBAO with a thickness (both at 2 x 4, to keep the
+interpreter's time down), and one run on the default tile (four programs an image) against the
+one-program tile (bitwise).
+
+Tolerance (float32 kernel against the float64 oracle). Measured on these inputs (292 foreground
+pixels), largest |kernel - oracle|: SSAO 6.6e-8, HBAO 2.6e-7, GTAO 5.2e-7, VBAO 1.2e-7 on every
+pixel but one. The kernel forms every offset from small terms (see the module docstring), so what
+is left is float32 rounding of O(1) quantities; we allow :data:`ATOL` = 2e-6 (4x the largest). A
+threshold flip (the pixel a sample falls in, SSAO's depth test, VBAO's sector floor/ceil and
+dist <= R) moves a pixel by a whole sample's weight; we allow it on at most :data:`FLIP_FRACTION`
+of the foreground pixels, none by more than :data:`FLIP_MAX`. Measured: one VBAO pixel in each of
+two runs, by one sector of one slice (1/128 of 4 slices at the defaults, 1.4e-2 of 2 with the
+thickness): a sample whose arc reaches 1.8e-6 of a sector past a boundary in float64, below
+float32's resolution there (1.9e-6 at 32), so the oracle sets the sector and the kernel does not. Background (NaN) masks
+must be identical. The interpreter is deterministic (numpy), so these are exact repeats; on CUDA
+``tl.cos`` is libdevice's, not numpy's, a difference of an ulp or so.
+"""
+import importlib.util
+import json
+import math
+import os
+import sys
+
+import pytest
+import torch
+
+from triton_harness import ptx_op_counts, run_script, script_main
+
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+
+#: Largest |kernel - oracle| of the raw AO off threshold flips (see the module docstring).
+ATOL = 2e-6
+#: Foreground pixels a threshold flip may move past ATOL (1 %: 2 of the 292 here), and by how much at most
+#: (one sector of a slice at one slice).
+FLIP_FRACTION = 0.01
+FLIP_MAX = 1 / 32
+H, W = 14, 20
+#: The one-program tile of a 14 x 20 image (the interpreter's cost is per operation per program).
+COVER = (16, 32)
+#: The kernels' default tile (as peers_triton.TILE; not imported: that would import the package here).
+TILE = (8, 16)
+RADIUS = 0.6
+
+
+# --------------------------------------------------------------------------
+# inputs (built here, in the pytest process; the subprocess only runs the kernels)
+# --------------------------------------------------------------------------
+
+def _view(K):
+    """(1, 1, H, W) float32 depth of a floor (y = -1) and a sphere resting on it, seen by K; the rays
+    above the horizon that miss the sphere see nothing (0), one pixel is NaN."""
+    fx, fy, cx, cy = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+    i, j = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    d = torch.stack([(j + 0.5 - cx) / fx, -(i + 0.5 - cy) / fy, -torch.ones_like(i)], -1)  # depth 1 along d
+    t_floor = torch.where(d[..., 1] < -1e-3, -1.0 / d[..., 1], torch.full_like(i, float("inf")))
+    c, r = torch.tensor([0.3, -0.4, -3.5], dtype=torch.float64), 0.6
+    b = (d * c).sum(-1)
+    dd = (d * d).sum(-1)
+    disc = b * b - dd * ((c * c).sum() - r * r)
+    t_sph = torch.where(disc > 0, (b - disc.clamp(min=0).sqrt()) / dd, torch.full_like(i, float("inf")))
+    z = torch.minimum(t_floor, t_sph)
+    z = torch.where(torch.isfinite(z) & (z < 12), z, torch.zeros_like(z))
+    z[H - 1, 2] = float("nan")
+    return z.float()[None, None]
+
+
+def batch_case():
+    """(depth (2, 1, H, W) float32, K (2, 3, 3) float32): two views with different intrinsics."""
+    Ks = torch.tensor([[[18.0, 0, 10.0], [0, 18.0, 5.0], [0, 0, 1]],
+                       [[24.0, 0, 9.3], [0, 22.0, 6.1], [0, 0, 1]]], dtype=torch.float32)
+    return torch.cat([_view(Ks[0]), _view(Ks[1])]), Ks
+
+
+#: (method, oracle keyword arguments) of each run.
+RUNS = {
+    "ssao": {}, "ssao/1": {"samples": 1},
+    "hbao": {}, "hbao/1x1": {"directions": 1, "steps": 1},
+    "gtao": {}, "gtao/1x1": {"directions": 1, "steps": 1}, "gtao/hard": {"falloff": 0.0, "directions": 2, "steps": 4},
+    "vbao": {}, "vbao/1x1": {"directions": 1, "steps": 1}, "vbao/thin": {"thickness": 0.1, "directions": 2, "steps": 4},
+}
+
+
+def oracle_raw(method, depth, K, radius, monkeypatch, **kw):
+    """The oracle's raw AO: ``run_peer``'s per-pixel pass, what it hands ``finish`` with blur off
+    (float64, NaN on background), taken by wrapping the real ``finish``."""
+    import importlib
+
+    from vsao_torch.methods import screen
+
+    seen = []
+
+    def finish(ao, d):
+        seen.append(ao)
+        return screen.finish.__wrapped__(ao, d)
+
+    finish.__wrapped__ = screen.finish
+    with monkeypatch.context() as m:
+        m.setattr(screen, "finish", finish)
+        getattr(importlib.import_module(f"vsao_torch.methods.{method}"), method)(depth, None, K, radius=radius,
+                                                                                 blur=False, **kw)
+    assert len(seen) == 1
+    return seen[0]
+
+
+def compare(got, want):
+    """(largest |got - want| of the pixels within ATOL, fraction of foreground pixels past it, largest
+    |got - want|); the background masks must be the same."""
+    assert got.shape == want.shape and got.dtype == want.dtype == torch.float64
+    assert torch.equal(torch.isnan(got), torch.isnan(want)), "background (NaN) differs"
+    fg = ~torch.isnan(want)
+    diff = (got - want)[fg].abs()
+    past = diff > ATOL
+    return float(diff[~past].max()), float(past.double().mean()), float(diff.max())
+
+
+# --------------------------------------------------------------------------
+# interpreter
+# --------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def interpreted(tmp_path_factory):
+    """(inputs, {key: kernel output}) under TRITON_INTERPRET=1."""
+    from vsao_torch.methods.screen import prepare
+
+    depth, K = batch_case()
+    normals, Kb, _ = prepare(depth, None, K, RADIUS, "test")
+    runs = {key: (key.split("/")[0], kw, COVER) for key, kw in RUNS.items()}
+    runs["hbao/1x1/tile"] = ("hbao", RUNS["hbao/1x1"], TILE)
+    d = tmp_path_factory.mktemp("peers_triton")
+    torch.save({"depth": depth, "normals": normals, "K": Kb, "radius": RADIUS, "runs": runs}, d / "in.pt")
+    run_script(__file__, ["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
+    return (depth, K), torch.load(d / "out.pt")
+
+
+def test_inputs_have_background_and_both_images_foreground():
+    depth, _ = batch_case()
+    fg = torch.isfinite(depth) & (depth > 0)
+    assert fg[0].any() and fg[1].any() and (~fg[0]).any() and (~fg[1]).any()
+
+
+@pytest.mark.parametrize("key", list(RUNS))
+def test_interpreter_matches_oracle_raw(interpreted, key, monkeypatch):
+    (depth, K), out = interpreted
+    want = oracle_raw(key.split("/")[0], depth, K, RADIUS, monkeypatch, **RUNS[key])
+    within, frac, most = compare(out[key], want)
+    print(f"{key}: max abs {within:.2e} within ATOL; {100 * frac:.2f} % past {ATOL}, largest {most:.2e}")
+    assert frac <= FLIP_FRACTION and most <= FLIP_MAX, f"{100 * frac:.2f} % of pixels past {ATOL}, up to {most}"
+
+
+def test_interpreter_tiles_do_not_change_the_result(interpreted):
+    _, out = interpreted
+    assert torch.equal(out["hbao/1x1/tile"].nan_to_num(7.0), out["hbao/1x1"].nan_to_num(7.0))
+
+
+def test_import_does_not_import_triton(interpreted):
+    """Checked in the interpreter's fresh process, before its first launch."""
+    assert interpreted[1]["triton imported by the import"] is False
+
+
+@pytest.mark.skipif(os.environ.get("TRITON_INTERPRET") == "1", reason="CPU tensors are allowed under the interpreter")
+def test_cpu_tensors_need_the_interpreter():
+    from vsao_torch.kernels.peers_triton import hbao_triton
+
+    depth, K = batch_case()
+    with pytest.raises(ValueError, match="CUDA tensors"):
+        hbao_triton(depth, torch.zeros(2, 3, H, W), K, RADIUS)
+    with pytest.raises(ValueError, match="radius"):
+        hbao_triton(depth, torch.zeros(2, 3, H, W), K, 0.0)
+
+
+# --------------------------------------------------------------------------
+# the real compiler, without a GPU
+# --------------------------------------------------------------------------
+
+def test_compiles_for_sm90_without_fma_or_float64_math(tmp_path):
+    """Triton's frontend is stricter than the interpreter: every kernel must compile; the PTX must
+    hold no contracted FMA, no approximate division or square root, and no float64 arithmetic (the
+    output is converted, nothing computed)."""
+    run_script(__file__, ["ptx", str(tmp_path / "ops.json")], {}, timeout=600)
+    ops = json.loads((tmp_path / "ops.json").read_text())
+    for name, o in ops.items():
+        assert not [k for k in o if k.startswith(("fma", "mad")) and k.endswith(("f32", "f64"))], (name, o)
+        assert not [k for k in o if ("div" in k or "sqrt" in k) and ("approx" in k or "full" in k)], (name, o)
+        assert not [k for k in o if k.endswith(".f64") and not k.startswith(("cvt", "st", "ld", "mov"))], (name, o)
+        assert o.get("div.rn.f32", 0) > 0, (name, o)
+
+
+# --------------------------------------------------------------------------
+# the subprocess side
+# --------------------------------------------------------------------------
+
+def _interpret_main(path_in, path_out):
+    assert os.environ.get("TRITON_INTERPRET") == "1"
+    import vsao_torch.kernels.peers_triton as pt
+
+    assert pt.TILE == TILE, "update TILE here"
+    out = {"triton imported by the import": "triton" in sys.modules}
+    inp = torch.load(path_in)
+    fns = {"ssao": pt.ssao_triton, "hbao": pt.hbao_triton, "gtao": pt.gtao_triton, "vbao": pt.vbao_triton}
+    for key, (method, kw, tile) in inp["runs"].items():
+        out[key] = fns[method](inp["depth"], inp["normals"], inp["K"], inp["radius"], tile=tile, **kw)
+    torch.save(out, path_out)
+
+
+def _ptx_main(path_out):
+    import vsao_torch.kernels.peers_triton as pt
+
+    kernels = dict(zip(("surface", "ssao", "hbao", "gtao", "vbao"), pt._kernels()))
+    ptr = {"depth_ptr": "*fp32", "nrm_ptr": "*fp32", "par_ptr": "*fp32", "surf_ptr": "*fp32"}
+    tile = {"TILE_H": pt.TILE[0], "TILE_W": pt.TILE[1]}
+    sl = {"ptab_ptr": "*fp32", "rtab_ptr": "*fp32", "bayer_ptr": "*i32", "out_ptr": "*fp64", "H": "i32", "W": "i32",
+          "D": "i32", "S": "i32", "R": "fp32", "max_px": "fp32", "lift_rel": "fp32"}
+    sigs = {
+        "surface": ({**ptr, "H": "i32", "W": "i32"}, tile),
+        "ssao": ({**ptr, "dtab_ptr": "*fp32", "ltab_ptr": "*fp32", "bayer_ptr": "*i32", "out_ptr": "*fp64",
+                  "H": "i32", "W": "i32", "M": "i32", "R": "fp32"}, tile),
+        "hbao": ({**ptr, **sl}, tile),
+        "gtao": ({**ptr, **sl, "fall_r": "fp32"}, {**tile, "HARD": False}),
+        "vbao": ({**ptr, **sl, "th": "fp32"}, tile),
+    }
+    ops = {}
+    for name, (sig, consts) in sigs.items():
+        sig = {**sig, **{k: "constexpr" for k in consts}}
+        ops[name] = ptx_op_counts(kernels[name], sig, consts)
+    with open(path_out, "w") as f:
+        json.dump(ops, f)
+
+
+if __name__ == "__main__":
+    script_main(_interpret_main, _ptx_main)
