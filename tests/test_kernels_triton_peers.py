@@ -160,6 +160,20 @@ def test_interpreter_tiles_do_not_change_the_result(interpreted):
     assert torch.equal(out["hbao/1x1/tile"].nan_to_num(7.0), out["hbao/1x1"].nan_to_num(7.0))
 
 
+def test_interpreter_oriented_normals_are_the_surfaces(interpreted):
+    """oriented_normals_triton: Surface(...).normals, the normals run_peer blurs with, to float32's
+    rounding of a unit vector (measured 6e-8), zero on background."""
+    from vsao_torch.methods.screen import Surface, prepare
+
+    (depth, K), out = interpreted
+    normals, Kb, _ = prepare(depth, None, K, RADIUS, "test")
+    want = Surface(depth, normals, Kb).normals
+    got = out["normals"]
+    assert got.dtype == torch.float32 and got.shape == want.shape
+    assert torch.equal(got == 0, want == 0)
+    assert float((got.double() - want).abs().max()) <= 3e-7
+
+
 def test_import_does_not_import_triton(interpreted):
     """Checked in the interpreter's fresh process, before its first launch."""
     assert interpreted[1]["triton imported by the import"] is False
@@ -194,6 +208,33 @@ def test_compiles_for_sm90_without_fma_or_float64_math(tmp_path):
 
 
 # --------------------------------------------------------------------------
+# CUDA (not run here: no GPU on the machine these tests were written on)
+# --------------------------------------------------------------------------
+
+cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+
+
+@cuda
+@pytest.mark.parametrize("key", list(RUNS))
+def test_cuda_matches_oracle_and_interpreter(interpreted, key, monkeypatch):
+    """The same tolerance against the oracle; and, the kernels being plain IEEE float32 arithmetic in
+    the interpreter's order (no FMA, correctly rounded division and square root, no libdevice), the
+    interpreter's bits."""
+    import vsao_torch.kernels.peers_triton as pt
+    from vsao_torch.methods.screen import prepare
+
+    (depth, K), out = interpreted
+    normals, Kb, _ = prepare(depth, None, K, RADIUS, "test")
+    fn = getattr(pt, key.split("/")[0] + "_triton")
+    got = fn(depth.cuda(), normals.cuda(), Kb.cuda(), RADIUS, tile=COVER, **RUNS[key]).cpu()
+    _, frac, most = compare(got, oracle_raw(key.split("/")[0], depth, K, RADIUS, monkeypatch, **RUNS[key]))
+    assert frac <= FLIP_FRACTION and most <= FLIP_MAX
+    assert torch.equal(got.nan_to_num(7.0), out[key].nan_to_num(7.0))
+    assert torch.equal(fn(depth.cuda(), normals.cuda(), Kb.cuda(), RADIUS, **RUNS[key]).cpu().nan_to_num(7.0),
+                       got.nan_to_num(7.0))
+
+
+# --------------------------------------------------------------------------
 # the subprocess side
 # --------------------------------------------------------------------------
 
@@ -207,6 +248,7 @@ def _interpret_main(path_in, path_out):
     fns = {"ssao": pt.ssao_triton, "hbao": pt.hbao_triton, "gtao": pt.gtao_triton, "vbao": pt.vbao_triton}
     for key, (method, kw, tile) in inp["runs"].items():
         out[key] = fns[method](inp["depth"], inp["normals"], inp["K"], inp["radius"], tile=tile, **kw)
+    out["normals"] = pt.oriented_normals_triton(inp["depth"], inp["normals"], inp["K"], tile=COVER)
     torch.save(out, path_out)
 
 

@@ -9,9 +9,19 @@ K (B, 3, 3) or (3, 3), radius > 0) and returns the **raw** AO of ``run_peer``'s 
 (B, 1, H, W) float64 (values computed in float32), NaN on background, before the edge-aware blur
 and before :func:`~vsao_torch.methods.screen.finish` (NaN to 1, clamp to [0, 1]; HBAO's raw
 value can leave [0, 1]). The output is float64 as the oracles' raw ``out`` is, so that
-``kernels.edge_aware_blur`` takes its fused path on it; ``run_peer`` then blurs it with
-``Surface(depth, normals, K).normals`` (the oriented normals) and finishes it as before. Radius 0
-is ``run_peer``'s own early return (all ones) and is refused here.
+``kernels.edge_aware_blur`` takes its fused path on it; ``run_peer`` then blurs it with the
+oriented normals, ``Surface(depth, normals, K).normals``, which :func:`oriented_normals_triton`
+returns from the kernels' own table (float32) without building the float64 ``Surface``, and
+finishes it as before. Radius 0 is ``run_peer``'s own early return (all ones) and is refused here.
+A dispatcher (CUDA tensors, ``who`` the method)::
+
+    normals, K, radius = prepare(depth, normals, K, radius, who)
+    if radius == 0:
+        return torch.ones_like(depth)
+    ao = hbao_triton(depth, normals, K, radius, directions, steps)   # or ssao/gtao/vbao_triton
+    if blur:
+        ao = edge_aware_blur(ao, depth, oriented_normals_triton(depth, normals, K), radius)
+    return finish(ao, depth)
 
 How. Two launches. The first (``_surface_kernel``) stores per pixel what
 :class:`~vsao_torch.methods.screen.Surface` stores: the oriented unit normal (``screen.pixel_frame``:
@@ -60,7 +70,7 @@ import torch
 from .. import constants as C
 from . import triton_common as tc
 
-__all__ = ["ssao_triton", "hbao_triton", "gtao_triton", "vbao_triton", "TILE", "SURF_STRIDE"]
+__all__ = ["ssao_triton", "hbao_triton", "gtao_triton", "vbao_triton", "oriented_normals_triton", "TILE", "SURF_STRIDE"]
 
 #: Pixels per program, (rows, columns): 128 lanes, 4 warps. Not tuned on a GPU yet.
 TILE = (8, 16)
@@ -490,7 +500,8 @@ def _oracle_constants():
 
 
 def _setup(depth, normals, K, radius, who, tile):
-    """Checks; the (B, 4) intrinsics, the surface table (first launch), the grid, the output."""
+    """Checks; the (B, 4) intrinsics, the surface table (first launch), the grid, the output.
+    ``radius`` None: not checked (oriented_normals_triton)."""
     if not isinstance(depth, torch.Tensor) or depth.dim() != 4 or depth.shape[1] != 1:
         raise ValueError(f"{who}: `depth` must be a (B, 1, H, W) tensor")
     B, _, H, W = depth.shape
@@ -502,7 +513,7 @@ def _setup(depth, normals, K, radius, who, tile):
         raise ValueError(f"{who}: `K` must be (3, 3) or (B, 3, 3)")
     if normals.device != dev or K.device != dev:
         raise ValueError(f"{who}: `normals` and `K` must be on depth's device {dev}")
-    if not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
+    if radius is not None and not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
         raise ValueError(f"{who}: `radius` must be positive and finite, got {radius!r} (run_peer returns ones for 0)")
     tc.check_device(dev, who)
     th, tw = tc.check_tile(tile)
@@ -518,6 +529,17 @@ def _setup(depth, normals, K, radius, who, tile):
     kernels[0][grid](depth, normals, par, surf, H, W, TILE_H=th, TILE_W=tw, enable_fp_fusion=False)
     bayer = torch.tensor(tc.BAYER4, dtype=torch.int32, device=dev)
     return kernels, grid, depth, normals, par, surf, bayer, out, (H, W), (th, tw)
+
+
+def oriented_normals_triton(depth, normals, K, tile=TILE) -> torch.Tensor:
+    """``Surface(depth, normals, K).normals`` (the normals ``run_peer`` blurs with): the unit normals
+    turned toward the camera, a missing one facing it, zero on background; (B, 3, H, W) float32,
+    from the kernels' own surface table, so a CUDA ``run_peer`` need not build the float64
+    :class:`~vsao_torch.methods.screen.Surface`. Arguments as :func:`ssao_triton`."""
+    _, _, _, _, _, surf, _, _, (H, W), _ = _setup(depth, normals, K, None, "oriented_normals_triton", tile)
+    table = surf.view(-1, H, W, SURF_STRIDE)
+    n = torch.where(torch.isnan(table[..., 3:4]), torch.zeros_like(table[..., :3]), table[..., :3])
+    return n.permute(0, 3, 1, 2).contiguous()
 
 
 def ssao_triton(depth, normals, K, radius: float, samples: int = 16, tile=TILE) -> torch.Tensor:
