@@ -4,28 +4,32 @@ GTAO, VBAO) against their torch oracles' raw per-pixel pass (``run_peer`` before
 variable must be set before triton is first imported), and compiled for sm_90 without a GPU.
 
 Inputs: a batch of two analytic views (a floor and a sphere resting on it; an upper region that
-sees nothing, background; a NaN pixel) with different intrinsics, 20 x 14, normals estimated from
-depth (``screen.prepare``), each method at its defaults and at one direction (sample) and one step,
-GTAO also with a hard cut (falloff 0), VBAO with a thickness (both at 2 x 4, to keep the
-interpreter's time down), and one run on the default tile (four programs an image) against the
-one-program tile (bitwise).
+sees nothing, background; a NaN pixel) with different intrinsics, 20 x 14 (292 foreground pixels),
+normals estimated from depth (``screen.prepare``), each method at its defaults and at one direction
+(sample) and one step, GTAO also with a hard cut (falloff 0), VBAO with a thickness (both at 2 x 4,
+to keep the interpreter's time down); each method again with normals given (:func:`given_normals`:
+noisy, one zero, one NaN; fewer slices); and one run on the default tile (four programs an image)
+against the one-program tile (bitwise).
 
-Tolerance (float32 kernel against the float64 oracle). Measured on these inputs (292 foreground
-pixels), largest |kernel - oracle|: SSAO 6.6e-8, HBAO 2.6e-7, GTAO 5.2e-7, VBAO 1.2e-7 on every
-pixel but one. The kernel forms every offset from small terms (see the module docstring), so what
-is left is float32 rounding of O(1) quantities; we allow :data:`ATOL` = 2e-6 (4x the largest). A
-threshold flip (the pixel a sample falls in, SSAO's depth test, VBAO's sector floor/ceil and
-dist <= R) moves a pixel by a whole sample's weight; we allow it on at most :data:`FLIP_FRACTION`
-of the foreground pixels, none by more than :data:`FLIP_MAX`. Measured: one VBAO pixel in each of
-two runs, by one sector of one slice (1/128 of 4 slices at the defaults, 1.4e-2 of 2 with the
-thickness): a sample whose arc reaches 1.8e-6 of a sector past a boundary in float64, below
-float32's resolution there (1.9e-6 at 32), so the oracle sets the sector and the kernel does not. Background (NaN) masks
-must be identical. The interpreter is deterministic (numpy), so these are exact repeats; on CUDA
-``tl.cos`` is libdevice's, not numpy's, a difference of an ulp or so.
+Tolerance (float32 kernel against the float64 oracle). The kernel forms every offset from small
+terms (see the module docstring), so what is left is float32 rounding. Measured, largest
+|kernel - oracle| off threshold flips, estimated normals / given normals: SSAO 6.6e-8 / 1.9e-6,
+HBAO 2.6e-7 / 1.1e-6, GTAO 5.2e-7 / 3.3e-6 (8.4e-6 at its defaults, measured once), VBAO 1.2e-7 /
+1.2e-7. Given normals are worse because a tangent plane near its pixel's line of sight (d . N near
+0) amplifies float32's rounding of the normalised normal into the depth it reconstructs. We allow
+:data:`ATOL` = 2e-5 (2.4x the largest). A threshold flip (the pixel a sample falls in, SSAO's depth
+test, VBAO's sector floor/ceil and dist <= R) moves a pixel by a whole sample's weight; we allow it
+on at most :data:`FLIP_FRACTION` of the foreground pixels, none by more than :data:`FLIP_MAX` (one
+sector of a slice). Measured: one VBAO pixel in each of three runs (1/128 of 4 slices at the
+defaults, 1.4e-2 and 2.5e-2 of 2), none elsewhere; the one at the defaults is a sample whose arc
+reaches 1.8e-6 of a sector past a boundary in float64, below float32's resolution there (1.9e-6 at
+32): the oracle sets the sector, the kernel does not. Background (NaN) masks must be identical.
+The interpreter is deterministic (numpy), so these are exact repeats; the kernels are plain IEEE
+float32 arithmetic (no FMA, no libdevice), so CUDA should give the interpreter's bits (tested
+where a GPU exists; not run yet).
 """
 import importlib.util
 import json
-import math
 import os
 import sys
 
@@ -37,11 +41,11 @@ from triton_harness import ptx_op_counts, run_script, script_main
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
 
 #: Largest |kernel - oracle| of the raw AO off threshold flips (see the module docstring).
-ATOL = 2e-6
+ATOL = 2e-5
 #: Foreground pixels a threshold flip may move past ATOL (1 %: 2 of the 292 here), and by how much at most
-#: (one sector of a slice at one slice).
+#: (one VBAO sector of a slice that holds all the weight).
 FLIP_FRACTION = 0.01
-FLIP_MAX = 1 / 32
+FLIP_MAX = 1 / 32 + ATOL
 H, W = 14, 20
 #: The one-program tile of a 14 x 20 image (the interpreter's cost is per operation per program).
 COVER = (16, 32)
@@ -85,10 +89,32 @@ RUNS = {
     "hbao": {}, "hbao/1x1": {"directions": 1, "steps": 1},
     "gtao": {}, "gtao/1x1": {"directions": 1, "steps": 1}, "gtao/hard": {"falloff": 0.0, "directions": 2, "steps": 4},
     "vbao": {}, "vbao/1x1": {"directions": 1, "steps": 1}, "vbao/thin": {"thickness": 0.1, "directions": 2, "steps": 4},
+    # given normals (given_normals), fewer slices and steps than the defaults to keep the time down
+    "ssao/given": {}, "hbao/given": {"directions": 2, "steps": 3}, "gtao/given": {"directions": 2, "steps": 4},
+    "vbao/given": {"directions": 2, "steps": 4},
 }
 
 
-def oracle_raw(method, depth, K, radius, monkeypatch, **kw):
+def given_normals(depth, K):
+    """Normals as a caller gives them: the estimated ones tilted by noise (0.3 per component, so some
+    tangent planes lie near their pixels' lines of sight), one zero and one NaN (no normal)."""
+    from vsao_torch.methods.screen import prepare
+
+    est, _, _ = prepare(depth, None, K, RADIUS, "test")
+    g = torch.Generator().manual_seed(0)
+    n = torch.nn.functional.normalize(est + 0.3 * torch.randn(est.shape, generator=g, dtype=est.dtype), dim=1)
+    n[0, :, 5, 5] = 0
+    n[1, :, 8, 3] = float("nan")
+    return n
+
+
+def case(key):
+    """(depth, normals as the caller gives them (None: estimated from depth), K) of run ``key``."""
+    depth, K = batch_case()
+    return depth, given_normals(depth, K) if key.endswith("/given") else None, K
+
+
+def oracle_raw(method, depth, K, radius, monkeypatch, normals=None, **kw):
     """The oracle's raw AO: ``run_peer``'s per-pixel pass, what it hands ``finish`` with blur off
     (float64, NaN on background), taken by wrapping the real ``finish``."""
     import importlib
@@ -104,7 +130,7 @@ def oracle_raw(method, depth, K, radius, monkeypatch, **kw):
     finish.__wrapped__ = screen.finish
     with monkeypatch.context() as m:
         m.setattr(screen, "finish", finish)
-        getattr(importlib.import_module(f"vsao_torch.methods.{method}"), method)(depth, None, K, radius=radius,
+        getattr(importlib.import_module(f"vsao_torch.methods.{method}"), method)(depth, normals, K, radius=radius,
                                                                                  blur=False, **kw)
     assert len(seen) == 1
     return seen[0]
@@ -130,14 +156,18 @@ def interpreted(tmp_path_factory):
     """(inputs, {key: kernel output}) under TRITON_INTERPRET=1."""
     from vsao_torch.methods.screen import prepare
 
-    depth, K = batch_case()
-    normals, Kb, _ = prepare(depth, None, K, RADIUS, "test")
-    runs = {key: (key.split("/")[0], kw, COVER) for key, kw in RUNS.items()}
-    runs["hbao/1x1/tile"] = ("hbao", RUNS["hbao/1x1"], TILE)
+    def prepared(key):  # what run_peer hands its per-pixel pass
+        depth, normals, K = case(key)
+        normals, K, _ = prepare(depth, normals, K, RADIUS, "test")
+        return depth, normals, K
+
+    runs = {key: (key.split("/")[0], kw, COVER, prepared(key)) for key, kw in RUNS.items()}
+    runs["hbao/1x1/tile"] = ("hbao", RUNS["hbao/1x1"], TILE, prepared("hbao/1x1"))
+    runs["normals"] = ("normals", {}, COVER, prepared("hbao"))
     d = tmp_path_factory.mktemp("peers_triton")
-    torch.save({"depth": depth, "normals": normals, "K": Kb, "radius": RADIUS, "runs": runs}, d / "in.pt")
+    torch.save({"radius": RADIUS, "runs": runs}, d / "in.pt")
     run_script(__file__, ["interpret", str(d / "in.pt"), str(d / "out.pt")], {"TRITON_INTERPRET": "1"})
-    return (depth, K), torch.load(d / "out.pt")
+    return runs, torch.load(d / "out.pt")
 
 
 def test_inputs_have_background_and_both_images_foreground():
@@ -148,8 +178,9 @@ def test_inputs_have_background_and_both_images_foreground():
 
 @pytest.mark.parametrize("key", list(RUNS))
 def test_interpreter_matches_oracle_raw(interpreted, key, monkeypatch):
-    (depth, K), out = interpreted
-    want = oracle_raw(key.split("/")[0], depth, K, RADIUS, monkeypatch, **RUNS[key])
+    _, out = interpreted
+    depth, normals, K = case(key)
+    want = oracle_raw(key.split("/")[0], depth, K, RADIUS, monkeypatch, normals=normals, **RUNS[key])
     within, frac, most = compare(out[key], want)
     print(f"{key}: max abs {within:.2e} within ATOL; {100 * frac:.2f} % past {ATOL}, largest {most:.2e}")
     assert frac <= FLIP_FRACTION and most <= FLIP_MAX, f"{100 * frac:.2f} % of pixels past {ATOL}, up to {most}"
@@ -163,11 +194,10 @@ def test_interpreter_tiles_do_not_change_the_result(interpreted):
 def test_interpreter_oriented_normals_are_the_surfaces(interpreted):
     """oriented_normals_triton: Surface(...).normals, the normals run_peer blurs with, to float32's
     rounding of a unit vector (measured 6e-8), zero on background."""
-    from vsao_torch.methods.screen import Surface, prepare
+    from vsao_torch.methods.screen import Surface
 
-    (depth, K), out = interpreted
-    normals, Kb, _ = prepare(depth, None, K, RADIUS, "test")
-    want = Surface(depth, normals, Kb).normals
+    runs, out = interpreted
+    want = Surface(*runs["normals"][3]).normals
     got = out["normals"]
     assert got.dtype == torch.float32 and got.shape == want.shape
     assert torch.equal(got == 0, want == 0)
@@ -221,17 +251,17 @@ def test_cuda_matches_oracle_and_interpreter(interpreted, key, monkeypatch):
     the interpreter's order (no FMA, correctly rounded division and square root, no libdevice), the
     interpreter's bits."""
     import vsao_torch.kernels.peers_triton as pt
-    from vsao_torch.methods.screen import prepare
 
-    (depth, K), out = interpreted
-    normals, Kb, _ = prepare(depth, None, K, RADIUS, "test")
+    runs, out = interpreted
+    args = tuple(t.cuda() for t in runs[key][3])
     fn = getattr(pt, key.split("/")[0] + "_triton")
-    got = fn(depth.cuda(), normals.cuda(), Kb.cuda(), RADIUS, tile=COVER, **RUNS[key]).cpu()
-    _, frac, most = compare(got, oracle_raw(key.split("/")[0], depth, K, RADIUS, monkeypatch, **RUNS[key]))
+    got = fn(*args, RADIUS, tile=COVER, **RUNS[key]).cpu()
+    depth, normals, K = case(key)
+    _, frac, most = compare(got, oracle_raw(key.split("/")[0], depth, K, RADIUS, monkeypatch, normals=normals,
+                                            **RUNS[key]))
     assert frac <= FLIP_FRACTION and most <= FLIP_MAX
     assert torch.equal(got.nan_to_num(7.0), out[key].nan_to_num(7.0))
-    assert torch.equal(fn(depth.cuda(), normals.cuda(), Kb.cuda(), RADIUS, **RUNS[key]).cpu().nan_to_num(7.0),
-                       got.nan_to_num(7.0))
+    assert torch.equal(fn(*args, RADIUS, **RUNS[key]).cpu().nan_to_num(7.0), got.nan_to_num(7.0))
 
 
 # --------------------------------------------------------------------------
@@ -245,10 +275,11 @@ def _interpret_main(path_in, path_out):
     assert pt.TILE == TILE, "update TILE here"
     out = {"triton imported by the import": "triton" in sys.modules}
     inp = torch.load(path_in)
-    fns = {"ssao": pt.ssao_triton, "hbao": pt.hbao_triton, "gtao": pt.gtao_triton, "vbao": pt.vbao_triton}
-    for key, (method, kw, tile) in inp["runs"].items():
-        out[key] = fns[method](inp["depth"], inp["normals"], inp["K"], inp["radius"], tile=tile, **kw)
-    out["normals"] = pt.oriented_normals_triton(inp["depth"], inp["normals"], inp["K"], tile=COVER)
+    for key, (method, kw, tile, args) in inp["runs"].items():
+        if method == "normals":
+            out[key] = pt.oriented_normals_triton(*args, tile=tile)
+        else:
+            out[key] = getattr(pt, f"{method}_triton")(*args, inp["radius"], tile=tile, **kw)
     torch.save(out, path_out)
 
 

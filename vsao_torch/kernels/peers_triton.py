@@ -586,8 +586,8 @@ def gtao_triton(depth, normals, K, radius: float, directions: int = 4, steps: in
     dev = str(depth.device)
     kernels[3][grid](depth, normals, par, surf, _phi_table(int(directions), False, dev),
                      _radius_table(int(steps), 2, dev), bayer, out, H, W, int(directions), int(steps), float(radius),
-                     float(max(H, W)), _oracle_constants(), max(falloff * float(radius), 1e-30), TILE_H=th, TILE_W=tw, HARD=falloff == 0,
-                     enable_fp_fusion=False)
+                     float(max(H, W)), _oracle_constants(), max(falloff * float(radius), 1e-30), TILE_H=th, TILE_W=tw,
+                     HARD=falloff == 0, enable_fp_fusion=False)
     return out
 
 
