@@ -52,10 +52,13 @@ afford cancellation, the kernel is written so that float32 need not:
 Triton's interpreter has no ``libdevice``, so ``acos``, ``asin`` and ``cos`` are written out
 (Cephes' ``asinf``, ``cosf`` and ``sinf`` polynomials), plain arithmetic that a CUDA run and an
 interpreter run compute alike (``tl.cos`` would be numpy's in one, libdevice's in the other). The
-remaining differences from the float64 oracle are float32 rounding (a few 1e-7 on a pixel's AO) and
-the thresholds a rounding can flip: the pixel a sample falls in, SSAO's occlusion test, VBAO's hard
-cut at R and its sector boundaries. tests/test_kernels_triton_peers.py states and tests the
-tolerance reached per method.
+remaining differences from the float64 oracle are float32 rounding (up to 5e-7 on a pixel's AO with
+normals estimated from depth, a few 1e-6 with given normals whose tangent planes lie near their
+pixels' lines of sight, where d . N near 0 amplifies the rounding of N) and the thresholds a rounding
+can flip: the pixel a sample falls in, SSAO's occlusion test, VBAO's hard cut at R and its sector
+boundaries. tests/test_kernels_triton_peers.py states and tests the tolerance reached per method.
+Compiled for sm_90 (TILE): 32, 51, 56, 61 and 64 registers (surface, SSAO, HBAO, GTAO, VBAO), no
+spills.
 
 triton is imported on first launch, never when this module is imported (see
 :mod:`vsao_torch.kernels.triton_common`).
@@ -521,6 +524,8 @@ def _setup(depth, normals, K, radius, who, tile):
     Kd = Kd.expand(B, 3, 3) if Kd.dim() == 2 or Kd.shape[0] == 1 else Kd
     par = torch.stack([Kd[:, 0, 0], Kd[:, 1, 1], Kd[:, 0, 2], Kd[:, 1, 2]], 1).to(torch.float32).contiguous()
     out = torch.empty(B, 1, H, W, dtype=torch.float64, device=dev)
+    if out.numel() == 0:
+        raise ValueError(f"{who}: `depth` holds no pixel")  # as screen.prepare (check_depth)
     kernels = _kernels()
     grid = (-(-H // th) * -(-W // tw), B)
     depth = depth.detach().contiguous()
