@@ -290,7 +290,7 @@ def _ptx_main(path_out):
     ptr = {"depth_ptr": "*fp32", "nrm_ptr": "*fp32", "par_ptr": "*fp32", "surf_ptr": "*fp32"}
     tile = {"TILE_H": pt.TILE[0], "TILE_W": pt.TILE[1]}
     sl = {"ptab_ptr": "*fp32", "rtab_ptr": "*fp32", "bayer_ptr": "*i32", "out_ptr": "*fp64", "H": "i32", "W": "i32",
-          "D": "i32", "S": "i32", "R": "fp32", "max_px": "fp32", "lift_rel": "fp32"}
+          "D": "i32", "S": "i32", "R": "fp32", "max_px": "fp32"}
     sigs = {
         "surface": ({**ptr, "H": "i32", "W": "i32"}, tile),
         "ssao": ({**ptr, "dtab_ptr": "*fp32", "ltab_ptr": "*fp32", "bayer_ptr": "*i32", "out_ptr": "*fp64",

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
-           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
+           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "SSAO_INV_PHI", "ORIGIN_LIFT", "VBAO_SECTORS", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
            "BLUR_WEIGHT_FLOOR"]
 
 # --------------------------------------------------------------------------
@@ -104,6 +104,19 @@ SHADING_NORMAL_LEAN = 0.5
 #: ``n . v`` at least this after the mirror: the frames' own test ``n . v < 0`` (float32 in some
 #: kernels) can then never negate a mirrored normal through rounding (1e-3: 0.06 degrees).
 FACING_MARGIN = 1e-3
+
+# --------------------------------------------------------------------------
+# the screen-space peers (methods.ssao, methods.slices, methods.vbao; kernels.peers_triton)
+# --------------------------------------------------------------------------
+
+#: 1 / golden ratio: SSAO's kernel lengths follow the sequence frac(m / phi + jitter), a
+#: low-discrepancy order decorrelated from the directions' Fibonacci (golden-angle) order.
+SSAO_INV_PHI = 0.6180339887498949
+#: The slice methods (HBAO, GTAO, VBAO) measure angles from the pixel lifted this fraction of its depth
+#: above its tangent plane, toward the camera (:func:`vsao_torch.methods.slices.slice_origin` says why).
+ORIGIN_LIFT = 2e-4
+#: VBAO's sectors per slice: one 32-bit word, counted with popcount.
+VBAO_SECTORS = 32
 
 # --------------------------------------------------------------------------
 # the edge-aware blur (methods.screen.edge_aware_blur)

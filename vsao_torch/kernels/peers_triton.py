@@ -79,9 +79,6 @@ __all__ = ["ssao_triton", "hbao_triton", "gtao_triton", "vbao_triton", "oriented
 TILE = (8, 16)
 #: float32 values per pixel of the surface table: n (3), depth, bound, 3 unused (32 bytes, one sector).
 SURF_STRIDE = 8
-#: VBAO's sectors per slice (methods.vbao.SECTORS): one 32-bit word, which the kernel's bit logic
-#: assumes; the oracle's constant is checked against it at launch.
-_SECTORS = 32
 
 tl = None  # triton.language, bound by tc.bind() at the first launch (importing this module must not import triton)
 
@@ -321,7 +318,7 @@ def _ssao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, dtab_ptr, ltab_ptr, baye
 
 @tc.lazy_jit
 def _hbao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, ptab_ptr, rtab_ptr, bayer_ptr, out_ptr, H, W, D, S, R,
-                 max_px, lift_rel, TILE_H: tl.constexpr, TILE_W: tl.constexpr):
+                 max_px, TILE_H: tl.constexpr, TILE_W: tl.constexpr):
     """methods.hbao's per_pixel; ptab (16, D, 2): cos, sin of phi_k = 2 pi (k + rot) / D per rotation
     rank; rtab (16, S): (s + jitter) / S per jitter rank."""
     b64, lane, i, j, in_img, pix, fx, fy, cx, cy, fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view, v0, v1, v2 = \
@@ -329,7 +326,7 @@ def _hbao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, ptab_ptr, rtab_ptr, baye
     rank = tc.bayer_rank(bayer_ptr, i, j)
     jrank = tc.bayer_rank(bayer_ptr, i + 2, j + 1)
     r_px = tl.minimum(tc.div(R * fx, zz), max_px)
-    lift = tc.div(lift_rel * zz, tl.maximum(cos_view, 0.05))  # slices.slice_origin
+    lift = tc.div(C.ORIGIN_LIFT * zz, tl.maximum(cos_view, 0.05))  # slices.slice_origin
     occ = tl.zeros(lane.shape, tl.float32)
     for k in range(D):
         c_phi = tl.load(ptab_ptr + (rank * D + k) * 2)
@@ -350,7 +347,7 @@ def _hbao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, ptab_ptr, rtab_ptr, baye
 
 @tc.lazy_jit
 def _gtao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, ptab_ptr, rtab_ptr, bayer_ptr, out_ptr, H, W, D, S, R,
-                 max_px, lift_rel, fall_r, TILE_H: tl.constexpr, TILE_W: tl.constexpr, HARD: tl.constexpr):
+                 max_px, fall_r, TILE_H: tl.constexpr, TILE_W: tl.constexpr, HARD: tl.constexpr):
     """methods.gtao's per_pixel; ptab (16, D, 2): phi_k = pi (k + rot) / D; rtab (16, S): ((s + jitter)
     / S)^2; fall_r: max(falloff R, 1e-30); HARD: falloff 0 (a hard cut at R)."""
     b64, lane, i, j, in_img, pix, fx, fy, cx, cy, fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view, v0, v1, v2 = \
@@ -358,7 +355,7 @@ def _gtao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, ptab_ptr, rtab_ptr, baye
     rank = tc.bayer_rank(bayer_ptr, i, j)
     jrank = tc.bayer_rank(bayer_ptr, i + 2, j + 1)
     r_px = tl.minimum(tc.div(R * fx, zz), max_px)
-    lift = tc.div(lift_rel * zz, tl.maximum(cos_view, 0.05))
+    lift = tc.div(C.ORIGIN_LIFT * zz, tl.maximum(cos_view, 0.05))
     num = tl.zeros(lane.shape, tl.float32)
     den = tl.zeros(lane.shape, tl.float32)
     for k in range(D):
@@ -396,19 +393,20 @@ def _sector(theta, lo_h, hi_h, c_lo, total, gamma, cos_g, sin_g):
     theta = tl.minimum(tl.maximum(theta, lo_h), hi_h)
     sgn = tl.where(theta > 0, 1.0, tl.where(theta < 0, -1.0, 0.0))
     c = c_lo + sgn * _arc(theta, gamma, cos_g, sin_g)
-    return tl.minimum(tl.maximum(tc.div(c, total), 0.0), 1.0) * 32.0
+    return tl.minimum(tl.maximum(tc.div(c, total), 0.0), 1.0) * C.VBAO_SECTORS
 
 
 @tc.lazy_jit
 def _vbao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, ptab_ptr, rtab_ptr, bayer_ptr, out_ptr, H, W, D, S, R,
-                 max_px, lift_rel, th, TILE_H: tl.constexpr, TILE_W: tl.constexpr):
+                 max_px, th, TILE_H: tl.constexpr, TILE_W: tl.constexpr):
     """methods.vbao's per_pixel; tables as _gtao_kernel's; th: the thickness behind each sample."""
+    tl.static_assert(C.VBAO_SECTORS <= 32)  # the mask: bits of one int64 lane, counted by _popcount32
     b64, lane, i, j, in_img, pix, fx, fy, cx, cy, fg, zz, x0, x1, x2, xn, n0, n1, n2, cos_view, v0, v1, v2 = \
         _pixel_setup(depth_ptr, nrm_ptr, par_ptr, H, W, TILE_H, TILE_W)
     rank = tc.bayer_rank(bayer_ptr, i, j)
     jrank = tc.bayer_rank(bayer_ptr, i + 2, j + 1)
     r_px = tl.minimum(tc.div(R * fx, zz), max_px)
-    lift = tc.div(lift_rel * zz, tl.maximum(cos_view, 0.05))
+    lift = tc.div(C.ORIGIN_LIFT * zz, tl.maximum(cos_view, 0.05))
     one = tl.full(lane.shape, 1, tl.int64)
     num = tl.zeros(lane.shape, tl.float32)
     den = tl.zeros(lane.shape, tl.float32)
@@ -439,12 +437,12 @@ def _vbao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, ptab_ptr, rtab_ptr, baye
                 a = _sector(side * _acos(tl.where(use, cos_f, 0.0)), lo_h, hi_h, c_lo, total, gamma, cos_g, sin_g)
                 b = _sector(side * _acos(tl.where(use, cos_b, 0.0)), lo_h, hi_h, c_lo, total, gamma, cos_g, sin_g)
                 # sectors the arc overlaps by more than 1e-6 of a sector
-                first = tl.minimum(tl.maximum(tl.floor(tl.minimum(a, b) + 1e-6), 0.0), 32.0).to(tl.int64)
-                last = tl.minimum(tl.maximum(tl.ceil(tl.maximum(a, b) - 1e-6), 0.0), 32.0).to(tl.int64)
+                first = tl.minimum(tl.maximum(tl.floor(tl.minimum(a, b) + 1e-6), 0.0), C.VBAO_SECTORS).to(tl.int64)
+                last = tl.minimum(tl.maximum(tl.ceil(tl.maximum(a, b) - 1e-6), 0.0), C.VBAO_SECTORS).to(tl.int64)
                 bits = (one << last) - (one << first)
                 mask = mask | tl.where(use & (last > first), bits, 0)
         w = pn_len * total
-        num += w * (1.0 - _popcount32(mask).to(tl.float32) * 0.03125)  # / SECTORS, exact
+        num += w * (1.0 - tc.div(_popcount32(mask).to(tl.float32), tl.full(mask.shape, C.VBAO_SECTORS, tl.float32)))
         den += w
     _store(out_ptr, b64, H, W, pix, fg, in_img, tc.div(num, den))
 
@@ -467,10 +465,8 @@ def _rot_jitter():
 @functools.lru_cache(maxsize=32)
 def _length_table(samples: int, radius: float, device: str):
     """SSAO's kernel lengths R (0.1 + 0.9 u^2), u = frac(m / phi + jitter), (16, samples) float32."""
-    from ..methods.ssao import _INV_PHI  # the oracle's own constant (imported on call: the methods import kernels)
-
     m = torch.arange(samples, dtype=torch.float64)
-    u = torch.frac(m[None] * _INV_PHI + _rot_jitter()[:, None])
+    u = torch.frac(m[None] * C.SSAO_INV_PHI + _rot_jitter()[:, None])
     return (radius * (0.1 + 0.9 * u * u)).to(device=device, dtype=torch.float32).contiguous()
 
 
@@ -489,17 +485,6 @@ def _radius_table(steps: int, power: int, device: str):
     """(16, S) float32 ((s + jitter) / S)^power per jitter rank (slices.sample_radii without r_px)."""
     s = (torch.arange(steps, dtype=torch.float64)[None] + _rot_jitter()[:, None]) / steps
     return (s ** power).to(device=device, dtype=torch.float32).contiguous()
-
-
-def _oracle_constants():
-    """methods.slices.ORIGIN_LIFT, after checking methods.vbao.SECTORS is the kernel's word (imported on
-    call: the methods import this package)."""
-    from ..methods.slices import ORIGIN_LIFT
-    from ..methods.vbao import SECTORS
-
-    if SECTORS != _SECTORS:
-        raise RuntimeError(f"vbao_triton packs {_SECTORS} sectors in a word, methods.vbao.SECTORS is {SECTORS}")
-    return ORIGIN_LIFT
 
 
 def _setup(depth, normals, K, radius, who, tile):
@@ -576,7 +561,7 @@ def hbao_triton(depth, normals, K, radius: float, directions: int = 8, steps: in
     dev = str(depth.device)
     kernels[2][grid](depth, normals, par, surf, _phi_table(int(directions), True, dev),
                      _radius_table(int(steps), 1, dev), bayer, out, H, W, int(directions), int(steps), float(radius),
-                     float(max(H, W)), _oracle_constants(), TILE_H=th, TILE_W=tw, enable_fp_fusion=False)
+                     float(max(H, W)), TILE_H=th, TILE_W=tw, enable_fp_fusion=False)
     return out
 
 
@@ -591,7 +576,7 @@ def gtao_triton(depth, normals, K, radius: float, directions: int = 4, steps: in
     dev = str(depth.device)
     kernels[3][grid](depth, normals, par, surf, _phi_table(int(directions), False, dev),
                      _radius_table(int(steps), 2, dev), bayer, out, H, W, int(directions), int(steps), float(radius),
-                     float(max(H, W)), _oracle_constants(), max(falloff * float(radius), 1e-30), TILE_H=th, TILE_W=tw,
+                     float(max(H, W)), max(falloff * float(radius), 1e-30), TILE_H=th, TILE_W=tw,
                      HARD=falloff == 0, enable_fp_fusion=False)
     return out
 
@@ -607,5 +592,5 @@ def vbao_triton(depth, normals, K, radius: float, directions: int = 4, steps: in
     thick = 0.5 * float(radius) if thickness is None else float(thickness)
     kernels[4][grid](depth, normals, par, surf, _phi_table(int(directions), False, dev),
                      _radius_table(int(steps), 2, dev), bayer, out, H, W, int(directions), int(steps), float(radius),
-                     float(max(H, W)), _oracle_constants(), thick, TILE_H=th, TILE_W=tw, enable_fp_fusion=False)
+                     float(max(H, W)), thick, TILE_H=th, TILE_W=tw, enable_fp_fusion=False)
     return out

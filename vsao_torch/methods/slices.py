@@ -14,6 +14,7 @@ import math
 import torch
 
 from ..checks import check_count
+from ..constants import ORIGIN_LIFT
 from .screen import pixel_noise
 
 __all__ = ["HALF_PI", "check_slices", "sample_radii", "slice_frame", "slice_samples", "over_slices",
@@ -21,9 +22,8 @@ __all__ = ["HALF_PI", "check_slices", "sample_radii", "slice_frame", "slice_samp
 
 HALF_PI = math.pi / 2
 
-#: Angles are measured from the pixel lifted this fraction of its depth
-#: above its tangent plane, toward the camera (see :func:`slice_origin`).
-ORIGIN_LIFT = 2e-4
+# ORIGIN_LIFT (the fraction of its depth a pixel is lifted to measure angles from; see
+# slice_origin) is defined in vsao_torch.constants, which the Triton kernels read too.
 
 
 def check_slices(directions, steps):

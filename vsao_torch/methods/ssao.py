@@ -8,14 +8,14 @@ import math
 import torch
 
 from ..checks import check_count
+from ..constants import SSAO_INV_PHI as _INV_PHI
 from ..geometry import project
 from .screen import ScreenAOModule, cosine_directions, pixel_noise, run_peer
 
 __all__ = ["ssao", "SSAO"]
 
-#: 1 / golden ratio: kernel lengths follow this low-discrepancy sequence,
-#: decorrelated from the directions' Fibonacci order.
-_INV_PHI = 0.6180339887498949
+# _INV_PHI (1 / golden ratio: the kernel lengths' low-discrepancy sequence) is defined in
+# vsao_torch.constants, which the Triton kernel reads too.
 
 
 def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur: bool = True) -> torch.Tensor:

@@ -6,14 +6,15 @@ from __future__ import annotations
 import torch
 
 from ..checks import check_thickness
+from ..constants import VBAO_SECTORS as SECTORS
 from ..voxel import as_int32_bits, popcount
 from .screen import ScreenAOModule, run_peer
 from .slices import HALF_PI, arc, check_slices, over_slices, sample_radii, slice_origin, slice_samples
 
 __all__ = ["vbao", "VBAO"]
 
-#: Sectors per slice: one int32 word, counted with popcount.
-SECTORS = 32
+# SECTORS (per slice: one int32 word, counted with popcount) is defined in vsao_torch.constants as
+# VBAO_SECTORS, which the Triton kernel reads too.
 
 
 def vbao(depth, normals=None, K=None, *, radius: float, directions: int = 4, steps: int = 8,
