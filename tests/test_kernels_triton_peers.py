@@ -204,6 +204,27 @@ def test_interpreter_oriented_normals_are_the_surfaces(interpreted):
     assert float((got.double() - want).abs().max()) <= 3e-7
 
 
+@pytest.mark.parametrize("method", ["ssao", "hbao", "gtao", "vbao"])
+def test_interpreter_dispatch_recipe_gives_the_methods_output(interpreted, method):
+    """The module docstring's dispatcher: the raw kernel AO, blurred with oriented_normals_triton's
+    normals and finished, is the method's own output (blur on). Measured: SSAO, HBAO and GTAO within
+    1.8e-7 (about an ulp of the float32 output); VBAO's one flipped raw pixel (see above) spread by
+    the blur over 20 pixels of its 5 x 5 neighbourhood, by 9.3e-4 at most."""
+    import vsao_torch as vs
+    from vsao_torch.methods.screen import edge_aware_blur, finish
+
+    runs, out = interpreted
+    depth, _, K = runs[method][3]
+    got = finish(edge_aware_blur(out[method], depth, out["normals"], RADIUS), depth)
+    want = getattr(vs, method)(depth, None, K, radius=RADIUS)
+    assert got.dtype == want.dtype == depth.dtype
+    diff = (got.double() - want.double()).abs()
+    if method == "vbao":
+        assert float(diff.max()) <= FLIP_MAX and int((diff > ATOL).sum()) <= 25  # one flip's 5 x 5 taps
+    else:
+        assert float(diff.max()) <= ATOL
+
+
 def test_import_does_not_import_triton(interpreted):
     """Checked in the interpreter's fresh process, before its first launch."""
     assert interpreted[1]["triton imported by the import"] is False
