@@ -23,7 +23,8 @@ import math
 
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
            "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
-           "BLUR_WEIGHT_FLOOR"]
+           "BLUR_WEIGHT_FLOOR", "NOISE_BLOCK", "NOISE_MAD", "NOISE_FLOOR", "SENSOR_NORMAL_HALF",
+           "SENSOR_BIAS"]
 
 # --------------------------------------------------------------------------
 # ray sets: rotation, jitter, directions
@@ -72,6 +73,33 @@ LIFT_PIXELS = 0.71
 #: reference 0.54). Half keeps the one-bin clearance of a surface facing the camera nearly intact
 #: (a smaller one lets the pixel's own bin block it) and was enough on the cases measured.
 LIFT_PULLBACK = 0.5
+
+# --------------------------------------------------------------------------
+# sensor depth (methods.screen.sensor_inputs; issue 22, benchmarks/results/sensor_depth.md)
+# --------------------------------------------------------------------------
+
+#: Pixels per side of the blocks over which the depth noise is estimated (the median of 2 x 64 second
+#: differences of 1 / depth): robust to the depth edges and creases a block holds, fine enough to
+#: follow noise that grows with depth.
+NOISE_BLOCK = 8
+#: The median of |N(0, 1)|: a median absolute deviation over this is the standard deviation.
+NOISE_MAD = 0.6744897501960817
+#: A noise estimate below this share of the pixel's depth is none: rendered depth (float32, or a 24-bit
+#: buffer linearised) measures 3e-6 of depth at most on the suite (open_plane), sensors 3e-3 (Kinect v1
+#: at 2 m: 6 mm) to 7e-4 (a D4xx at 0.3 m): the floor lies 30x above the one and 7x below the other, so
+#: clean depth keeps its AO bit for bit.
+NOISE_FLOOR = 1e-4
+#: Half-width in pixels of the window over which noisy pixels' normals are averaged (7 x 7): normals
+#: estimated from noisy depth tilt by tens of degrees (sigma ~ 1 bin against a pixel ~ 2 bins across)
+#: and send the low rays into the surface they start on, the main cause of the darkening (Kinect:
+#: flat AO 0.89 -> 0.96 from this alone; 5 x 5: 0.955, 9 x 9: 0.959).
+SENSOR_NORMAL_HALF = 3
+#: The default lift of a noisy pixel's ray origin toward the camera, in its noise's standard
+#: deviations (``OrientedPreset.sensor_bias``): the surface columns its first steps cross lie up to
+#: a few sigma nearer than its own; with the averaged normals 1, 2, 3 sigma gave flat AO 0.975, 0.984,
+#: 0.988 (Kinect; clean 0.999) and SSIM 0.88, 0.92, 0.93 against the reference, 3 the best on both
+#: sensors without darkening or brightening the occluded pixels measured (benchmarks/sensor_depth.py).
+SENSOR_BIAS = 3.0
 
 # --------------------------------------------------------------------------
 # the pixel frame and the projection

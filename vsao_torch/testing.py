@@ -7,6 +7,9 @@ package is checked against one of these.
 - :func:`bruteforce_ao`: an independent AO ray tracer (every ray against every
   triangle, its own camera rays, normals and jittered-strata sampler) for
   cross-checking the Embree reference. Slow; for small meshes and images only.
+- :func:`sensor_depth`: a rendered depth map degraded as an RGB-D sensor
+  records it (depth-dependent noise, quantisation, holes), seeded: the input
+  the sensor-depth lift (:func:`vsao_torch.methods.screen.noise_lift`) is measured on.
 """
 from __future__ import annotations
 
@@ -17,7 +20,8 @@ import torch
 
 from .voxel import unpack_voxels
 
-__all__ = ["dense_voxels", "dense_box_counts", "bruteforce_ao", "random_march_case", "assert_same_ao"]
+__all__ = ["dense_voxels", "dense_box_counts", "bruteforce_ao", "random_march_case", "assert_same_ao", "sensor_depth",
+           "SENSOR_MODELS"]
 
 
 def dense_voxels(k: torch.Tensor, bins: int, thickness: int | None) -> torch.Tensor:
@@ -154,3 +158,79 @@ def assert_same_ao(got: torch.Tensor, want: torch.Tensor) -> None:
     fg = ~torch.isnan(want)
     assert torch.equal(torch.isnan(got), ~fg)
     assert torch.equal(got[fg], want[fg]), f"{int((got[fg] != want[fg]).sum())} of {int(fg.sum())} pixels differ"
+
+
+# --------------------------------------------------------------------------
+# sensor-like depth (issue 22, "Sensor depth")
+# --------------------------------------------------------------------------
+
+#: Per model: axial noise std sigma(z) in metres of depth z in metres, and the quantisation.
+#: ``kinect``: Kinect v1 (structured light), sigma = 0.0012 + 0.0019 (z - 0.4)^2 (Nguyen et al. 2012,
+#: axial), disparity quantised to 1/8 pixel with focal x baseline 580 px x 0.075 m (Khoshelham and
+#: Elberink 2012: a depth step of z^2 / (8 * 43.5) m, 1.1 cm at 2 m), stored in millimetres.
+#: ``realsense``: an active stereo camera (D4xx-like), sigma = subpixel z^2 / (f b) with 0.08 px
+#: subpixel error, f = 640 px, b = 0.05 m: 0.0025 z^2 (1 cm at 2 m, Intel's "< 2 % at 2 m"),
+#: stored in millimetres.
+SENSOR_MODELS = {
+    "kinect": dict(sigma=lambda z: 0.0012 + 0.0019 * (z - 0.4) ** 2, disparity_fb=580 * 0.075, subpixel=8, unit=1e-3),
+    "realsense": dict(sigma=lambda z: 0.0025 * z ** 2, disparity_fb=None, subpixel=None, unit=1e-3),
+}
+#: Where a depth map in scene units puts its foreground median, in metres, when no scale is given:
+#: the middle of both sensors' working range (Kinect 0.8-4 m, D4xx 0.3-3 m).
+SENSOR_MEDIAN_M = 2.0
+#: A pixel is lost on the far side of a depth edge whose nearer neighbour is this share of the depth
+#: nearer (the projector's shadow of a structured-light or active-stereo sensor).
+SENSOR_EDGE_JUMP = 0.05
+#: Random dropouts: this share of pixels lost alone, and seeds of 3x3 blobs at this share (about 9x
+#: the pixels: specular or dark spots).
+SENSOR_DROPOUT = 0.005
+SENSOR_BLOBS = 0.002
+
+
+def sensor_depth(depth: torch.Tensor, model: str = "kinect", seed: int = 0, metres_per_unit: float | None = None,
+                 holes: bool = True, noise: bool = True) -> torch.Tensor:
+    """Rendered depth as an RGB-D sensor of :data:`SENSOR_MODELS` records it.
+
+    Args:
+        depth: (B, 1, H, W) clean view-space depth in scene units, <= 0 / non-finite background.
+        model: "kinect" or "realsense".
+        seed: the noise and the holes are a function of it (numpy's default generator).
+        metres_per_unit: the scene's scale; None: each image's foreground median at
+            :data:`SENSOR_MEDIAN_M` metres.
+        holes: lose the far side of depth edges and random dropouts (depth 0).
+        noise: add the axial noise and quantise (False: holes only).
+
+    Returns:
+        (B, 1, H, W) float32 depth in scene units, 0 at holes and background.
+    """
+    spec = SENSOR_MODELS[model]
+    rng = np.random.default_rng(seed)
+    z = depth.detach().double().cpu().numpy()
+    fg = np.isfinite(z) & (z > 0)
+    z = np.where(fg, z, 0.0)
+    out = np.zeros_like(z)
+    B, _, H, W = z.shape
+    for b in range(B):
+        zb, fb = z[b, 0], fg[b, 0]
+        if not fb.any():
+            continue
+        s = metres_per_unit if metres_per_unit is not None else SENSOR_MEDIAN_M / float(np.median(zb[fb]))
+        m = zb * s  # metres
+        if noise:
+            m = m + rng.standard_normal(m.shape) * spec["sigma"](m)
+            if spec["disparity_fb"] is not None:  # disparity quantised to 1/subpixel pixel
+                q = spec["disparity_fb"] * spec["subpixel"]
+                m = q / np.maximum(np.round(q / np.maximum(m, 1e-6)), 1)
+            m = np.round(m / spec["unit"]) * spec["unit"]
+        lost = ~fb | (m <= 0)
+        if holes:
+            pad = np.pad(np.where(fb, zb, np.inf), 1, constant_values=np.inf)
+            for dy, dx in ((0, 1), (1, 0), (2, 1), (1, 2)):  # a nearer neighbour across an edge: in its shadow
+                lost |= pad[dy:dy + H, dx:dx + W] < (1 - SENSOR_EDGE_JUMP) * zb
+            lost |= rng.random((H, W)) < SENSOR_DROPOUT
+            seeds = np.pad(rng.random((H, W)) < SENSOR_BLOBS, 1)
+            for dy in range(3):
+                for dx in range(3):
+                    lost |= seeds[dy:dy + H, dx:dx + W]
+        out[b, 0] = np.where(lost, 0.0, m / s)
+    return torch.from_numpy(out.astype(np.float32)).to(depth.device)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields, replace
 import torch
 
 from ..checks import MAX_SAMPLES, check_bins, check_count, check_thickness, check_window
+from ..constants import SENSOR_BIAS
 
 __all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "TRAVERSALS", "DEFAULT_PRESET", "get_preset",
            "configure"]
@@ -117,6 +118,13 @@ class OrientedPreset(_Mapping):
     #: The soft march's logistic width in units of R (``differentiable=``
     #: "soft" or "straight_through"; :mod:`vsao_torch.methods.soft`).
     softness: float = DEFAULT_SOFTNESS
+    #: Sensor depth (RGB-D): where the depth measures noise of std sigma
+    #: (:func:`~vsao_torch.methods.screen.depth_noise`), normals averaged over
+    #: 7 x 7 pixels and ray origins this many sigmas nearer the camera, so that
+    #: flat noisy surfaces do not occlude themselves
+    #: (:func:`~vsao_torch.methods.screen.sensor_inputs`); 0: off. Rendered depth
+    #: measures none: its AO is the same bit for bit.
+    sensor_bias: float = SENSOR_BIAS
 
     def __post_init__(self):
         if self.traversal not in TRAVERSALS:
@@ -131,6 +139,9 @@ class OrientedPreset(_Mapping):
             check_bins(self.bins)
         if self.thickness is not None and not torch.is_tensor(self.thickness):
             check_thickness(self.thickness)
+        v = self.sensor_bias
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+            raise ValueError(f"`sensor_bias` must be a finite number of noise sigmas >= 0 (0: off), got {v!r}")
         v = self.softness
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
             raise ValueError(f"`softness` must be a finite logistic width in units of R, > 0, got {v!r} "

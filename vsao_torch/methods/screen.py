@@ -15,13 +15,14 @@ from torch import nn
 from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..constants import (BAYER4, BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR, GOLDEN_ANGLE, IN_FRONT,
-                         LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH)
+                         LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NOISE_BLOCK, NOISE_FLOOR, NOISE_MAD, NORMAL_LENGTH_FLOOR,
+                         NORMAL_MIN_LENGTH, SENSOR_NORMAL_HALF)
 from ..geometry import normals_from_depth, project, tangent_frames, usable_normals
 
 __all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
            "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
-           "ScreenAOModule", "ray_lift", "pull_back_lift", "column_rays"]
+           "ScreenAOModule", "ray_lift", "pull_back_lift", "column_rays", "depth_noise", "sensor_inputs"]
 
 #: Foreground pixels per chunk: keeps each step's temporaries in cache
 #: (measured 3.4x faster at 640x480, VSAO balanced, than one pass); results
@@ -162,6 +163,96 @@ def prepare(depth, normals, K, radius, who):
     elif normals is not None:
         normals = usable_normals(normals, depth, K)  # zero, tiny and huge normals: as the conventions say
     return normals, K, radius
+
+
+def depth_noise(depth: torch.Tensor) -> torch.Tensor:
+    """Each pixel's depth noise, a standard deviation in scene units, estimated from the depth itself.
+
+    On a plane 1 / depth is affine in the pixel coordinates, so its second
+    difference along a row or a column is 0 (up to rounding) and on noisy depth
+    of std sigma it has std sqrt(6) sigma / z^2. Per block of
+    :data:`~vsao_torch.constants.NOISE_BLOCK` pixels, sigma is the median of
+    ``z^2 |second difference|`` over both axes, over ``NOISE_MAD sqrt(6)``: the
+    few differences across edges, creases and holes (depth 0: no difference
+    that reaches one) do not move a median. Below
+    :data:`~vsao_torch.constants.NOISE_FLOOR` of the depth it is 0: rendered
+    depth has none (no bias then, bit for bit).
+
+    Args:
+        depth: (B, 1, H, W), background <= 0 or non-finite.
+    Returns:
+        (B, 1, H, W) float64, 0 on background and where no noise is measured.
+    """
+    z = depth.detach().double()
+    fg = foreground(z)
+    B, _, H, W = z.shape
+    nan = math.nan
+    w = torch.where(fg, 1 / torch.where(fg, z, torch.ones_like(z)), torch.full_like(z, nan))
+    d2 = torch.full((B, 2, H, W), nan, dtype=torch.float64, device=z.device)
+    d2[:, 0, :, 1:-1] = (w[:, 0, :, :-2] - 2 * w[:, 0, :, 1:-1] + w[:, 0, :, 2:]).abs()
+    d2[:, 1, 1:-1, :] = (w[:, 0, :-2, :] - 2 * w[:, 0, 1:-1, :] + w[:, 0, 2:, :]).abs()
+    d2 = d2 * (z * z)
+    k = NOISE_BLOCK
+    Hb, Wb = -(-H // k), -(-W // k)
+    blocks = F.pad(d2, (0, Wb * k - W, 0, Hb * k - H), value=nan)
+    blocks = blocks.reshape(B, 2, Hb, k, Wb, k).permute(0, 2, 4, 1, 3, 5).reshape(B, Hb, Wb, 2 * k * k)
+    sigma = torch.nan_to_num(blocks.nanmedian(-1).values / (NOISE_MAD * math.sqrt(6)), nan=0.0) if blocks.numel() \
+        else torch.zeros(B, Hb, Wb, dtype=torch.float64, device=z.device)
+    sigma = sigma.repeat_interleave(k, 1).repeat_interleave(k, 2)[:, None, :H, :W]
+    zs = torch.where(fg, z, torch.zeros_like(z))
+    return torch.where(fg & (sigma >= NOISE_FLOOR * zs), sigma, torch.zeros_like(sigma))
+
+
+def sensor_inputs(depth, normals, radius, bias):
+    """What the march reads from sensor depth: ``(origin_depth, normals)``.
+
+    Where :func:`depth_noise` measures noise sigma (RGB-D depth; not rendered
+    depth, where both come back as they are, bit for bit):
+
+    - the normals are averaged over a (2 h + 1)^2 window (h =
+      :data:`~vsao_torch.constants.SENSOR_NORMAL_HALF`), each neighbour weighed
+      by exp(-(dz / (R / BLUR_SIGMA_DIVISOR))^2) as the blur weighs depth, so
+      no surface across an edge leans in: a normal estimated from noisy depth
+      tilts by tens of degrees and sends the low rays into its own surface;
+    - the ray origins start ``bias * sigma`` nearer the camera on their pixel's
+      line of sight (``origin_depth``; the voxels stay at ``depth``): the
+      columns the first steps cross hold that surface up to a few sigma nearer.
+
+    The march kernels read ``origin_depth`` as their depth input (the pixel
+    frame, the lift), so every traversal, the soft march and the kernels lift
+    by the same values, computed once here. ``bias`` 0 turns it off.
+
+    Args:
+        depth: (B, 1, H, W); normals: (B, 3, H, W) as :func:`prepare` returns
+            them; radius: R; bias: lift in sigmas (``OrientedPreset.sensor_bias``).
+    """
+    if not bias:
+        return depth, normals
+    sigma = depth_noise(depth)
+    noisy = sigma > 0
+    if not bool(noisy.any()):
+        return depth, normals
+    B, _, H, W = depth.shape
+    z = depth.detach().double()
+    fg = foreground(z)
+    zz = torch.where(fg, z, torch.zeros_like(z))
+    n = torch.where(fg, normals.detach().double(), torch.zeros_like(normals.detach().double()))
+    h = SENSOR_NORMAL_HALF
+    pad = (h, h, h, h)
+    zp, vp, npad = F.pad(zz, pad), F.pad(fg.double(), pad), F.pad(n, pad)
+    acc = torch.zeros_like(n)
+    s = radius / BLUR_SIGMA_DIVISOR
+    for dy in range(2 * h + 1):
+        for dx in range(2 * h + 1):
+            sl = (slice(None), slice(None), slice(dy, dy + H), slice(dx, dx + W))
+            acc += vp[sl] * torch.exp(-((zp[sl] - zz) / s) ** 2) * npad[sl]
+    length = acc.norm(dim=1, keepdim=True)
+    smooth = (acc / length.clamp_min(NORMAL_LENGTH_FLOOR)).to(normals.dtype)
+    normals = torch.where(noisy & (length > NORMAL_MIN_LENGTH), smooth, normals)
+    # at most half the depth: a map of pure noise (sigma ~ depth) keeps its pixels in front of the camera
+    lift = torch.minimum(bias * sigma, 0.5 * zz)
+    origin = torch.where(noisy, depth.double() - lift, depth.double())
+    return origin, normals
 
 
 def tone(ao, gain: float = 1.0, exponent: float = 1.0):

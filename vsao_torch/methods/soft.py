@@ -129,7 +129,7 @@ from ..voxel import depth_bins
 from ..voxel.grid import resolve_grid
 from .presets import DEFAULT_SOFTNESS, OrientedPreset
 from .screen import edge_aware_blur_torch, finish, foreground_indices, half_back_depths, pixel_frame, prepare, \
-    ray_lift, step_rays, tone
+    ray_lift, sensor_inputs, step_rays, tone
 
 __all__ = ["soft_oriented_ao", "soft_march", "column_runs", "straight_through", "gradient_mode", "GRADIENT_MODES",
            "SoftGrid", "SoftRays", "MeshRuns", "DEFAULT_SOFTNESS", "SOFT_CHUNK",
@@ -228,7 +228,8 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
         else _soft_thickness(thickness)
     grid = SoftGrid(near_t, far_t, (far_t - near_t) / bins_t)
     rays = SoftRays(radius, config.directions, config.steps, th, config.softness * radius)
-    ao = soft_march(depth, normals, K, grid, rays, runs)
+    origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)  # as the hard march
+    ao = soft_march(depth, normals, K, grid, rays, runs, origin=None if origin is depth else origin)
     if config.blur:
         # Weights from finite stand-ins on background: a NaN there makes a NaN
         # weight, and its 0 gradient times NaN reaches the neighbours' AO. The
@@ -268,7 +269,7 @@ class MeshRuns(NamedTuple):
     own: torch.Tensor
 
 
-def soft_march(depth, normals, K, grid: SoftGrid, rays: SoftRays, runs: MeshRuns | None = None):
+def soft_march(depth, normals, K, grid: SoftGrid, rays: SoftRays, runs: MeshRuns | None = None, origin=None):
     """Soft visible fraction of ``rays.directions`` rays per foreground pixel.
 
     Args:
@@ -276,12 +277,16 @@ def soft_march(depth, normals, K, grid: SoftGrid, rays: SoftRays, runs: MeshRuns
         grid: each image's voxel range and bin depth; rays: R, M, S, T, s.
         runs: None for depth-only voxels (each column [d_c, min(d_c + T, far)]),
             or the mesh-layer voxels' runs (``rays.thickness`` is then unused).
+        origin: (B, 1, H, W) the depths the rays start from on their pixels'
+            lines of sight (:func:`~vsao_torch.methods.screen.sensor_inputs`),
+            or None: ``depth``, where the columns' voxels are.
 
     Returns:
         (B, 1, H, W) float64, NaN on background; differentiable in depth and normals.
     """
     B, _, H, W = depth.shape
     z = depth.double()  # read by every chunk: made once, kept once
+    zo = z if origin is None else origin.double()
     z_flat = z.reshape(-1)
     # Channels-last float64 normals, so that each chunk's pixel_frame gathers
     # its rows without a copy of the image.
@@ -299,18 +304,20 @@ def soft_march(depth, normals, K, grid: SoftGrid, rays: SoftRays, runs: MeshRuns
     out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=depth.device)
     for idx in foreground_indices(zd.view(B, 1, H, W)).split(chunk):
         # every tensor a top-level argument, so that what checkpoint keeps is what autograd's hooks see
-        out[idx] = checkpoint(_chunk_visibility, z, n_view, K, idx, columns, own, *grid, rays, use_reentrant=False)
+        out[idx] = checkpoint(_chunk_visibility, z, zo, n_view, K, idx, columns, own, *grid, rays,
+                              use_reentrant=False)
     return out.view(B, 1, H, W)
 
 
-def _chunk_visibility(z, n_view, K, idx, columns, own, near, far, bin_size, rays: SoftRays):
+def _chunk_visibility(z, zo, n_view, K, idx, columns, own, near, far, bin_size, rays: SoftRays):
     """(N,) soft visible fraction of the pixels ``idx``: the hard march's
     ``per_chunk`` with the soft occupancy (see the module docstring).
     Depth-only voxels: ``columns`` (B H W,) bool, which columns hold voxels,
     and ``own`` None; mesh layers: ``columns`` and ``own`` the
-    :class:`MeshRuns`' runs and own bins. near, far, bin_size: a :class:`SoftGrid`."""
+    :class:`MeshRuns`' runs and own bins. near, far, bin_size: a :class:`SoftGrid`.
+    ``zo``: the depths the rays start from (``z`` but on sensor depth)."""
     B, _, H, W = z.shape
-    f = pixel_frame(idx, H, W, z, n_view, K)
+    f = pixel_frame(idx, H, W, zo, n_view, K)
     bs = bin_size[f.b]
     radius, M, S, width = rays.radius, rays.directions, rays.steps, rays.width
     lift = ray_lift(f, bs, radius, M, S)

@@ -34,7 +34,7 @@ from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, configure, get_preset
 from .pyramid import march_voxels_pyramid_torch
 from .screen import ColumnRay, column_rays, cross_u, cross_v, edge_aware_blur, finish, half_back_depths, prepare, \
-    pull_back_lift, ray_lift, run_per_pixel, step_rays, tone
+    pull_back_lift, ray_lift, run_per_pixel, sensor_inputs, step_rays, tone
 from .soft import gradient_mode, soft_oriented_ao, straight_through
 
 __all__ = ["voxel_ao", "oriented_ao", "march_voxels", "march_voxels_torch", "mesh_voxel_ao", "VoxelAO"]
@@ -168,7 +168,9 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
         # Each image's thickness in its own bins (as one by one), in one pass.
         t = None if math.isinf(th) else thickness_bins(th, near_t, far_t, bins, by_image=True)
         voxels = pack_bins(depth_bins(depth, near_t, far_t, bins), bins, t)  # the bin indices die here
-    ao = march_voxels(voxels, near_t, far_t, depth, normals, K, radius, config.directions, config.steps,
+    # sensor depth: averaged normals and origins lifted by the noise (both as given on rendered depth)
+    origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)
+    ao = march_voxels(voxels, near_t, far_t, origin, normals, K, radius, config.directions, config.steps,
                       config.traversal)
     del voxels  # dead: the blur's memory is then its own (a caller's voxels stay the caller's)
     if config.blur:
