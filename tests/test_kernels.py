@@ -195,3 +195,25 @@ def test_oracle_backend_is_selectable(tmp_path):
     K = torch.tensor([[16.0, 0, 8], [0, 16.0, 6], [0, 0, 1]])
     assert torch.equal(torch.load(tmp_path / "a.pt"), vs.voxel_ao(d, None, K, radius=0.5, preset="fast"))
     assert math.isfinite(float(vs.voxel_ao(d, None, K, radius=0.5, preset="fast").sum()))
+
+
+@pytest.mark.parametrize("traversal", ["steps", "dda", "pyramid"])
+def test_march_kernel_is_bitwise_the_oracle_with_the_sensor_lift(traversal):
+    """Sensor depth (methods.screen.sensor_inputs): the rays start at the lifted origin depths and the
+    averaged normals, the voxels stay at the noisy depth; the kernels read the origins as their depth
+    input, so they lift exactly as the oracle (a non-zero lift on every foreground pixel here)."""
+    from vsao_torch.methods.screen import prepare, sensor_inputs
+    from vsao_torch.testing import sensor_depth
+
+    mesh, cam = vs.demo_scene(96, 72)
+    gb = vs.render_gbuffer(mesh, cam)
+    depth = sensor_depth(gb.depth, "kinect", seed=3)
+    normals, K, radius = prepare(depth, None, gb.K, 1.0, "test")
+    origin, normals = sensor_inputs(depth, normals, radius, 3.0)
+    fg = depth > 0
+    assert (origin[fg] < depth[fg]).all()  # lifted everywhere
+    p = vs.PRESETS["balanced"]
+    near, far, bins = fit_voxel_range(depth, radius, p.bins_per_radius)
+    vox = pack_bins(depth_bins(depth, near, far, bins), bins, thickness_bins(0.5, near, far, bins))
+    args = (vox, near, far, origin, normals, K, radius, p.directions, p.steps)
+    _bitwise(kernels.march(*args, traversal=traversal), march_voxels_torch(*args, traversal=traversal))

@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
-           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
-           "BLUR_WEIGHT_FLOOR", "NOISE_BLOCK", "NOISE_MAD", "NOISE_FLOOR", "SENSOR_NORMAL_HALF",
+           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_FILL_PASSES", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
+           "BLUR_WEIGHT_FLOOR", "NOISE_BLOCK", "NOISE_EDGE", "NOISE_MAD", "NOISE_FLOOR", "SENSOR_NORMAL_HALF",
            "SENSOR_BIAS"]
 
 # --------------------------------------------------------------------------
@@ -82,6 +82,11 @@ LIFT_PULLBACK = 0.5
 #: differences of 1 / depth): robust to the depth edges and creases a block holds, fine enough to
 #: follow noise that grows with depth.
 NOISE_BLOCK = 8
+#: A second difference whose neighbour lies this share of the depth nearer or farther reaches across
+#: a depth edge, not noise (sensor noise is 0.1-1 % of depth: Kinect v1 at 4 m, 2.6 cm), and is left
+#: out of the estimate: a block of a thin object's edges otherwise measured 0.3 % of depth on clean
+#: renders (demo scene, 64 x 48).
+NOISE_EDGE = 0.05
 #: The median of |N(0, 1)|: a median absolute deviation over this is the standard deviation.
 NOISE_MAD = 0.6744897501960817
 #: A noise estimate below this share of the pixel's depth is none: rendered depth (float32, or a 24-bit
@@ -116,6 +121,9 @@ NORMAL_MIN_LENGTH = 1e-6
 #: The divisor's floor when a normal is normalised (torch's ``clamp_min``): never reached past
 #: :data:`NORMAL_MIN_LENGTH`, kept so the oracle's expression is the kernels'.
 NORMAL_LENGTH_FLOOR = 1e-30
+#: Passes of normals_from_depth's fill of the pixels with no tangent (holes beside them along a row or
+#: a column): each reaches one pixel further, 3 a strip of 6 between two pixels with normals.
+NORMAL_FILL_PASSES = 3
 #: A given normal whose length is within this of 1 is used as it is (rendered, estimated and
 #: half-precision unit normals: bit for bit what every method read before); a longer or shorter
 #: one is normalised first, so the march, the blur and the peers read one unit normal.

@@ -9,7 +9,7 @@ import torch
 from .camera import pixel_rays
 from .checks import check_depth, check_K, foreground
 from .constants import IN_FRONT  # defined there (shared with the kernels), importable from here as before
-from .constants import FACING_MARGIN, NORMAL_MIN_LENGTH, NORMAL_UNIT_TOLERANCE, SHADING_NORMAL_LEAN
+from .constants import FACING_MARGIN, NORMAL_FILL_PASSES, NORMAL_MIN_LENGTH, NORMAL_UNIT_TOLERANCE, SHADING_NORMAL_LEAN
 
 __all__ = ["tangent_frames", "project", "normals_from_depth"]
 
@@ -103,7 +103,9 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     Points come from kornia's ``depth_to_3d_v2``. Each tangent is the
     one-sided difference (forward or backward) with the smaller depth step
     whose neighbour is foreground, so normals stay exact up to silhouettes and
-    creases instead of mixing both sides as central differences do.
+    creases instead of mixing both sides as central differences do. A pixel
+    with no foreground neighbour along a row or a column takes the mean of its
+    3 x 3 neighbours' normals.
     """
     import kornia
 
@@ -133,4 +135,18 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-30)
     facing_away = (n * pixel_rays(K, *depth.shape[-2:]).to(n)).sum(1, keepdim=True) > 0
     n = torch.where(facing_away, -n, n)  # face the camera: n . d < 0 along the pixel's ray d
-    return torch.where(valid, n, torch.zeros_like(n)).to(depth.dtype)
+    n = torch.where(valid, n, torch.zeros_like(n))
+    # A pixel with background on both sides along a row or a column (a sensor's hole or dropout beside
+    # it, a one-pixel strip) has no tangent there and so no normal; it would face the camera, and on a
+    # floor seen at 35 degrees its rays then start inside the floor's neighbouring columns: AO 0 beside
+    # 8 of 130 dropouts measured (tests/test_sensor_depth.py). It takes the mean of its 3 x 3
+    # neighbours' normals instead, where one has a normal (none has: as before); repeated, so a strip
+    # of such pixels fills from its ends (a sensor's one-row strip between two holes).
+    for _ in range(NORMAL_FILL_PASSES):
+        missing = valid & (n.norm(dim=1, keepdim=True) == 0)
+        if not bool(missing.any()):
+            break
+        around = torch.nn.functional.avg_pool2d(n, 3, 1, 1, count_include_pad=False)
+        length = around.norm(dim=1, keepdim=True)
+        n = torch.where(missing & (length > NORMAL_MIN_LENGTH), around / length.clamp_min(1e-30), n)
+    return n.to(depth.dtype)

@@ -15,7 +15,7 @@ from torch import nn
 from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..constants import (BAYER4, BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR, GOLDEN_ANGLE, IN_FRONT,
-                         LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NOISE_BLOCK, NOISE_FLOOR, NOISE_MAD, NORMAL_LENGTH_FLOOR,
+                         LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NOISE_BLOCK, NOISE_EDGE, NOISE_FLOOR, NOISE_MAD, NORMAL_LENGTH_FLOOR,
                          NORMAL_MIN_LENGTH, SENSOR_NORMAL_HALF)
 from ..geometry import normals_from_depth, project, tangent_frames, usable_normals
 
@@ -169,12 +169,15 @@ def depth_noise(depth: torch.Tensor) -> torch.Tensor:
     """Each pixel's depth noise, a standard deviation in scene units, estimated from the depth itself.
 
     On a plane 1 / depth is affine in the pixel coordinates, so its second
-    difference along a row or a column is 0 (up to rounding) and on noisy depth
-    of std sigma it has std sqrt(6) sigma / z^2. Per block of
-    :data:`~vsao_torch.constants.NOISE_BLOCK` pixels, sigma is the median of
-    ``z^2 |second difference|`` over both axes, over ``NOISE_MAD sqrt(6)``: the
-    few differences across edges, creases and holes (depth 0: no difference
-    that reaches one) do not move a median. Below
+    difference along a row or a column is 0 (up to rounding), on a smooth curved
+    surface it varies slowly, and on noisy depth of std sigma it has std
+    sqrt(6) sigma / z^2. Per block of :data:`~vsao_torch.constants.NOISE_BLOCK`
+    pixels and axis, the median absolute deviation of ``z^2 x second difference``
+    from its block median, over ``NOISE_MAD sqrt(6)``, averaged over the two axes;
+    then one law per image, sigma = c z^2, c the median over the blocks of
+    sigma_block / z_block^2 (noise is in every block, pixel-scale geometry in few). Differences that reach across a depth edge (a neighbour
+    :data:`~vsao_torch.constants.NOISE_EDGE` of the depth away) or a hole take no
+    part, and the few across creases do not move a median. Below
     :data:`~vsao_torch.constants.NOISE_FLOOR` of the depth it is 0: rendered
     depth has none (no bias then, bit for bit).
 
@@ -187,20 +190,34 @@ def depth_noise(depth: torch.Tensor) -> torch.Tensor:
     fg = foreground(z)
     B, _, H, W = z.shape
     nan = math.nan
-    w = torch.where(fg, 1 / torch.where(fg, z, torch.ones_like(z)), torch.full_like(z, nan))
+    zs = torch.where(fg, z, torch.full_like(z, nan))[:, 0]
     d2 = torch.full((B, 2, H, W), nan, dtype=torch.float64, device=z.device)
-    d2[:, 0, :, 1:-1] = (w[:, 0, :, :-2] - 2 * w[:, 0, :, 1:-1] + w[:, 0, :, 2:]).abs()
-    d2[:, 1, 1:-1, :] = (w[:, 0, :-2, :] - 2 * w[:, 0, 1:-1, :] + w[:, 0, 2:, :]).abs()
-    d2 = d2 * (z * z)
+
+    def second(a, b, c):  # z_b^2 times the second difference of 1 / z; NaN across an edge or a hole
+        jump = torch.maximum((a - b).abs(), (c - b).abs()) > NOISE_EDGE * b
+        d = (1 / a - 2 / b + 1 / c) * (b * b)
+        return torch.where(jump, torch.full_like(d, nan), d)  # NaN (a hole) fails both tests: stays NaN
+
+    d2[:, 0, :, 1:-1] = second(zs[:, :, :-2], zs[:, :, 1:-1], zs[:, :, 2:])
+    d2[:, 1, 1:-1, :] = second(zs[:, :-2, :], zs[:, 1:-1, :], zs[:, 2:, :])
     k = NOISE_BLOCK
     Hb, Wb = -(-H // k), -(-W // k)
+    if B * Hb * Wb == 0:
+        return torch.zeros_like(z)
     blocks = F.pad(d2, (0, Wb * k - W, 0, Hb * k - H), value=nan)
-    blocks = blocks.reshape(B, 2, Hb, k, Wb, k).permute(0, 2, 4, 1, 3, 5).reshape(B, Hb, Wb, 2 * k * k)
-    sigma = torch.nan_to_num(blocks.nanmedian(-1).values / (NOISE_MAD * math.sqrt(6)), nan=0.0) if blocks.numel() \
-        else torch.zeros(B, Hb, Wb, dtype=torch.float64, device=z.device)
-    sigma = sigma.repeat_interleave(k, 1).repeat_interleave(k, 2)[:, None, :H, :W]
-    zs = torch.where(fg, z, torch.zeros_like(z))
-    return torch.where(fg & (sigma >= NOISE_FLOOR * zs), sigma, torch.zeros_like(sigma))
+    blocks = blocks.reshape(B, 2, Hb, k, Wb, k).permute(0, 1, 2, 4, 3, 5).reshape(B, 2, Hb, Wb, k * k)
+    mad = (blocks - blocks.nanmedian(-1, keepdim=True).values).abs().nanmedian(-1).values
+    block_sigma = (mad / (NOISE_MAD * math.sqrt(6))).nanmean(1)  # (B, Hb, Wb); NaN: a block with no difference
+    zb = F.pad(zs, (0, Wb * k - W, 0, Hb * k - H), value=nan).reshape(B, Hb, k, Wb, k).permute(0, 1, 3, 2, 4)
+    zb = zb.reshape(B, Hb, Wb, k * k).nanmedian(-1).values
+    # One noise law per image, sigma = c z^2 (both sensors' axial noise grows as z^2), c the median over
+    # its blocks: a sensor's noise is in every block, the geometry a clean render shows at the pixel scale
+    # (a small sphere's varying curvature, a crease's block) in a few, which the median does not see.
+    c = (block_sigma / (zb * zb)).reshape(B, -1).nanmedian(-1).values
+    c = torch.nan_to_num(c, nan=0.0).view(B, 1, 1, 1)
+    zz = torch.where(fg, z, torch.zeros_like(z))
+    sigma = c * zz * zz
+    return torch.where(fg & (sigma >= NOISE_FLOOR * zz), sigma, torch.zeros_like(sigma))
 
 
 def sensor_inputs(depth, normals, radius, bias):
