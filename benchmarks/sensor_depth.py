@@ -149,7 +149,8 @@ def main():
                                          ssim_clean=ssim(base, ref, has), mae_clean=mae(base, ref, has),
                                          vs_clean=float((ao - base).abs()[has].mean()),
                                          occluded_noisy=float(ao[occ].mean()) if occ.any() else math.nan,
-                                         occluded_clean=float(base[occ].mean()) if occ.any() else math.nan))
+                                         occluded_clean=float(base[occ].mean()) if occ.any() else math.nan,
+                                         occluded_ref=float(ref[occ].mean()) if occ.any() else math.nan))
                 # holes alone (no noise): the neighbours of a hole against the same pixels on clean depth
                 hd = sensor_depth(d, model, seed=100 * v + len(name), noise=False)
                 hole = (hd == 0) & (d > 0)
@@ -180,12 +181,12 @@ def main():
           f"`clean dAO max`: the candidate's largest change on clean depth (0: bit for bit). "
           f"Reproduce: `python benchmarks/sensor_depth.py`.\n",
           "| noise | candidate | flat AO noisy | flat AO clean | SSIM | MAE | SSIM clean | MAE clean | "
-          "mean abs(AO - clean AO) | occluded AO noisy / clean | clean dAO max |",
+          "mean abs(AO - clean AO) | occluded AO noisy / clean / reference | clean dAO max |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['model']} | {r['candidate']} | {r['flat_noisy']:.4f} | {r['flat_clean']:.4f} | "
                   f"{r['ssim']:.4f} | {r['mae']:.4f} | {r['ssim_clean']:.4f} | {r['mae_clean']:.4f} | "
-                  f"{r['vs_clean']:.4f} | {r['occluded_noisy']:.3f} / {r['occluded_clean']:.3f} | "
+                  f"{r['vs_clean']:.4f} | {r['occluded_noisy']:.3f} / {r['occluded_clean']:.3f} / {r['occluded_ref']:.3f} | "
                   f"{r['clean_change_max']:.2g} |")
     md += ["", "Holes (no noise; depth 0 at edges and dropouts), mean AO of the pixels next to a hole:", "",
            "| noise model's holes | pixels | AO with holes | AO clean | reference |", "|---|---|---|---|---|"]

@@ -139,18 +139,21 @@ def test_ao_of_sensor_depth(data, full_run):
         assert np.array_equal(ao, library_ao(depth, data.K))
         assert np.abs(read_ao(full_run / f"{name}_ao.png") - ao).max() <= 0.5 / 65535 + 1e-7
         assert (ao[depth == 0] == 1).all()  # holes are background
-    # Against VSAO on the clean float depth with the rendered normals, view 0 (from above). Measured:
-    # MAE 0.060-0.063 over the pixels with depth (the noise darkens the flat floor: mean AO 0.89
-    # against 0.93), 0.073-0.080 over the occluded pixels (clean AO < 0.8), where AO that missed the
-    # occluders (all 1) is 0.35 off; correlation 0.73-0.74. Asserted with margin:
+    # Against VSAO on the clean float depth with the rendered normals, view 0 (from above). Measured
+    # with the sensor lift (sensor_bias 3, the default; issue 22): MAE 0.037 over the pixels with depth
+    # (flat floor 0.992-0.994 against 0.998; mean AO 0.96 against 0.93), 0.167-0.175 over the occluded
+    # pixels (clean AO < 0.8: the averaged normals and the lift brighten contact shadows), where AO
+    # that missed the occluders (all 1) is 0.35 off; correlation 0.92. Without it (sensor_bias=0):
+    # MAE 0.060-0.062 (the noise darkened the flat floor: 0.935, mean AO 0.89), occluded 0.071-0.076,
+    # correlation 0.73-0.74. Asserted with margin:
     clean = library_ao(data.gb.depth[0, 0].numpy(), data.K, data.gb.normals[:1])
     for name in MAPS[:3]:
         ao = np.load(full_run / f"{name}_ao.npy")
         has = read_depth(data.depth / (name + ".png")) > 0
         occluded = has & (clean < 0.8)
-        assert np.abs(ao - clean)[has].mean() < 0.08
-        assert np.abs(ao - clean)[occluded].mean() < 0.15 < 0.3 < np.abs(1 - clean)[occluded].mean()
-        assert np.corrcoef(ao[has], clean[has])[0, 1] > 0.6
+        assert np.abs(ao - clean)[has].mean() < 0.05
+        assert np.abs(ao - clean)[occluded].mean() < 0.2 < 0.3 < np.abs(1 - clean)[occluded].mean()
+        assert np.corrcoef(ao[has], clean[has])[0, 1] > 0.85
 
 
 def test_opencv_intrinsics_and_normals_give_the_opengl_bytes(data, tmp_path):

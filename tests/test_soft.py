@@ -39,7 +39,10 @@ def _bumpy(H=6, W=7, dtype=torch.float64, seed=0):
 
 #: Few rays and steps, a fixed voxel range (the fitted one would move with
 #: the perturbed depth) and a softness well above the perturbation.
-SMALL = dict(radius=1.0, preset="fast", directions=3, steps=4, near=1.5, far=5.0, bins=32, differentiable="soft")
+# sensor_bias=0: _bumpy's jittered floor measures as sensor noise, and the noise estimate (a median) is a
+# statistic of the input held fixed, as the voxel range is here (near, far): gradcheck would see it move.
+SMALL = dict(radius=1.0, preset="fast", directions=3, steps=4, near=1.5, far=5.0, bins=32, differentiable="soft",
+             sensor_bias=0)
 
 
 @pytest.fixture(scope="module")
@@ -510,7 +513,7 @@ def test_gradcheck_with_the_tone_curve_float64():
     """A toned preset (the fitted preset's kind) keeps the exact gradient."""
     depth, normals, K = _bumpy()
     cfg = dataclasses.replace(get_preset("fast"), directions=3, steps=4, blur=False, occlusion_gain=1.2,
-                              exponent=0.8)
+                              exponent=0.8, sensor_bias=0)  # the noise held fixed, as SMALL says
     depth.requires_grad_(True)
     assert torch.autograd.gradcheck(
         lambda d: soft_oriented_ao(d, normals, K, radius=1.0, config=dataclasses.replace(cfg, bins=32, softness=0.2),

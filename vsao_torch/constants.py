@@ -101,9 +101,13 @@ NOISE_FLOOR = 1e-4
 SENSOR_NORMAL_HALF = 3
 #: The default lift of a noisy pixel's ray origin toward the camera, in its noise's standard
 #: deviations (``OrientedPreset.sensor_bias``): the surface columns its first steps cross lie up to
-#: a few sigma nearer than its own; with the averaged normals 1, 2, 3 sigma gave flat AO 0.975, 0.984,
-#: 0.988 (Kinect; clean 0.999) and SSIM 0.88, 0.92, 0.93 against the reference, 3 the best on both
-#: sensors without darkening or brightening the occluded pixels measured (benchmarks/sensor_depth.py).
+#: a few sigma nearer than its own. Measured (benchmarks/results/sensor_depth.md: 7 suite scenes x 3
+#: views, 160 x 120, with the averaged normals; Kinect / RealSense-like): lift 1, 2, 3, 4 sigma gave
+#: flat-region AO 0.983 / 0.955, 0.990 / 0.974, 0.993 / 0.983, 0.995 / 0.987 (clean 0.997; off 0.917 /
+#: 0.840), SSIM against the reference 0.893 / 0.790, 0.914 / 0.848, 0.923 / 0.878, 0.925 / 0.889 (off
+#: 0.48 / 0.39, clean 0.959) and MAE 0.031 / 0.051, 0.028 / 0.040, 0.028 / 0.037, 0.028 / 0.036. 3: the
+#: best MAE on Kinect, within 0.002 of the best SSIM and MAE on both. The cost: occluded pixels (reference
+#: < 0.8, 0.61) come out brighter, 0.76 / 0.78 (clean depth 0.63; 0.75 at 2 sigma).
 SENSOR_BIAS = 3.0
 
 # --------------------------------------------------------------------------

@@ -237,7 +237,11 @@ def sensor_inputs(depth, normals, radius, bias):
 
     The march kernels read ``origin_depth`` as their depth input (the pixel
     frame, the lift), so every traversal, the soft march and the kernels lift
-    by the same values, computed once here. ``bias`` 0 turns it off.
+    by the same values, computed once here. ``bias`` 0 turns it off. The noise
+    estimate and the averaging weights are statistics of the input, held fixed
+    (detached) for the soft march's gradient, as the fitted voxel range is; the
+    gradient reaches the depth through the origins and the normals through
+    their average.
 
     Args:
         depth: (B, 1, H, W); normals: (B, 3, H, W) as :func:`prepare` returns
@@ -253,7 +257,7 @@ def sensor_inputs(depth, normals, radius, bias):
     z = depth.detach().double()
     fg = foreground(z)
     zz = torch.where(fg, z, torch.zeros_like(z))
-    n = torch.where(fg, normals.detach().double(), torch.zeros_like(normals.detach().double()))
+    n = torch.where(fg, normals.double(), torch.zeros_like(normals.double()))
     h = SENSOR_NORMAL_HALF
     pad = (h, h, h, h)
     zp, vp, npad = F.pad(zz, pad), F.pad(fg.double(), pad), F.pad(n, pad)
@@ -264,7 +268,7 @@ def sensor_inputs(depth, normals, radius, bias):
             sl = (slice(None), slice(None), slice(dy, dy + H), slice(dx, dx + W))
             acc += vp[sl] * torch.exp(-((zp[sl] - zz) / s) ** 2) * npad[sl]
     length = acc.norm(dim=1, keepdim=True)
-    smooth = (acc / length.clamp_min(NORMAL_LENGTH_FLOOR)).to(normals.dtype)
+    smooth = acc / length.clamp_min(NORMAL_LENGTH_FLOOR)  # float64: the march widens normals to it anyway
     normals = torch.where(noisy & (length > NORMAL_MIN_LENGTH), smooth, normals)
     # at most half the depth: a map of pure noise (sigma ~ depth) keeps its pixels in front of the camera
     lift = torch.minimum(bias * sigma, 0.5 * zz)
