@@ -22,8 +22,9 @@ from __future__ import annotations
 import math
 
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
-           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "SSAO_INV_PHI", "ORIGIN_LIFT", "VBAO_SECTORS", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
-           "BLUR_WEIGHT_FLOOR"]
+           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_FILL_PASSES", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "SSAO_INV_PHI", "ORIGIN_LIFT", "VBAO_SECTORS", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
+           "BLUR_WEIGHT_FLOOR", "NOISE_BLOCK", "NOISE_EDGE", "NOISE_MAD", "NOISE_FLOOR", "SENSOR_NORMAL_HALF",
+           "SENSOR_BIAS"]
 
 # --------------------------------------------------------------------------
 # ray sets: rotation, jitter, directions
@@ -74,6 +75,42 @@ LIFT_PIXELS = 0.71
 LIFT_PULLBACK = 0.5
 
 # --------------------------------------------------------------------------
+# sensor depth (methods.screen.sensor_inputs; issue 22, benchmarks/results/sensor_depth.md)
+# --------------------------------------------------------------------------
+
+#: Pixels per side of the blocks over which the depth noise is estimated (the median of 2 x 64 second
+#: differences of 1 / depth): robust to the depth edges and creases a block holds, fine enough to
+#: follow noise that grows with depth.
+NOISE_BLOCK = 8
+#: A second difference whose neighbour lies this share of the depth nearer or farther reaches across
+#: a depth edge, not noise (sensor noise is 0.1-1 % of depth: Kinect v1 at 4 m, 2.6 cm), and is left
+#: out of the estimate: a block of a thin object's edges otherwise measured 0.3 % of depth on clean
+#: renders (demo scene, 64 x 48).
+NOISE_EDGE = 0.05
+#: The median of |N(0, 1)|: a median absolute deviation over this is the standard deviation.
+NOISE_MAD = 0.6744897501960817
+#: A noise estimate below this share of the pixel's depth is none: rendered depth (float32, or a 24-bit
+#: buffer linearised) measures 3e-6 of depth at most on the suite (open_plane), sensors 3e-3 (Kinect v1
+#: at 2 m: 6 mm) to 7e-4 (a D4xx at 0.3 m): the floor lies 30x above the one and 7x below the other, so
+#: clean depth keeps its AO bit for bit.
+NOISE_FLOOR = 1e-4
+#: Half-width in pixels of the window over which noisy pixels' normals are averaged (7 x 7): normals
+#: estimated from noisy depth tilt by tens of degrees (sigma ~ 1 bin against a pixel ~ 2 bins across)
+#: and send the low rays into the surface they start on, the main cause of the darkening (Kinect:
+#: flat AO 0.89 -> 0.96 from this alone; 5 x 5: 0.955, 9 x 9: 0.959).
+SENSOR_NORMAL_HALF = 3
+#: The default lift of a noisy pixel's ray origin toward the camera, in its noise's standard
+#: deviations (``OrientedPreset.sensor_bias``): the surface columns its first steps cross lie up to
+#: a few sigma nearer than its own. Measured (benchmarks/results/sensor_depth.md: 7 suite scenes x 3
+#: views, 160 x 120, with the averaged normals; Kinect / RealSense-like): lift 1, 2, 3, 4 sigma gave
+#: flat-region AO 0.983 / 0.955, 0.990 / 0.974, 0.993 / 0.983, 0.995 / 0.987 (clean 0.997; off 0.917 /
+#: 0.840), SSIM against the reference 0.893 / 0.790, 0.914 / 0.848, 0.923 / 0.878, 0.925 / 0.889 (off
+#: 0.48 / 0.39, clean 0.959) and MAE 0.031 / 0.051, 0.028 / 0.040, 0.028 / 0.037, 0.028 / 0.036. 3: the
+#: best MAE on Kinect, within 0.002 of the best SSIM and MAE on both. The cost: occluded pixels (reference
+#: < 0.8, 0.61) come out brighter, 0.76 / 0.78 (clean depth 0.63; 0.75 at 2 sigma).
+SENSOR_BIAS = 3.0
+
+# --------------------------------------------------------------------------
 # the pixel frame and the projection
 # --------------------------------------------------------------------------
 
@@ -88,6 +125,9 @@ NORMAL_MIN_LENGTH = 1e-6
 #: The divisor's floor when a normal is normalised (torch's ``clamp_min``): never reached past
 #: :data:`NORMAL_MIN_LENGTH`, kept so the oracle's expression is the kernels'.
 NORMAL_LENGTH_FLOOR = 1e-30
+#: Passes of normals_from_depth's fill of the pixels with no tangent (holes beside them along a row or
+#: a column): each reaches one pixel further, 3 a strip of 6 between two pixels with normals.
+NORMAL_FILL_PASSES = 3
 #: A given normal whose length is within this of 1 is used as it is (rendered, estimated and
 #: half-precision unit normals: bit for bit what every method read before); a longer or shorter
 #: one is normalised first, so the march, the blur and the peers read one unit normal.

@@ -15,13 +15,14 @@ from torch import nn
 from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..constants import (BAYER4, BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR, GOLDEN_ANGLE, IN_FRONT,
-                         LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NORMAL_LENGTH_FLOOR, NORMAL_MIN_LENGTH)
+                         LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NOISE_BLOCK, NOISE_EDGE, NOISE_FLOOR, NOISE_MAD, NORMAL_LENGTH_FLOOR,
+                         NORMAL_MIN_LENGTH, SENSOR_NORMAL_HALF)
 from ..geometry import normals_from_depth, project, tangent_frames, usable_normals
 
 __all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
            "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
-           "ScreenAOModule", "ray_lift", "pull_back_lift", "column_rays"]
+           "ScreenAOModule", "ray_lift", "pull_back_lift", "column_rays", "depth_noise", "sensor_inputs"]
 
 #: Foreground pixels per chunk: keeps each step's temporaries in cache
 #: (measured 3.4x faster at 640x480, VSAO balanced, than one pass); results
@@ -162,6 +163,117 @@ def prepare(depth, normals, K, radius, who):
     elif normals is not None:
         normals = usable_normals(normals, depth, K)  # zero, tiny and huge normals: as the conventions say
     return normals, K, radius
+
+
+def depth_noise(depth: torch.Tensor) -> torch.Tensor:
+    """Each pixel's depth noise, a standard deviation in scene units, estimated from the depth itself.
+
+    On a plane 1 / depth is affine in the pixel coordinates, so its second
+    difference along a row or a column is 0 (up to rounding), on a smooth curved
+    surface it varies slowly, and on noisy depth of std sigma it has std
+    sqrt(6) sigma / z^2. Per block of :data:`~vsao_torch.constants.NOISE_BLOCK`
+    pixels and axis, the median absolute deviation of ``z^2 x second difference``
+    from its block median, over ``NOISE_MAD sqrt(6)``, averaged over the two axes;
+    then one law per image, sigma = c z^2, c the median over the blocks of
+    sigma_block / z_block^2 (noise is in every block, pixel-scale geometry in few). Differences that reach across a depth edge (a neighbour
+    :data:`~vsao_torch.constants.NOISE_EDGE` of the depth away) or a hole take no
+    part, and the few across creases do not move a median. Below
+    :data:`~vsao_torch.constants.NOISE_FLOOR` of the depth it is 0: rendered
+    depth has none (no bias then, bit for bit).
+
+    Args:
+        depth: (B, 1, H, W), background <= 0 or non-finite.
+    Returns:
+        (B, 1, H, W) float64, 0 on background and where no noise is measured.
+    """
+    z = depth.detach().double()
+    fg = foreground(z)
+    B, _, H, W = z.shape
+    nan = math.nan
+    zs = torch.where(fg, z, torch.full_like(z, nan))[:, 0]
+    d2 = torch.full((B, 2, H, W), nan, dtype=torch.float64, device=z.device)
+
+    def second(a, b, c):  # z_b^2 times the second difference of 1 / z; NaN across an edge or a hole
+        jump = torch.maximum((a - b).abs(), (c - b).abs()) > NOISE_EDGE * b
+        d = (1 / a - 2 / b + 1 / c) * (b * b)
+        return torch.where(jump, torch.full_like(d, nan), d)  # NaN (a hole) fails both tests: stays NaN
+
+    d2[:, 0, :, 1:-1] = second(zs[:, :, :-2], zs[:, :, 1:-1], zs[:, :, 2:])
+    d2[:, 1, 1:-1, :] = second(zs[:, :-2, :], zs[:, 1:-1, :], zs[:, 2:, :])
+    k = NOISE_BLOCK
+    Hb, Wb = -(-H // k), -(-W // k)
+    if B * Hb * Wb == 0:
+        return torch.zeros_like(z)
+    blocks = F.pad(d2, (0, Wb * k - W, 0, Hb * k - H), value=nan)
+    blocks = blocks.reshape(B, 2, Hb, k, Wb, k).permute(0, 1, 2, 4, 3, 5).reshape(B, 2, Hb, Wb, k * k)
+    mad = (blocks - blocks.nanmedian(-1, keepdim=True).values).abs().nanmedian(-1).values
+    block_sigma = (mad / (NOISE_MAD * math.sqrt(6))).nanmean(1)  # (B, Hb, Wb); NaN: a block with no difference
+    zb = F.pad(zs, (0, Wb * k - W, 0, Hb * k - H), value=nan).reshape(B, Hb, k, Wb, k).permute(0, 1, 3, 2, 4)
+    zb = zb.reshape(B, Hb, Wb, k * k).nanmedian(-1).values
+    # One noise law per image, sigma = c z^2 (both sensors' axial noise grows as z^2), c the median over
+    # its blocks: a sensor's noise is in every block, the geometry a clean render shows at the pixel scale
+    # (a small sphere's varying curvature, a crease's block) in a few, which the median does not see.
+    c = (block_sigma / (zb * zb)).reshape(B, -1).nanmedian(-1).values
+    c = torch.nan_to_num(c, nan=0.0).view(B, 1, 1, 1)
+    zz = torch.where(fg, z, torch.zeros_like(z))
+    sigma = c * zz * zz
+    return torch.where(fg & (sigma >= NOISE_FLOOR * zz), sigma, torch.zeros_like(sigma))
+
+
+def sensor_inputs(depth, normals, radius, bias):
+    """What the march reads from sensor depth: ``(origin_depth, normals)``.
+
+    Where :func:`depth_noise` measures noise sigma (RGB-D depth; not rendered
+    depth, where both come back as they are, bit for bit):
+
+    - the normals are averaged over a (2 h + 1)^2 window (h =
+      :data:`~vsao_torch.constants.SENSOR_NORMAL_HALF`), each neighbour weighed
+      by exp(-(dz / (R / BLUR_SIGMA_DIVISOR))^2) as the blur weighs depth, so
+      no surface across an edge leans in: a normal estimated from noisy depth
+      tilts by tens of degrees and sends the low rays into its own surface;
+    - the ray origins start ``bias * sigma`` nearer the camera on their pixel's
+      line of sight (``origin_depth``; the voxels stay at ``depth``): the
+      columns the first steps cross hold that surface up to a few sigma nearer.
+
+    The march kernels read ``origin_depth`` as their depth input (the pixel
+    frame, the lift), so every traversal, the soft march and the kernels lift
+    by the same values, computed once here. ``bias`` 0 turns it off. The noise
+    estimate and the averaging weights are statistics of the input, held fixed
+    (detached) for the soft march's gradient, as the fitted voxel range is; the
+    gradient reaches the depth through the origins and the normals through
+    their average.
+
+    Args:
+        depth: (B, 1, H, W); normals: (B, 3, H, W) as :func:`prepare` returns
+            them; radius: R; bias: lift in sigmas (``OrientedPreset.sensor_bias``).
+    """
+    if not bias:
+        return depth, normals
+    sigma = depth_noise(depth)
+    noisy = sigma > 0
+    if not bool(noisy.any()):
+        return depth, normals
+    B, _, H, W = depth.shape
+    z = depth.detach().double()
+    fg = foreground(z)
+    zz = torch.where(fg, z, torch.zeros_like(z))
+    n = torch.where(fg, normals.double(), torch.zeros_like(normals.double()))
+    h = SENSOR_NORMAL_HALF
+    pad = (h, h, h, h)
+    zp, vp, npad = F.pad(zz, pad), F.pad(fg.double(), pad), F.pad(n, pad)
+    acc = torch.zeros_like(n)
+    s = radius / BLUR_SIGMA_DIVISOR
+    for dy in range(2 * h + 1):
+        for dx in range(2 * h + 1):
+            sl = (slice(None), slice(None), slice(dy, dy + H), slice(dx, dx + W))
+            acc += vp[sl] * torch.exp(-((zp[sl] - zz) / s) ** 2) * npad[sl]
+    length = acc.norm(dim=1, keepdim=True)
+    smooth = acc / length.clamp_min(NORMAL_LENGTH_FLOOR)  # float64: the march widens normals to it anyway
+    normals = torch.where(noisy & (length > NORMAL_MIN_LENGTH), smooth, normals)
+    # at most half the depth: a map of pure noise (sigma ~ depth) keeps its pixels in front of the camera
+    lift = torch.minimum(bias * sigma, 0.5 * zz)
+    origin = torch.where(noisy, depth.double() - lift, depth.double())
+    return origin, normals
 
 
 def tone(ao, gain: float = 1.0, exponent: float = 1.0):
