@@ -24,6 +24,10 @@ oracle it replaces (tests/test_kernels.py):
   depth weight computed once (``blur_cpu``); bitwise
   :func:`vsao_torch.methods.screen.edge_aware_blur_torch` in float64. CUDA:
   ``blur_triton``, float32, within 2e-6 of the oracle.
+- :func:`peer_ao`: the raw (pre-blur) AO of the screen-space peers SSAO, HBAO,
+  GTAO and VBAO, per pixel, all samples fused (``peers_cpu``); against
+  :func:`vsao_torch.methods.screen.peer_ao_torch` (tests/test_kernels_peers.py:
+  within 1e-12 in float64, numba's libm acos/cos/sin against torch's MKL VML).
 
 The Triton kernels are tested under ``TRITON_INTERPRET=1`` on CPU tensors
 (tests/test_kernels_triton.py, tests/test_kernels_triton_stages.py).
@@ -51,7 +55,7 @@ import importlib.util
 import os
 
 __all__ = ["BACKEND", "TRITON", "CUDA_KERNELS", "available", "backend", "march", "voxelize_mesh", "pack_bins",
-           "box_counts", "edge_aware_blur"]
+           "box_counts", "edge_aware_blur", "peer_ao", "PEERS"]
 
 #: Whether ``VSAO_KERNELS=torch`` asks for the oracles everywhere.
 _ORACLES_ONLY = os.environ.get("VSAO_KERNELS", "").lower() == "torch"
@@ -202,3 +206,38 @@ def edge_aware_blur(ao, depth, normals, radius):
 
         return oracle(ao, depth, normals, radius)
     return _serving("edge_aware_blur", how)(ao, depth, normals, radius)
+
+
+#: The screen-space peers :func:`peer_ao` serves.
+PEERS = ("ssao", "hbao", "gtao", "vbao")
+
+
+def peer_ao(name, depth, normals, K, radius, **params):
+    """Raw (pre-blur) AO of peer ``name`` (one of :data:`PEERS`; contract of
+    :func:`vsao_torch.methods.screen.peer_ao_torch`, ``params`` that method's: ssao ``samples``;
+    hbao ``directions, steps``; gtao ``directions, steps, falloff``; vbao ``directions, steps,
+    thickness``). ``normals`` as :func:`vsao_torch.methods.screen.prepare` returns them, K (B, 3, 3),
+    radius > 0. Returns (ao (B, 1, H, W) float64, NaN on background; the oriented normals the blur
+    reads, or None for the caller to compute them, methods.screen.facing_normals).
+
+    CPU tensors: numba (``peers_cpu``), within 1e-12 of the oracle (tests/test_kernels_peers.py).
+    Anything else (CUDA, ``VSAO_KERNELS=torch``, torch.compile tracing): the torch oracle.
+
+    CUDA hook: once ``peers_triton`` (``<name>_triton(depth, normals, K, radius, **params)``, raw AO
+    (B, 1, H, W) float32) lands, add the stage names to :data:`CUDA_KERNELS` (as "ssao", ...) and,
+    below the oracle branch::
+
+        if how == "triton":
+            from . import peers_triton
+            return getattr(peers_triton, f"{name}_triton")(depth, normals, K, radius, **params).double(), None
+    """
+    if name not in PEERS:
+        raise ValueError(f"`name` must be one of {PEERS}, got {name!r}")
+    how = backend(depth.device, name)
+    if how == "torch":
+        from ..methods.screen import peer_ao_torch as oracle  # the methods import this module: import on call
+
+        return oracle(name, depth, normals, K, radius, **params)
+    from .peers_cpu import peer_ao_numba  # numba loads (and compiles, once) on first use
+
+    return peer_ao_numba(name, depth, normals, K, radius, **params)

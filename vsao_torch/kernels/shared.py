@@ -13,7 +13,8 @@ import torch
 from ..constants import GOLDEN_ANGLE
 from ..scenes import as_mesh
 
-__all__ = ["direction_table", "step_table", "PreparedMesh", "prepare_mesh"]
+__all__ = ["direction_table", "step_table", "slice_table", "radius_table", "length_table", "PreparedMesh",
+           "prepare_mesh"]
 
 
 # --------------------------------------------------------------------------
@@ -40,6 +41,39 @@ def step_table(steps: int, radius: float, dtype=torch.float64) -> torch.Tensor:
     :func:`vsao_torch.methods.vsao.march_voxels_torch`'s ``ts``."""
     jitter = (torch.arange(16, dtype=dtype) + 0.5) / 16
     return (radius * (torch.arange(steps, dtype=dtype)[None] + jitter[:, None]) / steps).contiguous()
+
+
+# --------------------------------------------------------------------------
+# the peers' tables (methods.ssao, hbao, gtao, vbao), per Bayer rank, built
+# with the oracles' own torch ops: the per-pixel noise takes 16 values only
+# --------------------------------------------------------------------------
+
+def _ranks(dtype):
+    """(16,) the per-pixel offset of Bayer rank k, (k + 0.5) / 16 (methods.screen.pixel_noise)."""
+    return (torch.arange(16, dtype=dtype) + 0.5) / 16
+
+
+def slice_table(directions: int, full_circle: bool, dtype=torch.float64) -> torch.Tensor:
+    """(16, directions, 2): (cos phi, sin phi) of slice k for rotation rank r, phi =
+    2 pi (k + rot) / D (HBAO's directions over the circle) or pi (k + rot) / D
+    (methods.slices.over_slices), as the oracles compute phi."""
+    rot = _ranks(dtype)
+    turn = 2 * math.pi if full_circle else math.pi
+    phi = torch.stack([turn * (k + rot) / directions for k in range(directions)], 1)
+    return torch.stack([torch.cos(phi), torch.sin(phi)], -1).contiguous()
+
+
+def radius_table(steps: int, power: int, dtype=torch.float64) -> torch.Tensor:
+    """(16, steps): ((s + jitter) / S) ** power for jitter rank k (methods.slices.sample_radii)."""
+    s = (torch.arange(steps, dtype=dtype)[None] + _ranks(dtype)[:, None]) / steps
+    return (s ** power).contiguous()
+
+
+def length_table(samples: int, inv_phi: float, dtype=torch.float64) -> torch.Tensor:
+    """(16, samples): SSAO's kernel-length variable u = frac(m / phi + jitter) for jitter rank k
+    (methods.ssao.ssao_per_pixel)."""
+    m = torch.arange(samples, dtype=dtype)
+    return torch.frac(m[None] * inv_phi + _ranks(dtype)[:, None]).contiguous()
 
 
 # --------------------------------------------------------------------------

@@ -8,7 +8,7 @@ import torch
 from .screen import ScreenAOModule, run_peer
 from .slices import HALF_PI, arc, check_slices, over_slices, sample_radii, slice_origin, slice_samples
 
-__all__ = ["gtao", "GTAO"]
+__all__ = ["gtao", "GTAO", "gtao_per_pixel"]
 
 
 def gtao(depth, normals=None, K=None, *, radius: float, directions: int = 4, steps: int = 8,
@@ -40,27 +40,30 @@ def gtao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
     if not 0 <= falloff <= 1:
         raise ValueError(f"`falloff` must be in [0, 1], got {falloff!r}")
 
-    def per_pixel(surf, frame, R):
-        rot, radii = sample_radii(surf, frame, R, steps, power=2)
-        origin = slice_origin(frame)
+    return run_peer(depth, normals, K, radius, blur, "gtao", directions=directions, steps=steps, falloff=falloff)
 
-        def per_slice(phi, gamma, pn_len):
-            h = []
-            for side in (1.0, -1.0):
-                low = torch.cos(gamma + side * HALF_PI)  # the tangent: the lowest horizon
-                cos_t, dist, _, valid = slice_samples(surf, frame, origin, phi, side, radii)
-                # Linear fade from 1 at (1 - falloff) R to 0 at R.
-                wgt = ((R - dist) / max(falloff * R, 1e-30)).clamp(0, 1) if falloff > 0 else (dist <= R).double()
-                shc = torch.where(valid, low[:, None] + wgt * (cos_t - low[:, None]), low[:, None])
-                top = torch.maximum(low, shc.max(1).values)
-                ang = side * torch.acos(top)
-                h.append(gamma + (ang - gamma).clamp(-HALF_PI, HALF_PI))
-            full = pn_len * (arc(gamma + HALF_PI, gamma) + arc(gamma - HALF_PI, gamma))
-            return pn_len * (arc(h[0], gamma) + arc(h[1], gamma)), full
 
-        return over_slices(frame, rot, directions, per_slice)
+def gtao_per_pixel(surf, frame, R, *, directions, steps, falloff):
+    """The torch oracle's body (:func:`vsao_torch.methods.screen.peer_ao_torch`): raw AO (N,)
+    float64 of the pixels of ``frame`` on ``surf``; kernels.peers_cpu computes the same per pixel."""
+    rot, radii = sample_radii(surf, frame, R, steps, power=2)
+    origin = slice_origin(frame)
 
-    return run_peer(depth, normals, K, radius, blur, "gtao", per_pixel)
+    def per_slice(phi, gamma, pn_len):
+        h = []
+        for side in (1.0, -1.0):
+            low = torch.cos(gamma + side * HALF_PI)  # the tangent: the lowest horizon
+            cos_t, dist, _, valid = slice_samples(surf, frame, origin, phi, side, radii)
+            # Linear fade from 1 at (1 - falloff) R to 0 at R.
+            wgt = ((R - dist) / max(falloff * R, 1e-30)).clamp(0, 1) if falloff > 0 else (dist <= R).double()
+            shc = torch.where(valid, low[:, None] + wgt * (cos_t - low[:, None]), low[:, None])
+            top = torch.maximum(low, shc.max(1).values)
+            ang = side * torch.acos(top)
+            h.append(gamma + (ang - gamma).clamp(-HALF_PI, HALF_PI))
+        full = pn_len * (arc(gamma + HALF_PI, gamma) + arc(gamma - HALF_PI, gamma))
+        return pn_len * (arc(h[0], gamma) + arc(h[1], gamma)), full
+
+    return over_slices(frame, rot, directions, per_slice)
 
 
 class GTAO(ScreenAOModule):

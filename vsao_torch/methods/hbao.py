@@ -9,7 +9,7 @@ import torch
 from .screen import ScreenAOModule, run_peer
 from .slices import HALF_PI, check_slices, sample_radii, slice_frame, slice_origin, slice_samples
 
-__all__ = ["hbao", "HBAO"]
+__all__ = ["hbao", "HBAO", "hbao_per_pixel"]
 
 
 def hbao(depth, normals=None, K=None, *, radius: float, directions: int = 8, steps: int = 6,
@@ -36,23 +36,25 @@ def hbao(depth, normals=None, K=None, *, radius: float, directions: int = 8, ste
         weighs directions by the cosine to V, not to the normal.
     """
     check_slices(directions, steps)
+    return run_peer(depth, normals, K, radius, blur, "hbao", directions=directions, steps=steps)
 
-    def per_pixel(surf, frame, R):
-        rot, radii = sample_radii(surf, frame, R, steps, power=1)
-        origin = slice_origin(frame)
-        occ = torch.zeros_like(rot)
-        for k in range(directions):
-            phi = 2 * math.pi * (k + rot) / directions
-            gamma, _ = slice_frame(frame, phi)
-            sin_t = torch.cos(gamma + HALF_PI)  # elevation of the tangent: cos of its angle to V
-            sin_h, dist, _, valid = slice_samples(surf, frame, origin, phi, 1.0, radii)
-            sin_h = torch.where(valid & (dist <= R), sin_h, torch.full_like(sin_h, -2.0))
-            top = torch.cummax(torch.cat([sin_t[:, None], sin_h], 1), 1).values  # running horizon
-            w = (1 - (dist / R) ** 2).clamp(min=0)
-            occ += (w * (top[:, 1:] - top[:, :-1])).sum(1)
-        return 1 - occ / directions
 
-    return run_peer(depth, normals, K, radius, blur, "hbao", per_pixel)
+def hbao_per_pixel(surf, frame, R, *, directions, steps):
+    """The torch oracle's body (:func:`vsao_torch.methods.screen.peer_ao_torch`): raw AO (N,)
+    float64 of the pixels of ``frame`` on ``surf``; kernels.peers_cpu computes the same per pixel."""
+    rot, radii = sample_radii(surf, frame, R, steps, power=1)
+    origin = slice_origin(frame)
+    occ = torch.zeros_like(rot)
+    for k in range(directions):
+        phi = 2 * math.pi * (k + rot) / directions
+        gamma, _ = slice_frame(frame, phi)
+        sin_t = torch.cos(gamma + HALF_PI)  # elevation of the tangent: cos of its angle to V
+        sin_h, dist, _, valid = slice_samples(surf, frame, origin, phi, 1.0, radii)
+        sin_h = torch.where(valid & (dist <= R), sin_h, torch.full_like(sin_h, -2.0))
+        top = torch.cummax(torch.cat([sin_t[:, None], sin_h], 1), 1).values  # running horizon
+        w = (1 - (dist / R) ** 2).clamp(min=0)
+        occ += (w * (top[:, 1:] - top[:, :-1])).sum(1)
+    return 1 - occ / directions
 
 
 class HBAO(ScreenAOModule):

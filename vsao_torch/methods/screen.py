@@ -20,7 +20,8 @@ from ..geometry import normals_from_depth, project, tangent_frames, usable_norma
 
 __all__ = ["CHUNK", "tone", "PixelFrame", "pixel_frame", "pixel_noise", "cosine_directions", "edge_aware_blur",
            "edge_aware_blur_torch",
-           "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer",
+           "Surface", "prepare", "finish", "foreground_indices", "run_per_pixel", "run_peer", "peer_ao_torch",
+           "facing_normals",
            "ScreenAOModule", "ray_lift", "pull_back_lift", "column_rays"]
 
 #: Foreground pixels per chunk: keeps each step's temporaries in cache
@@ -249,22 +250,54 @@ class Surface:
         return t[..., None] * d, valid
 
 
-def run_peer(depth, normals, K, radius, blur, who, per_pixel):
-    """Validate, run ``per_pixel(surface, frame, radius)`` over chunks of the
-    foreground pixels of a :class:`Surface`, blur, and return AO in the
-    depth's dtype: the body every peer (SSAO, HBAO, GTAO, VBAO) shares."""
-    normals, K, radius = prepare(depth, normals, K, radius, who)
-    if radius == 0:  # nothing lies within distance 0
-        return torch.ones_like(depth)
+def peer_ao_torch(name, depth, normals, K, radius, **params):
+    """The torch oracle of the peers' kernels (:func:`vsao_torch.kernels.peer_ao`): raw
+    (pre-blur) AO of peer ``name`` ("ssao", "hbao", "gtao", "vbao"), its ``<name>_per_pixel``
+    body run with ``params`` over chunks of the foreground pixels of a :class:`Surface`.
+
+    Args: depth (B, 1, H, W); normals (B, 3, H, W) as :func:`prepare` returns them; K (B, 3, 3);
+    radius > 0. Returns (ao (B, 1, H, W) float64, NaN on background; the oriented normals
+    (B, 3, H, W) float64 the blur reads, :attr:`Surface.normals`)."""
+    from .gtao import gtao_per_pixel  # the methods import this module: import on call
+    from .hbao import hbao_per_pixel
+    from .ssao import ssao_per_pixel
+    from .vbao import vbao_per_pixel
+
+    per_pixel = {"ssao": ssao_per_pixel, "hbao": hbao_per_pixel, "gtao": gtao_per_pixel,
+                 "vbao": vbao_per_pixel}[name]
     surf = Surface(depth, normals, K)
     B, _, H, W = depth.shape
     out = torch.full((B * H * W,), float("nan"), dtype=torch.float64, device=depth.device)
     rows = torch.arange(surf.idx.numel(), device=depth.device)
     for chunk in rows.split(CHUNK):
-        out[surf.idx[chunk]] = per_pixel(surf, surf.frame.take(chunk), radius)
-    ao = out.view(B, 1, H, W)
+        out[surf.idx[chunk]] = per_pixel(surf, surf.frame.take(chunk), radius, **params)
+    return out.view(B, 1, H, W), surf.normals
+
+
+def facing_normals(depth, normals, K):
+    """(B, 3, H, W) float64: the unit normals of :func:`pixel_frame` (turned toward the camera,
+    a missing one facing it), zero on background, as :attr:`Surface.normals`: what the blur reads
+    after a kernel that returns the raw AO alone."""
+    B, _, H, W = depth.shape
+    z = depth.double()
+    idx = foreground_indices(z)
+    n_img = torch.zeros(B * H * W, 3, dtype=torch.float64, device=depth.device)
+    n_img[idx] = pixel_frame(idx, H, W, z, normals, K).n
+    return n_img.view(B, H, W, 3).permute(0, 3, 1, 2)
+
+
+def run_peer(depth, normals, K, radius, blur, who, **params):
+    """Validate, compute the raw AO of peer ``who`` with ``params`` (:func:`vsao_torch.kernels.peer_ao`:
+    the fused kernel where one serves, else :func:`peer_ao_torch`), blur, and return AO in the
+    depth's dtype: the body every peer (SSAO, HBAO, GTAO, VBAO) shares."""
+    normals, K, radius = prepare(depth, normals, K, radius, who)
+    if radius == 0:  # nothing lies within distance 0
+        return torch.ones_like(depth)
+    ao, facing = kernels.peer_ao(who, depth, normals, K, radius, **params)
     if blur:
-        ao = edge_aware_blur(ao, depth, surf.normals, radius)
+        if facing is None:  # a kernel that returns the raw AO alone
+            facing = facing_normals(depth, normals, K)
+        ao = edge_aware_blur(ao, depth, facing, radius)
     return finish(ao, depth)
 
 

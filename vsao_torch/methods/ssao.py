@@ -11,11 +11,11 @@ from ..checks import check_count
 from ..geometry import project
 from .screen import ScreenAOModule, cosine_directions, pixel_noise, run_peer
 
-__all__ = ["ssao", "SSAO"]
+__all__ = ["ssao", "SSAO", "ssao_per_pixel", "INV_PHI"]
 
 #: 1 / golden ratio: kernel lengths follow this low-discrepancy sequence,
 #: decorrelated from the directions' Fibonacci order.
-_INV_PHI = 0.6180339887498949
+INV_PHI = 0.6180339887498949
 
 
 def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur: bool = True) -> torch.Tensor:
@@ -45,22 +45,24 @@ def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur:
         which is why SSAO over-darkens broad concave regions.
     """
     check_count(samples, "samples")
+    return run_peer(depth, normals, K, radius, blur, "ssao", samples=samples)
 
-    def per_pixel(surf, f, R):
-        rot, jitter = pixel_noise(f.i, f.j)
-        w = cosine_directions(samples, 2 * math.pi * rot, f.n)  # (N, M, 3)
-        m = torch.arange(samples, device=f.x.device, dtype=torch.float64)
-        u = torch.frac(m[None] * _INV_PHI + jitter[:, None])
-        q = f.x[:, None] + (R * (0.1 + 0.9 * u * u))[..., None] * w  # (N, M, 3)
-        su, sv, qz, in_front = project(q, f.fx, f.fy, f.cx, f.cy, f.z)
-        S, valid = surf.at(f.b, su, sv, f.fx, f.fy, f.cx, f.cy)
-        zs = -S[..., 2]
-        occluded = valid & in_front & (zs < qz * (1 - 1e-9))
-        # smoothstep(0, 1, t) = 3t^2 - 2t^3 on t = clamp(R / |dz|, 0, 1)
-        t = (R / (f.z[:, None] - zs).abs().clamp_min(1e-30)).clamp(0, 1)
-        return 1 - (occluded.double() * (t * t * (3 - 2 * t))).mean(1)
 
-    return run_peer(depth, normals, K, radius, blur, "ssao", per_pixel)
+def ssao_per_pixel(surf, f, R, *, samples):
+    """The torch oracle's body (:func:`vsao_torch.methods.screen.peer_ao_torch`): raw AO (N,)
+    float64 of the pixels of frame ``f`` on ``surf``; kernels.peers_cpu computes the same per pixel."""
+    rot, jitter = pixel_noise(f.i, f.j)
+    w = cosine_directions(samples, 2 * math.pi * rot, f.n)  # (N, M, 3)
+    m = torch.arange(samples, device=f.x.device, dtype=torch.float64)
+    u = torch.frac(m[None] * INV_PHI + jitter[:, None])
+    q = f.x[:, None] + (R * (0.1 + 0.9 * u * u))[..., None] * w  # (N, M, 3)
+    su, sv, qz, in_front = project(q, f.fx, f.fy, f.cx, f.cy, f.z)
+    S, valid = surf.at(f.b, su, sv, f.fx, f.fy, f.cx, f.cy)
+    zs = -S[..., 2]
+    occluded = valid & in_front & (zs < qz * (1 - 1e-9))
+    # smoothstep(0, 1, t) = 3t^2 - 2t^3 on t = clamp(R / |dz|, 0, 1)
+    t = (R / (f.z[:, None] - zs).abs().clamp_min(1e-30)).clamp(0, 1)
+    return 1 - (occluded.double() * (t * t * (3 - 2 * t))).mean(1)
 
 
 class SSAO(ScreenAOModule):

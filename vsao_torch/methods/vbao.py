@@ -10,7 +10,7 @@ from ..voxel import as_int32_bits, popcount
 from .screen import ScreenAOModule, run_peer
 from .slices import HALF_PI, arc, check_slices, over_slices, sample_radii, slice_origin, slice_samples
 
-__all__ = ["vbao", "VBAO"]
+__all__ = ["vbao", "VBAO", "vbao_per_pixel", "SECTORS"]
 
 #: Sectors per slice: one int32 word, counted with popcount.
 SECTORS = 32
@@ -51,44 +51,48 @@ def vbao(depth, normals=None, K=None, *, radius: float, directions: int = 4, ste
     if thickness is not None:
         check_thickness(thickness, allow_inf=False)
 
-    def per_pixel(surf, frame, R):
-        view = frame.view
-        th = 0.5 * R if thickness is None else float(thickness)
-        rot, radii = sample_radii(surf, frame, R, steps, power=2)
-        origin = slice_origin(frame)
+    return run_peer(depth, normals, K, radius, blur, "vbao", directions=directions, steps=steps,
+                    thickness=thickness)
 
-        def per_slice(phi, gamma, pn_len):
-            lo_h, hi_h = gamma - HALF_PI, gamma + HALF_PI
-            c_lo = arc(lo_h, gamma)
-            total = c_lo + arc(hi_h, gamma)
 
-            def sector(theta):  # theta -> C(theta) / C(hi), in [0, 1]
-                theta = torch.minimum(torch.maximum(theta, lo_h[:, None]), hi_h[:, None])
-                c = c_lo[:, None] + torch.sign(theta) * arc(theta, gamma[:, None])
-                return (c / total[:, None]).clamp(0, 1) * SECTORS
+def vbao_per_pixel(surf, frame, R, *, directions, steps, thickness):
+    """The torch oracle's body (:func:`vsao_torch.methods.screen.peer_ao_torch`): raw AO (N,)
+    float64 of the pixels of ``frame`` on ``surf``; kernels.peers_cpu computes the same per pixel."""
+    view = frame.view
+    th = 0.5 * R if thickness is None else float(thickness)
+    rot, radii = sample_radii(surf, frame, R, steps, power=2)
+    origin = slice_origin(frame)
 
-            mask = torch.zeros(rot.shape, dtype=torch.int64, device=rot.device)
-            for side in (1.0, -1.0):
-                cos_f, dist, S, valid = slice_samples(surf, frame, origin, phi, side, radii)
-                back = S + th * S / S.norm(dim=-1, keepdim=True)  # the back face, along the camera ray
-                delta_b = back - origin[:, None]
-                cos_b = ((delta_b * view[:, None]).sum(-1) / delta_b.norm(dim=-1).clamp_min(1e-30)).clamp(-1, 1)
-                a, b = sector(side * torch.acos(cos_f)), sector(side * torch.acos(cos_b))
-                # Sectors the arc overlaps by more than 1e-6 of a sector (so an
-                # arc that only touches a boundary, as a plane's does, sets none).
-                first = torch.floor(torch.minimum(a, b) + 1e-6).long()
-                last = torch.ceil(torch.maximum(a, b) - 1e-6).long()
-                bits = torch.where(valid & (dist <= R) & (last > first),
-                                   (1 << last.clamp(0, SECTORS)) - (1 << first.clamp(0, SECTORS)),
-                                   torch.zeros_like(first))
-                for st in range(steps):
-                    mask |= bits[:, st]
-            w = pn_len * total
-            return w * (1 - popcount(as_int32_bits(mask)).double() / SECTORS), w
+    def per_slice(phi, gamma, pn_len):
+        lo_h, hi_h = gamma - HALF_PI, gamma + HALF_PI
+        c_lo = arc(lo_h, gamma)
+        total = c_lo + arc(hi_h, gamma)
 
-        return over_slices(frame, rot, directions, per_slice)
+        def sector(theta):  # theta -> C(theta) / C(hi), in [0, 1]
+            theta = torch.minimum(torch.maximum(theta, lo_h[:, None]), hi_h[:, None])
+            c = c_lo[:, None] + torch.sign(theta) * arc(theta, gamma[:, None])
+            return (c / total[:, None]).clamp(0, 1) * SECTORS
 
-    return run_peer(depth, normals, K, radius, blur, "vbao", per_pixel)
+        mask = torch.zeros(rot.shape, dtype=torch.int64, device=rot.device)
+        for side in (1.0, -1.0):
+            cos_f, dist, S, valid = slice_samples(surf, frame, origin, phi, side, radii)
+            back = S + th * S / S.norm(dim=-1, keepdim=True)  # the back face, along the camera ray
+            delta_b = back - origin[:, None]
+            cos_b = ((delta_b * view[:, None]).sum(-1) / delta_b.norm(dim=-1).clamp_min(1e-30)).clamp(-1, 1)
+            a, b = sector(side * torch.acos(cos_f)), sector(side * torch.acos(cos_b))
+            # Sectors the arc overlaps by more than 1e-6 of a sector (so an
+            # arc that only touches a boundary, as a plane's does, sets none).
+            first = torch.floor(torch.minimum(a, b) + 1e-6).long()
+            last = torch.ceil(torch.maximum(a, b) - 1e-6).long()
+            bits = torch.where(valid & (dist <= R) & (last > first),
+                               (1 << last.clamp(0, SECTORS)) - (1 << first.clamp(0, SECTORS)),
+                               torch.zeros_like(first))
+            for st in range(steps):
+                mask |= bits[:, st]
+        w = pn_len * total
+        return w * (1 - popcount(as_int32_bits(mask)).double() / SECTORS), w
+
+    return over_slices(frame, rot, directions, per_slice)
 
 
 class VBAO(ScreenAOModule):
