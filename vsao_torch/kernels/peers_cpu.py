@@ -56,6 +56,9 @@ import torch
 from numba import njit
 
 from ..constants import IN_FRONT, LIFT_PIXELS
+from ..methods.slices import HALF_PI, ORIGIN_LIFT
+from ..methods.ssao import INV_PHI, NEARER
+from ..methods.vbao import SECTORS
 from .march_cpu import _BAYER4, _as_read, _clamp_max, _clamp_min, _depth, _frame, _maximum, _minimum, _norm3, _row_jobs
 from .shared import direction_table, length_table, radius_table, slice_table
 from .threads import num_threads, run_jobs, thread_pool
@@ -65,11 +68,11 @@ __all__ = ["peer_ao_numba"]
 _KERNEL = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 _HELPER = dict(cache=True, inline="always", error_model="numpy")
 
-# The oracles' constants, as numba reads them (methods.slices, methods.ssao, methods.vbao).
-_HALF_PI = math.pi / 2
-_ORIGIN_LIFT = 2e-4  # methods.slices.ORIGIN_LIFT (checked equal at import below)
-_NEARER = 1 - 1e-9  # SSAO's occlusion margin: zs < qz * (1 - 1e-9)
-_SECTORS = 32
+# The oracles' constants, as numba reads them (module-level numbers are frozen into the code).
+_HALF_PI = HALF_PI
+_ORIGIN_LIFT = ORIGIN_LIFT
+_NEARER = NEARER
+_SECTORS = SECTORS
 
 #: The pixels' inputs: image size, flat depth, prepared normals, intrinsics (B, 4: fx, fy, cx, cy).
 _Pixels = namedtuple("_Pixels", "H W z nrm cam")
@@ -439,10 +442,6 @@ def peer_ao_numba(name, depth, normals, K, radius, **params):
     """Same contract as :func:`vsao_torch.methods.screen.peer_ao_torch` for CPU tensors: (raw AO
     (B, 1, H, W) float64, NaN on background; the oriented normals (B, 3, H, W) float64).
     depth and normals float32 or float64 (read as they are). Threads: torch's count."""
-    from ..methods.slices import ORIGIN_LIFT
-    from ..methods.ssao import INV_PHI
-
-    assert ORIGIN_LIFT == _ORIGIN_LIFT
     B, _, H, W = depth.shape
     z = _as_read(depth, "depth").reshape(-1)
     nrm = _as_read(normals, "normals")

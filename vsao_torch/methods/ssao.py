@@ -11,11 +11,15 @@ from ..checks import check_count
 from ..geometry import project
 from .screen import ScreenAOModule, cosine_directions, pixel_noise, run_peer
 
-__all__ = ["ssao", "SSAO", "ssao_per_pixel", "INV_PHI"]
+__all__ = ["ssao", "SSAO", "ssao_per_pixel", "INV_PHI", "NEARER"]
 
 #: 1 / golden ratio: kernel lengths follow this low-discrepancy sequence,
 #: decorrelated from the directions' Fibonacci order.
 INV_PHI = 0.6180339887498949
+
+#: A kernel point is occluded where the surface on its ray is nearer than this fraction of its
+#: depth: a relative margin so that points on the surface itself (rounding) do not count.
+NEARER = 1 - 1e-9
 
 
 def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur: bool = True) -> torch.Tensor:
@@ -59,7 +63,7 @@ def ssao_per_pixel(surf, f, R, *, samples):
     su, sv, qz, in_front = project(q, f.fx, f.fy, f.cx, f.cy, f.z)
     S, valid = surf.at(f.b, su, sv, f.fx, f.fy, f.cx, f.cy)
     zs = -S[..., 2]
-    occluded = valid & in_front & (zs < qz * (1 - 1e-9))
+    occluded = valid & in_front & (zs < qz * NEARER)
     # smoothstep(0, 1, t) = 3t^2 - 2t^3 on t = clamp(R / |dz|, 0, 1)
     t = (R / (f.z[:, None] - zs).abs().clamp_min(1e-30)).clamp(0, 1)
     return 1 - (occluded.double() * (t * t * (3 - 2 * t))).mean(1)
