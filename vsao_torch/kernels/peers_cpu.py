@@ -25,7 +25,7 @@ horizons, acos of the sample angles) are numba's libm, torch's are MKL VML
 (1 ulp apart on a small share of inputs), and torch's inner sums (SSAO's
 mean over samples, HBAO's sum over steps) use SIMD lanes where the kernel
 sums left to right. tests/test_kernels_peers.py bounds the raw AO's
-difference from the oracle at 1e-12 (what it sees is ~1e-15).
+difference from the oracle at 1e-12 (it sees 8e-16 at most).
 
 Work per sample against the published costs:
 
@@ -37,14 +37,21 @@ Work per sample against the published costs:
   elevation takes a norm (sqrt) and a division, where the paper's tangent
   form takes an atan. Per direction, the slice frame (one acos, one cos).
 - GTAO (Jimenez et al. 2016): per step one fetch and a max into the side's
-  horizon, as published; per slice two acos (the horizons) and the
-  analytic cos-weighted integral (five cos/sin), against the paper's
-  (one acos per horizon, a fast acos); our slice-frame acos adds one more.
-- VBAO (Therrien et al. 2023): per step one fetch plus the back face's
-  angle (a second norm and acos) and two sector look-ups (each an arc: two
-  cos and one sin), against the paper's one per sample in uniform-angle
-  sectors; our equal-weight sectors cost those transcendentals per sample,
+  horizon, as published; per slice two acos (the horizons, as published),
+  plus the slice-frame acos and two cos of the tangent, and the analytic
+  cos-weighted integral as four arcs (each cos gamma, cos(2h - gamma),
+  sin gamma, as the oracle writes them; the paper's closed form needs the
+  same few terms once per slice).
+- VBAO (Therrien et al. 2023): per step one fetch plus the back face (a
+  second norm) and two sector look-ups, each an acos and an arc (two cos,
+  one sin): the published method's per-sample cost is the two angles (it
+  uses atan or a fast acos) and a shift, in uniform-angle sectors. Our
+  equal-weight (cos-weighted) sectors are what adds the arcs per sample,
   which is why VBAO's sample is the dearest of the four.
+
+Measured (benchmarks/results/peers_speed.md) under heavy load, so only
+roughly: every fused peer at its default took 0.6-1.1x the time of ``vsao
+depth balanced`` in the same run, against 3-28x for the torch oracles.
 """
 from __future__ import annotations
 
