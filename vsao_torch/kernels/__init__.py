@@ -24,6 +24,10 @@ oracle it replaces (tests/test_kernels.py):
   depth weight computed once (``blur_cpu``); bitwise
   :func:`vsao_torch.methods.screen.edge_aware_blur_torch` in float64. CUDA:
   ``blur_triton``, float32, within 2e-6 of the oracle.
+- :func:`peer_ao`: the raw (pre-blur) AO of the screen-space peers SSAO, HBAO,
+  GTAO and VBAO, per pixel, all samples fused (``peers_cpu``); against
+  :func:`vsao_torch.methods.screen.peer_ao_torch` (tests/test_kernels_peers.py:
+  within 1e-12 in float64, numba's libm acos/cos/sin against torch's MKL VML).
 
 The Triton kernels are tested under ``TRITON_INTERPRET=1`` on CPU tensors
 (tests/test_kernels_triton.py, tests/test_kernels_triton_stages.py).
@@ -51,7 +55,7 @@ import importlib.util
 import os
 
 __all__ = ["BACKEND", "TRITON", "CUDA_KERNELS", "available", "backend", "march", "voxelize_mesh", "pack_bins",
-           "box_counts", "edge_aware_blur"]
+           "box_counts", "edge_aware_blur", "peer_ao", "PEERS"]
 
 #: Whether ``VSAO_KERNELS=torch`` asks for the oracles everywhere.
 _ORACLES_ONLY = os.environ.get("VSAO_KERNELS", "").lower() == "torch"
@@ -66,7 +70,8 @@ BACKEND = "torch" if _ORACLES_ONLY or importlib.util.find_spec("numba") is None 
 TRITON = not _ORACLES_ONLY and importlib.util.find_spec("triton") is not None
 
 #: The stages with a Triton kernel for CUDA tensors.
-CUDA_KERNELS = ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur", "voxelize_mesh")
+CUDA_KERNELS = ("march", "march_dda", "march_pyramid", "pack_bins", "box_counts", "edge_aware_blur", "voxelize_mesh",
+                "ssao", "hbao", "gtao", "vbao")
 
 
 def backend(device, kernel: str) -> str:
@@ -202,3 +207,39 @@ def edge_aware_blur(ao, depth, normals, radius):
 
         return oracle(ao, depth, normals, radius)
     return _serving("edge_aware_blur", how)(ao, depth, normals, radius)
+
+
+#: The screen-space peers :func:`peer_ao` serves.
+PEERS = ("ssao", "hbao", "gtao", "vbao")
+
+
+def peer_ao(name, depth, normals, K, radius, **params):
+    """Raw (pre-blur) AO of peer ``name`` (one of :data:`PEERS`; contract of
+    :func:`vsao_torch.methods.screen.peer_ao_torch`, ``params`` that method's: ssao ``samples``;
+    hbao ``directions, steps``; gtao ``directions, steps, falloff``; vbao ``directions, steps,
+    thickness``). ``normals`` as :func:`vsao_torch.methods.screen.prepare` returns them, K (B, 3, 3),
+    radius > 0. Returns (ao (B, 1, H, W) float64, NaN on background; the oriented normals the blur
+    reads, or None for the caller to compute them, methods.screen.facing_normals).
+
+    CPU tensors: numba (``peers_cpu``), within 1e-12 of the oracle (tests/test_kernels_peers.py).
+
+    CUDA tensors: Triton (``peers_triton``: float32 math, within 2e-5 of the oracle on all but
+    threshold flips, tests/test_kernels_triton_peers.py under the interpreter), with the oriented
+    normals its surface pass made. Anything else (``VSAO_KERNELS=torch``, torch.compile tracing, no
+    triton): the torch oracle.
+    """
+    if name not in PEERS:
+        raise ValueError(f"`name` must be one of {PEERS}, got {name!r}")
+    how = backend(depth.device, name)
+    if how == "torch":
+        from ..methods.screen import peer_ao_torch as oracle  # the methods import this module: import on call
+
+        return oracle(name, depth, normals, K, radius, **params)
+    if how == "triton":
+        from . import peers_triton
+
+        ao = getattr(peers_triton, f"{name}_triton")(depth, normals, K, radius, **params)
+        return ao, peers_triton.oriented_normals_triton(depth, normals, K)
+    from .peers_cpu import peer_ao_numba  # numba loads (and compiles, once) on first use
+
+    return peer_ao_numba(name, depth, normals, K, radius, **params)

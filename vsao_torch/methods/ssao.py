@@ -8,14 +8,14 @@ import math
 import torch
 
 from ..checks import check_count
-from ..constants import SSAO_INV_PHI as _INV_PHI
+from ..constants import SSAO_INV_PHI as INV_PHI, SSAO_NEARER as NEARER
 from ..geometry import project
 from .screen import ScreenAOModule, cosine_directions, pixel_noise, run_peer
 
-__all__ = ["ssao", "SSAO"]
+__all__ = ["ssao", "SSAO", "ssao_per_pixel", "INV_PHI", "NEARER"]
 
-# _INV_PHI (1 / golden ratio: the kernel lengths' low-discrepancy sequence) is defined in
-# vsao_torch.constants, which the Triton kernel reads too.
+# INV_PHI (1 / golden ratio: the kernel lengths' low-discrepancy sequence) and NEARER (the margin of
+# the occlusion test) are defined in vsao_torch.constants, which the kernels read too.
 
 
 def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur: bool = True) -> torch.Tensor:
@@ -45,22 +45,24 @@ def ssao(depth, normals=None, K=None, *, radius: float, samples: int = 16, blur:
         which is why SSAO over-darkens broad concave regions.
     """
     check_count(samples, "samples")
+    return run_peer(depth, normals, K, radius, blur, "ssao", samples=samples)
 
-    def per_pixel(surf, f, R):
-        rot, jitter = pixel_noise(f.i, f.j)
-        w = cosine_directions(samples, 2 * math.pi * rot, f.n)  # (N, M, 3)
-        m = torch.arange(samples, device=f.x.device, dtype=torch.float64)
-        u = torch.frac(m[None] * _INV_PHI + jitter[:, None])
-        q = f.x[:, None] + (R * (0.1 + 0.9 * u * u))[..., None] * w  # (N, M, 3)
-        su, sv, qz, in_front = project(q, f.fx, f.fy, f.cx, f.cy, f.z)
-        S, valid = surf.at(f.b, su, sv, f.fx, f.fy, f.cx, f.cy)
-        zs = -S[..., 2]
-        occluded = valid & in_front & (zs < qz * (1 - 1e-9))
-        # smoothstep(0, 1, t) = 3t^2 - 2t^3 on t = clamp(R / |dz|, 0, 1)
-        t = (R / (f.z[:, None] - zs).abs().clamp_min(1e-30)).clamp(0, 1)
-        return 1 - (occluded.double() * (t * t * (3 - 2 * t))).mean(1)
 
-    return run_peer(depth, normals, K, radius, blur, "ssao", per_pixel)
+def ssao_per_pixel(surf, f, R, *, samples):
+    """The torch oracle's body (:func:`vsao_torch.methods.screen.peer_ao_torch`): raw AO (N,)
+    float64 of the pixels of frame ``f`` on ``surf``; kernels.peers_cpu computes the same per pixel."""
+    rot, jitter = pixel_noise(f.i, f.j)
+    w = cosine_directions(samples, 2 * math.pi * rot, f.n)  # (N, M, 3)
+    m = torch.arange(samples, device=f.x.device, dtype=torch.float64)
+    u = torch.frac(m[None] * INV_PHI + jitter[:, None])
+    q = f.x[:, None] + (R * (0.1 + 0.9 * u * u))[..., None] * w  # (N, M, 3)
+    su, sv, qz, in_front = project(q, f.fx, f.fy, f.cx, f.cy, f.z)
+    S, valid = surf.at(f.b, su, sv, f.fx, f.fy, f.cx, f.cy)
+    zs = -S[..., 2]
+    occluded = valid & in_front & (zs < qz * NEARER)
+    # smoothstep(0, 1, t) = 3t^2 - 2t^3 on t = clamp(R / |dz|, 0, 1)
+    t = (R / (f.z[:, None] - zs).abs().clamp_min(1e-30)).clamp(0, 1)
+    return 1 - (occluded.double() * (t * t * (3 - 2 * t))).mean(1)
 
 
 class SSAO(ScreenAOModule):
