@@ -115,7 +115,7 @@ __all__ = ["oriented_ao_numba", "direction_table", "step_table"]
 
 # The oracles' constants (vsao_torch.constants), as numba reads them: module-level numbers are frozen
 # into the compiled code as literals would be, and each is cast as its literal was (T(LIFT_BINS)).
-_BAYER4 = np.array(BAYER4, dtype=np.int64)
+BAYER4_TABLE = np.array(BAYER4, dtype=np.int64)
 # Jobs per pool thread: enough that a thread whose core is taken by another
 # process leaves at most about a quarter of its share to the others at the end.
 _JOBS_PER_THREAD = 4
@@ -165,31 +165,31 @@ def _fma(typingctx, a, b, c):
 
 
 @njit(**_HELPER)
-def _clamp_min(v, lo):  # torch.clamp(v, min=lo): NaN stays NaN
+def clamp_min(v, lo):  # torch.clamp(v, min=lo): NaN stays NaN
     return lo if v < lo else v
 
 
 @njit(**_HELPER)
-def _clamp_max(v, hi):  # torch.clamp(v, max=hi)
+def clamp_max(v, hi):  # torch.clamp(v, max=hi)
     return hi if v > hi else v
 
 
 @njit(**_HELPER)
-def _maximum(a, b):  # torch.maximum: NaN if either is NaN
+def maximum(a, b):  # torch.maximum: NaN if either is NaN
     if a != a or b != b:
         return a + b
     return a if a > b else b
 
 
 @njit(**_HELPER)
-def _minimum(a, b):  # torch.minimum
+def minimum(a, b):  # torch.minimum
     if a != a or b != b:
         return a + b
     return a if a < b else b
 
 
 @njit(**_HELPER)
-def _norm3(a, b, c):
+def norm3(a, b, c):
     """Tensor.norm(dim=1) of a (N, 3) row, as torch's CPU kernel computes it."""
     return math.sqrt(_fma(c, c, _fma(b, b, a * a)))
 
@@ -199,7 +199,7 @@ def _norm3(a, b, c):
 # --------------------------------------------------------------------------
 
 @njit(**_HELPER)
-def _depth(z, p, like):
+def depth_at(z, p, like):
     """Pixel p's depth in the compute dtype of ``like``, or 0 where it is
     background (not finite and positive, as checks.foreground)."""
     T = like.dtype.type
@@ -208,7 +208,7 @@ def _depth(z, p, like):
 
 
 @njit(**_HELPER)
-def _frame(p, zz, H, W, nrm, cam):
+def frame_at(p, zz, H, W, nrm, cam):
     """``pixel_frame`` for flat pixel ``p`` of depth ``zz``: image, row,
     column, intrinsics, view-space position x (and |x|), unit normal facing
     the camera. Values of ``nrm`` are widened to cam's dtype (the compute dtype)."""
@@ -226,16 +226,16 @@ def _frame(p, zz, H, W, nrm, cam):
     x0 = (T(j) + T(0.5) - cx) / fx * zz
     x1 = -(T(i) + T(0.5) - cy) / fy * zz
     x2 = -zz
-    xn = _norm3(x0, x1, x2)
+    xn = norm3(x0, x1, x2)
     v0 = -x0 / xn
     v1 = -x1 / xn
     v2 = -x2 / xn
     n0 = T(nrm[b, 0, i, j])
     n1 = T(nrm[b, 1, i, j])
     n2 = T(nrm[b, 2, i, j])
-    nl = _norm3(n0, n1, n2)
+    nl = norm3(n0, n1, n2)
     if nl > T(NORMAL_MIN_LENGTH):
-        d = _clamp_min(nl, T(NORMAL_LENGTH_FLOOR))
+        d = clamp_min(nl, T(NORMAL_LENGTH_FLOOR))
         n0 = n0 / d
         n1 = n1 / d
         n2 = n2 / d
@@ -260,7 +260,7 @@ def _pixel_setup(p, zz, px, n_xy, steps):
     T = cam.dtype.type
     M = px.dtab.shape[1]
     radius = px.radius
-    f = _frame(p, zz, px.H, px.W, px.nrm, cam)
+    f = frame_at(p, zz, px.H, px.W, px.nrm, cam)
     nb = px.near_b[f.b]
     bs = px.bin_size[f.b]
     # ---- the lift eps (methods.screen.ray_lift): one bin plus the tangent plane's slope
@@ -274,7 +274,7 @@ def _pixel_setup(p, zz, px, n_xy, steps):
         # math.sqrt is correctly rounded, as Python's in the oracle
         mu = math.sqrt(T(0.5) / T(M))
         w_z = mu * f.n2 + math.sqrt(T(1) - mu * mu) * n_xy
-        eps = eps + _clamp_min(T(0.5) * w_z * cos_view / rz - mu, T(0)) * (radius / T(steps))
+        eps = eps + clamp_min(T(0.5) * w_z * cos_view / rz - mu, T(0)) * (radius / T(steps))
     o0 = f.x0 + eps * f.n0
     o1 = f.x1 + eps * f.n1
     o2 = f.x2 + eps * f.n2
@@ -355,10 +355,10 @@ def _slope_radicand_rows(r0, rstep, px, out):
     W = px.W
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, out)
+            zz = depth_at(px.z, p, out)
             if zz > T(0):
-                n2 = _frame(p, zz, px.H, W, px.nrm, px.cam).n2
-                out[p] = _clamp_min(T(1) - n2 * n2, T(0))
+                n2 = frame_at(p, zz, px.H, W, px.nrm, px.cam).n2
+                out[p] = clamp_min(T(1) - n2 * n2, T(0))
 
 
 # --------------------------------------------------------------------------
@@ -397,12 +397,12 @@ def _pixel_codes(zz, dtab, q, tsr, tsp, first, H, W, bins, dscr, code):
         ii = np.floor(q.cy - q.fy * q1 / qz_safe)
         bq = np.floor((qz - q.nb) / q.bs)
         bh = np.floor((T(0.5) * (prev_z + qz) - q.nb) / q.bs)
-        lo = _minimum(bh, bq)
-        hi = _maximum(bh, bq)
-        lo = _clamp_min(_maximum(lo, hi - T(STEP_SPAN - 1)), T(0))
+        lo = minimum(bh, bq)
+        hi = maximum(bh, bq)
+        lo = clamp_min(maximum(lo, hi - T(STEP_SPAN - 1)), T(0))
         ok = in_front & (ii >= 0) & (ii < H) & (jj >= 0) & (jj < W) & (hi >= 0) & (lo <= lo_max)
         lo_i = np.int64(lo if ok else T(0))
-        hi_i = np.int64(_clamp_max(hi, lo_max) if ok else T(0))
+        hi_i = np.int64(clamp_max(hi, lo_max) if ok else T(0))
         pix = np.int64(ii if ok else T(0)) * W + np.int64(jj if ok else T(0))
         code[u] = ((pix << 32) | (lo_i << 6) | (hi_i - lo_i)) if ok else np.int64(-1)
 
@@ -435,7 +435,7 @@ def _march_steps_rows(r0, rstep, px, vx, tsflat, tspflat, first, out):
     code = np.empty(M * S, np.int64)
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, out)
+            zz = depth_at(px.z, p, out)
             if not zz > T(0):
                 continue
             q = _pull_back(_pixel_setup(p, zz, px, out[p], S), zz, px.H, W, vx, out)
@@ -516,7 +516,7 @@ def _ray_start(q, radius, zmin, wx, wy, wz):
         return _RayStart(False, z0, radius, np.int64(0), np.int64(0), 0, 0)
     te = radius
     if wz > T(0):
-        te = _clamp_max((z0 - zmin) / wz, radius)
+        te = clamp_max((z0 - zmin) / wz, radius)
     j = np.int64(np.floor(q.fx * o0 / z0 + q.cx))
     i = np.int64(np.floor(q.cy - q.fy * o1 / z0))
     su = _sign(wx * z0 + o0 * wz)
@@ -546,13 +546,13 @@ def _dda_blocked(vx, q, H, W, radius, zmin, wx, wy, wz):
     t_v = _dda_exit_v(i, st.sv, q.fy, q.cy, st.z0, q.o1, wy, wz)
     b_in = np.floor((st.z0 - t * wz - q.nb) / q.bs)
     for _ in range(H + W + 8):
-        t_out = _maximum(_minimum(_minimum(t_u, t_v), st.te), t)
+        t_out = maximum(minimum(minimum(t_u, t_v), st.te), t)
         b_out = np.floor((st.z0 - t_out * wz - q.nb) / q.bs)
-        lo = _minimum(b_in, b_out)
-        hi = _maximum(b_in, b_out)
+        lo = minimum(b_in, b_out)
+        hi = maximum(b_in, b_out)
         if i >= 0 and i < H and j >= 0 and j < W and hi >= T(0) and lo <= lo_max:
-            if _hit_words_strided(vx.tabf, img0 + (i * W + j) * vx.ps, vx.ws, np.int64(_clamp_min(lo, T(0))),
-                                  np.int64(_clamp_max(hi, lo_max))):
+            if _hit_words_strided(vx.tabf, img0 + (i * W + j) * vx.ps, vx.ws, np.int64(clamp_min(lo, T(0))),
+                                  np.int64(clamp_max(hi, lo_max))):
                 return True
         step_u = t_u <= t_v
         step_v = t_v <= t_u
@@ -622,15 +622,15 @@ def _pyramid_blocked(pyr, q, H, W, radius, zmin, wx, wy, wz):
             t_u = _cross_u(T(j + 1) * cell if st.su > 0 else T(j) * cell, st.su, q.fx, q.cx, st.z0, q.o0, wx, wz)
             t_v = _cross_v(T(i + 1) * cell if st.sv > 0 else T(i) * cell, st.sv, q.fy, q.cy, st.z0, q.o1, wy, wz)
         exits_known = False
-        t_out = _maximum(_minimum(_minimum(t_u, t_v), st.te), t)
+        t_out = maximum(minimum(minimum(t_u, t_v), st.te), t)
         b_out = np.floor((st.z0 - t_out * wz - q.nb) / q.bs)
-        lo = _minimum(b_in, b_out)
-        hi = _maximum(b_in, b_out)
+        lo = minimum(b_in, b_out)
+        hi = maximum(b_in, b_out)
         occupied = False
         if i >= 0 and i < Hl and j >= 0 and j < Wl and hi >= T(0) and lo <= lo_max:
             row = pyr.offsets[lv] + (q.b * Hl + i) * Wl + j
-            occupied = _hit_words_strided(pyr.table, row * pyr.NW, 1, np.int64(_clamp_min(lo, T(0))),
-                                          np.int64(_clamp_max(hi, lo_max)))
+            occupied = _hit_words_strided(pyr.table, row * pyr.NW, 1, np.int64(clamp_min(lo, T(0))),
+                                          np.int64(clamp_max(hi, lo_max)))
         if occupied:
             if lv == 0:
                 return True
@@ -698,7 +698,7 @@ def _march_exact_rows(r0, rstep, px, grid, vx0, out):
     M = px.dtab.shape[1]
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, out)
+            zz = depth_at(px.z, p, out)
             if not zz > T(0):
                 continue
             q = _pull_back(_pixel_setup(p, zz, px, out[p], 0), zz, px.H, W, vx0, out)
@@ -715,7 +715,7 @@ def _march_exact_rows(r0, rstep, px, grid, vx0, out):
 # pass setup and the public entry
 # --------------------------------------------------------------------------
 
-def _as_read(t: torch.Tensor, name: str) -> np.ndarray:
+def as_read(t: torch.Tensor, name: str) -> np.ndarray:
     """A C-contiguous float32 or float64 numpy view of CPU tensor ``t``, as
     the kernels read it: no copy when it is contiguous; float16 and bfloat16
     are widened to float32 (exactly, so widening further in the kernel gives
@@ -728,7 +728,7 @@ def _as_read(t: torch.Tensor, name: str) -> np.ndarray:
     return t.contiguous().numpy()
 
 
-def _row_jobs(rows: int, threads: int) -> list[tuple[int, int]]:
+def row_jobs(rows: int, threads: int) -> list[tuple[int, int]]:
     """(first row, row step) of each job: interleaved row sets, one job on
     one thread, else :data:`_JOBS_PER_THREAD` per thread."""
     n = 1 if threads < 2 else max(1, min(rows, _JOBS_PER_THREAD * threads))
@@ -764,8 +764,8 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
     B, NW, H, W = voxels.shape
     bins = NW * 32
     npdt = np.float64 if dtype == torch.float64 else np.float32
-    z = _as_read(depth, "depth").reshape(-1)
-    nrm = _as_read(normals, "normals")
+    z = as_read(depth, "depth").reshape(-1)
+    nrm = as_read(normals, "normals")
     tabf = voxels.detach().contiguous().numpy().reshape(-1)  # the (B, NW, H, W) planes: ps = 1, ws = H * W
     if K.dim() == 2:
         K = K.expand(B, 3, 3)
@@ -783,8 +783,8 @@ def oriented_ao_numba(voxels, near, far, depth, normals, K, radius, directions, 
         return out_t.view(B, 1, H, W)
     threads = num_threads()
     pool = thread_pool(threads)
-    jobs = _row_jobs(B * H, threads)
-    px = _Pixels(H, W, z, nrm, cam, near_b, bin_size, npdt(radius), dtab, _BAYER4)
+    jobs = row_jobs(B * H, threads)
+    px = _Pixels(H, W, z, nrm, cam, near_b, bin_size, npdt(radius), dtab, BAYER4_TABLE)
     # pass 1 + torch.sqrt_: the slope term's root exactly as the oracle takes it, in out
     run_jobs(pool, _slope_radicand_rows, [(r0, rs, px, out) for r0, rs in jobs])
     out_t.sqrt_()

@@ -7,7 +7,7 @@ the shared pool (:mod:`vsao_torch.kernels.threads`, as ``march_cpu``):
 
 1. the surface (``Surface.__init__``): per pixel its view-space position,
    oriented unit normal (``pixel_frame``, shared with ``march_cpu``'s
-   ``_frame``), foreground flag and tangent-plane bound, in flat arrays with
+   ``frame_at``), foreground flag and tangent-plane bound, in flat arrays with
    one extra row for off-image and background look-ups, as the oracle's;
 2. per foreground pixel, the method's whole estimate: every sample's screen
    position, its ``Surface.at`` tangent-plane look-up, validity and range
@@ -19,7 +19,7 @@ disk and kernel lengths, the slices' cos/sin phi, the step radii) comes from
 tables built with the oracles' own torch ops (``kernels.shared``), so those
 values are bitwise the oracle's. Arithmetic is done in the oracle's order
 and roundings (float64, no FMA contraction; ``Tensor.norm`` as torch's FMA
-form, ``march_cpu._norm3``). What is not bitwise: the per-pixel
+form, ``march_cpu.norm3``). What is not bitwise: the per-pixel
 transcendentals (acos of the slice normal angle, cos/sin of gamma and of the
 horizons, acos of the sample angles) are numba's libm, torch's are MKL VML
 (1 ulp apart on a small share of inputs), and torch's inner sums (SSAO's
@@ -62,13 +62,14 @@ import numpy as np
 import torch
 from numba import njit
 
-from ..constants import IN_FRONT, LIFT_PIXELS
-from ..methods.slices import HALF_PI, ORIGIN_LIFT
+from ..constants import IN_FRONT, LIFT_PIXELS, ORIGIN_LIFT
 from ..constants import SSAO_INV_PHI as INV_PHI, SSAO_NEARER as NEARER
-from ..methods.vbao import SECTORS
-from .march_cpu import _BAYER4, _as_read, _clamp_max, _clamp_min, _depth, _frame, _maximum, _minimum, _norm3, _row_jobs
+from ..constants import VBAO_SECTORS as SECTORS
+from .march_cpu import BAYER4_TABLE, as_read, clamp_max, clamp_min, depth_at, frame_at, maximum, minimum, norm3, row_jobs
 from .shared import direction_table, length_table, radius_table, slice_table
 from .threads import num_threads, run_jobs, thread_pool
+
+HALF_PI = math.pi / 2
 
 __all__ = ["peer_ao_numba"]
 
@@ -94,8 +95,8 @@ _Surf = namedtuple("_Surf", "B H W P N valid bound")
 
 @njit(**_HELPER)
 def _norm2(a, b):
-    """Tensor.norm(dim=1) of a (N, 2) row (torch's FMA form, as _norm3)."""
-    return _norm3(a, b, 0.0)
+    """Tensor.norm(dim=1) of a (N, 2) row (torch's FMA form, as norm3)."""
+    return norm3(a, b, 0.0)
 
 
 @njit(**_KERNEL)
@@ -104,9 +105,9 @@ def _surface_rows(r0, rstep, px, P, N, valid, bound):
     W = px.W
     for r in range(r0, (P.shape[0] - 1) // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, P)
+            zz = depth_at(px.z, p, P)
             if zz > 0.0:
-                f = _frame(p, zz, px.H, W, px.nrm, px.cam)
+                f = frame_at(p, zz, px.H, W, px.nrm, px.cam)
                 P[p, 0] = f.x0
                 P[p, 1] = f.x1
                 P[p, 2] = f.x2
@@ -115,9 +116,9 @@ def _surface_rows(r0, rstep, px, P, N, valid, bound):
                 N[p, 2] = f.n2
                 valid[p] = True
                 z2 = -f.x2
-                pn = _clamp_min(abs(f.x0 * f.n0 + f.x1 * f.n1 + f.x2 * f.n2), 0.05 * f.xn)
+                pn = clamp_min(abs(f.x0 * f.n0 + f.x1 * f.n1 + f.x2 * f.n2), 0.05 * f.xn)
                 nxy = _norm2(f.n0, f.n1)
-                bound[p] = 1.5 * LIFT_PIXELS * (z2 * z2) * nxy / (_minimum(f.fx, f.fy) * pn)
+                bound[p] = 1.5 * LIFT_PIXELS * (z2 * z2) * nxy / (minimum(f.fx, f.fy) * pn)
 
 
 # --------------------------------------------------------------------------
@@ -149,13 +150,13 @@ def _at(sf, b, u, v, fx, fy, cx, cy):
     t = (p0 * m0 + p1 * m1 + p2 * m2) / (d0 * m0 + d1 * m1 + d2 * m2)
     if not math.isfinite(t):
         t = zc
-    t = _minimum(_maximum(t, zc - bd), zc + bd)
+    t = minimum(maximum(t, zc - bd), zc + bd)
     return t * d0, t * d1, t * d2, ok
 
 
 @njit(**_HELPER)
 def _clamp(x, lo, hi):  # torch.clamp(x, lo, hi): NaN stays NaN
-    return _clamp_max(_clamp_min(x, lo), hi)
+    return clamp_max(clamp_min(x, lo), hi)
 
 
 @njit(**_HELPER)
@@ -168,7 +169,7 @@ def _slice_frame(f, v0, v1, v2, cp, sp):
     o0 = d0 - dv * v0
     o1 = d1 - dv * v1
     o2 = d2 - dv * v2
-    on = _norm3(o0, o1, o2)
+    on = norm3(o0, o1, o2)
     o0 = o0 / on
     o1 = o1 / on
     o2 = o2 / on
@@ -179,7 +180,7 @@ def _slice_frame(f, v0, v1, v2, cp, sp):
     p0 = f.n0 - na * a0
     p1 = f.n1 - na * a1
     p2 = f.n2 - na * a2
-    pl = _clamp_min(_norm3(p0, p1, p2), 1e-12)
+    pl = clamp_min(norm3(p0, p1, p2), 1e-12)
     cg = _clamp((p0 * v0 + p1 * v1 + p2 * v2) / pl, -1.0, 1.0)
     sgn = -1.0 if p0 * o0 + p1 * o1 + p2 * o2 < 0 else 1.0
     return sgn * math.acos(cg), pl
@@ -189,7 +190,7 @@ def _slice_frame(f, v0, v1, v2, cp, sp):
 def _origin(f, v0, v1, v2):
     """methods.slices.slice_origin: x lifted ORIGIN_LIFT of its depth above its plane, along V."""
     zz = -f.x2
-    c = _clamp_min(f.n0 * v0 + f.n1 * v1 + f.n2 * v2, 0.05)
+    c = clamp_min(f.n0 * v0 + f.n1 * v1 + f.n2 * v2, 0.05)
     s = _ORIGIN_LIFT * zz / c
     return f.x0 + s * v0, f.x1 + s * v1, f.x2 + s * v2
 
@@ -204,8 +205,8 @@ def _slice_sample(sf, f, o0, o1, o2, v0, v1, v2, rad, cp, sp):
     e0 = s0 - o0
     e1 = s1 - o1
     e2 = s2 - o2
-    dist = _norm3(e0, e1, e2)
-    ct = (e0 * v0 + e1 * v1 + e2 * v2) / _clamp_min(dist, 1e-30)
+    dist = norm3(e0, e1, e2)
+    ct = (e0 * v0 + e1 * v1 + e2 * v2) / clamp_min(dist, 1e-30)
     return _clamp(ct, -1.0, 1.0), dist, s0, s1, s2, ok and dist > 0
 
 
@@ -235,12 +236,12 @@ def _ssao_rows(r0, rstep, px, sf, R, dtab, utab, out):
     M = dtab.shape[1]
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, out)
+            zz = depth_at(px.z, p, out)
             if not zz > 0.0:
                 continue
-            f = _frame(p, zz, px.H, W, px.nrm, px.cam)
-            rank = _BAYER4[f.i % 4, f.j % 4]
-            jrank = _BAYER4[(f.i + 2) % 4, (f.j + 1) % 4]
+            f = frame_at(p, zz, px.H, W, px.nrm, px.cam)
+            rank = BAYER4_TABLE[f.i % 4, f.j % 4]
+            jrank = BAYER4_TABLE[(f.i + 2) % 4, (f.j + 1) % 4]
             # tangent frame (geometry.tangent_frames)
             s = 1.0 if f.n2 >= 0 else -1.0
             a = -1.0 / (s + f.n2)
@@ -272,7 +273,7 @@ def _ssao_rows(r0, rstep, px, sf, R, dtab, utab, out):
                 _, _, S2, ok = _at(sf, f.b, su, sv, f.fx, f.fy, f.cx, f.cy)
                 zs = -S2
                 occ = ok and front and zs < qz * _NEARER
-                tt = _clamp(R / _clamp_min(abs(zz - zs), 1e-30), 0.0, 1.0)
+                tt = _clamp(R / clamp_min(abs(zz - zs), 1e-30), 0.0, 1.0)
                 acc += (1.0 if occ else 0.0) * (tt * tt * (3 - 2 * tt))
             out[p] = 1 - acc / M
 
@@ -286,17 +287,17 @@ def _hbao_rows(r0, rstep, px, sf, R, ptab, rtab, out):
     rmax = np.float64(max(px.H, W))
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, out)
+            zz = depth_at(px.z, p, out)
             if not zz > 0.0:
                 continue
-            f = _frame(p, zz, px.H, W, px.nrm, px.cam)
-            rank = _BAYER4[f.i % 4, f.j % 4]
-            jrank = _BAYER4[(f.i + 2) % 4, (f.j + 1) % 4]
+            f = frame_at(p, zz, px.H, W, px.nrm, px.cam)
+            rank = BAYER4_TABLE[f.i % 4, f.j % 4]
+            jrank = BAYER4_TABLE[(f.i + 2) % 4, (f.j + 1) % 4]
             v0 = -f.x0 / f.xn
             v1 = -f.x1 / f.xn
             v2 = -f.x2 / f.xn
             o0, o1, o2 = _origin(f, v0, v1, v2)
-            r_px = _clamp_max(R * f.fx / zz, rmax)
+            r_px = clamp_max(R * f.fx / zz, rmax)
             occ = 0.0
             for k in range(D):
                 cp = ptab[rank, k, 0]
@@ -311,7 +312,7 @@ def _hbao_rows(r0, rstep, px, sf, R, ptab, rtab, out):
                         sh = -2.0
                     new = sh if (sh >= top or sh != sh) else top  # torch.cummax
                     q = dist / R
-                    w = _clamp_min(1 - q * q, 0.0)
+                    w = clamp_min(1 - q * q, 0.0)
                     part += w * (new - top)
                     top = new
                 occ += part
@@ -328,17 +329,17 @@ def _gtao_rows(r0, rstep, px, sf, R, ptab, rtab, falloff, out):
     fden = max(falloff * R, 1e-30)
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, out)
+            zz = depth_at(px.z, p, out)
             if not zz > 0.0:
                 continue
-            f = _frame(p, zz, px.H, W, px.nrm, px.cam)
-            rank = _BAYER4[f.i % 4, f.j % 4]
-            jrank = _BAYER4[(f.i + 2) % 4, (f.j + 1) % 4]
+            f = frame_at(p, zz, px.H, W, px.nrm, px.cam)
+            rank = BAYER4_TABLE[f.i % 4, f.j % 4]
+            jrank = BAYER4_TABLE[(f.i + 2) % 4, (f.j + 1) % 4]
             v0 = -f.x0 / f.xn
             v1 = -f.x1 / f.xn
             v2 = -f.x2 / f.xn
             o0, o1, o2 = _origin(f, v0, v1, v2)
-            r_px = _clamp_max(R * f.fx / zz, rmax)
+            r_px = clamp_max(R * f.fx / zz, rmax)
             num = 0.0
             den = 0.0
             for k in range(D):
@@ -359,8 +360,8 @@ def _gtao_rows(r0, rstep, px, sf, R, ptab, rtab, falloff, out):
                         else:
                             wgt = 1.0 if dist <= R else 0.0
                         shc = low + wgt * (ct - low) if ok else low
-                        mx = _maximum(mx, shc)
-                    top = _maximum(low, mx)
+                        mx = maximum(mx, shc)
+                    top = maximum(low, mx)
                     ang = side * math.acos(top)
                     h = gamma + _clamp(ang - gamma, -_HALF_PI, _HALF_PI)
                     if si == 0:
@@ -375,7 +376,7 @@ def _gtao_rows(r0, rstep, px, sf, R, ptab, rtab, falloff, out):
 @njit(**_HELPER)
 def _sector(theta, lo, hi, c_lo, total, gamma):
     """vbao's sector(theta): C(theta) / C(hi) in [0, 1], times the sector count."""
-    theta = _minimum(_maximum(theta, lo), hi)
+    theta = minimum(maximum(theta, lo), hi)
     c = c_lo + _sign(theta) * _arc(theta, gamma)
     return _clamp(c / total, 0.0, 1.0) * _SECTORS
 
@@ -389,17 +390,17 @@ def _vbao_rows(r0, rstep, px, sf, R, ptab, rtab, th, out):
     rmax = np.float64(max(px.H, W))
     for r in range(r0, out.shape[0] // W, rstep):
         for p in range(r * W, r * W + W):
-            zz = _depth(px.z, p, out)
+            zz = depth_at(px.z, p, out)
             if not zz > 0.0:
                 continue
-            f = _frame(p, zz, px.H, W, px.nrm, px.cam)
-            rank = _BAYER4[f.i % 4, f.j % 4]
-            jrank = _BAYER4[(f.i + 2) % 4, (f.j + 1) % 4]
+            f = frame_at(p, zz, px.H, W, px.nrm, px.cam)
+            rank = BAYER4_TABLE[f.i % 4, f.j % 4]
+            jrank = BAYER4_TABLE[(f.i + 2) % 4, (f.j + 1) % 4]
             v0 = -f.x0 / f.xn
             v1 = -f.x1 / f.xn
             v2 = -f.x2 / f.xn
             o0, o1, o2 = _origin(f, v0, v1, v2)
-            r_px = _clamp_max(R * f.fx / zz, rmax)
+            r_px = clamp_max(R * f.fx / zz, rmax)
             num = 0.0
             den = 0.0
             for k in range(D):
@@ -418,15 +419,15 @@ def _vbao_rows(r0, rstep, px, sf, R, ptab, rtab, th, out):
                                                                  side * (r_px * rtab[jrank, st]), cp, sp)
                         if not (ok and dist <= R):
                             continue
-                        sn = _norm3(s0, s1, s2)
+                        sn = norm3(s0, s1, s2)
                         e0 = s0 + th * s0 / sn - o0  # the back face, along the camera ray
                         e1 = s1 + th * s1 / sn - o1
                         e2 = s2 + th * s2 / sn - o2
-                        cb = _clamp((e0 * v0 + e1 * v1 + e2 * v2) / _clamp_min(_norm3(e0, e1, e2), 1e-30), -1.0, 1.0)
+                        cb = _clamp((e0 * v0 + e1 * v1 + e2 * v2) / clamp_min(norm3(e0, e1, e2), 1e-30), -1.0, 1.0)
                         a = _sector(side * math.acos(cf), lo, hi, c_lo, total, gamma)
                         b = _sector(side * math.acos(cb), lo, hi, c_lo, total, gamma)
-                        first = np.int64(np.floor(_minimum(a, b) + 1e-6))
-                        last = np.int64(np.ceil(_maximum(a, b) - 1e-6))
+                        first = np.int64(np.floor(minimum(a, b) + 1e-6))
+                        last = np.int64(np.ceil(maximum(a, b) - 1e-6))
                         if last > first:
                             mask |= (np.int64(1) << min(max(last, 0), _SECTORS)) - \
                                 (np.int64(1) << min(max(first, 0), _SECTORS))
@@ -450,8 +451,8 @@ def peer_ao_numba(name, depth, normals, K, radius, **params):
     (B, 1, H, W) float64, NaN on background; the oriented normals (B, 3, H, W) float64).
     depth and normals float32 or float64 (read as they are). Threads: torch's count."""
     B, _, H, W = depth.shape
-    z = _as_read(depth, "depth").reshape(-1)
-    nrm = _as_read(normals, "normals")
+    z = as_read(depth, "depth").reshape(-1)
+    nrm = as_read(normals, "normals")
     if K.dim() == 2:
         K = K.expand(B, 3, 3)
     Kd = K.detach().double()
@@ -468,7 +469,7 @@ def peer_ao_numba(name, depth, normals, K, radius, **params):
         return out_t.view(B, 1, H, W), facing
     threads = num_threads()
     pool = thread_pool(threads)
-    jobs = _row_jobs(B * H, threads)
+    jobs = row_jobs(B * H, threads)
     px = _Pixels(H, W, z, nrm, cam)
     run_jobs(pool, _surface_rows, [(r0, rs, px, P, N, valid, bound) for r0, rs in jobs])
     sf = _Surf(B, H, W, P, N, valid, bound)
