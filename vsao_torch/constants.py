@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
-           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_FILL_PASSES", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "SSAO_INV_PHI", "SSAO_NEARER", "ORIGIN_LIFT", "VBAO_SECTORS", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
+           "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_FILL_PASSES", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "SSAO_INV_PHI", "SSAO_NEARER", "SSAO_MARGIN", "ORIGIN_LIFT", "VBAO_SECTORS", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
            "BLUR_WEIGHT_FLOOR", "NOISE_BLOCK", "NOISE_EDGE", "NOISE_MAD", "NOISE_FLOOR", "SENSOR_NORMAL_HALF",
            "SENSOR_BIAS"]
 
@@ -154,7 +154,8 @@ FACING_MARGIN = 1e-3
 SSAO_INV_PHI = 0.6180339887498949
 #: An SSAO kernel point is occluded where the surface on its ray is nearer than this fraction of its
 #: depth: a relative margin so that points on the surface itself (rounding) do not count.
-SSAO_NEARER = 1 - 1e-9
+SSAO_MARGIN = 1e-9
+SSAO_NEARER = 1 - SSAO_MARGIN
 #: The slice methods (HBAO, GTAO, VBAO) measure angles from the pixel lifted this fraction of its depth
 #: above its tangent plane, toward the camera (:func:`vsao_torch.methods.slices.slice_origin` says why).
 ORIGIN_LIFT = 2e-4

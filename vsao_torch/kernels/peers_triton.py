@@ -308,8 +308,8 @@ def _ssao_kernel(depth_ptr, nrm_ptr, par_ptr, surf_ptr, dtab_ptr, ltab_ptr, baye
         v = cy - tc.div(fy * q1, qz_safe)
         d0, d1, dt, zc, valid = _surface_at(surf_ptr, b64, u, v, H, W, fx, fy, cx, cy, fg)
         gap = (zc - zz) + dt  # z_scene - z(x)
-        # z_scene < q_z (1 - 1e-9), as z_scene - q_z = gap + len w_z
-        occluded = valid & in_front & (gap + ln * w2 < -1e-9 * qz)
+        # z_scene < q_z (1 - SSAO_MARGIN), as z_scene - q_z = gap + len w_z
+        occluded = valid & in_front & (gap + ln * w2 < -C.SSAO_MARGIN * qz)
         # smoothstep(0, 1, t), t = clamp(R / |z - z_scene|, 0, 1)
         tr = tl.minimum(tl.maximum(tc.div(tl.full(gap.shape, R, tl.float32), tl.maximum(tl.abs(gap), 1e-30)), 0.0), 1.0)
         acc += tl.where(occluded, tr * tr * (3.0 - 2.0 * tr), 0.0)
