@@ -44,7 +44,7 @@ afford cancellation, the kernel is written so that float32 need not:
   pixel at depth 20): with ``t = z_c + dt``, ``dt = -z_c (e . N) / (d . N)`` (e: the sample's ray
   minus the ray of the pixel under it, under half a pixel), ``S - x = (z_c - z + dt) d + z (d -
   d_p)``, ``d - d_p`` being the screen offset over the focal length;
-- SSAO's depth test ``z_s < q_z`` is ``(z_c - z + dt) + len w_z < 0`` (as ``- 1e-9 q_z``);
+- SSAO's depth test ``z_s < q_z`` is ``(z_c - z + dt) + len w_z < 0`` (as ``- SSAO_MARGIN q_z``);
 - a slice's normal angle gamma comes from both its sine and cosine (``asin`` of the smaller), not
   from ``acos`` of a cosine near 1 (an error of 6e-8 in the cosine is 3.5e-4 rad in ``acos``);
   HBAO's ``sin t`` is ``-sin gamma`` itself.
