@@ -138,6 +138,8 @@ def _runs():
     k = _random_bins(3, 3, 5, 7, 64)
     runs["pack/per_image"] = ("pack", (k, 64, torch.tensor([1, 9, 2 ** 40])), {})  # one thickness per image
     runs["pack/per_image/one"] = ("pack", (k, 64, torch.tensor([9])), {})
+    g = torch.Generator().manual_seed(5)
+    runs["pack/per_pixel"] = ("pack", (k, 64, torch.randint(1, 80, (3, 1, 5, 7), generator=g)), dict(block=16))
     for shape in ((1, 1), (1, 7), (7, 1)):
         runs[f"pack/tiny{shape[0]}x{shape[1]}"] = ("pack", (_random_bins(5, 1, *shape, 64), 64, 3), {})
     runs["pack/background"] = ("pack", (torch.full((2, 1, 4, 6), -1), 96, None), {})
@@ -202,7 +204,7 @@ def _pack_oracle(k, bins, thickness):
     """pack_bins_torch; a thickness per image, image by image."""
     from vsao_torch.voxel.pack import pack_bins_torch
 
-    if not isinstance(thickness, torch.Tensor):
+    if not isinstance(thickness, torch.Tensor) or thickness.dim() == 4:  # one number, or one per pixel
         return pack_bins_torch(k, bins, thickness)
     t = thickness.expand(k.shape[0])
     return torch.cat([pack_bins_torch(k[b:b + 1], bins, int(t[b])) for b in range(k.shape[0])])

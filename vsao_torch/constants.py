@@ -24,7 +24,7 @@ import math
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
            "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_FILL_PASSES", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "SSAO_INV_PHI", "SSAO_NEARER", "SSAO_MARGIN", "ORIGIN_LIFT", "VBAO_SECTORS", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
            "BLUR_WEIGHT_FLOOR", "NOISE_BLOCK", "NOISE_EDGE", "NOISE_MAD", "NOISE_FLOOR", "SENSOR_NORMAL_HALF",
-           "SENSOR_BIAS"]
+           "SENSOR_BIAS", "EXTENT_TOLERANCE", "THICKNESS_FLOOR"]
 
 # --------------------------------------------------------------------------
 # ray sets: rotation, jitter, directions
@@ -161,6 +161,19 @@ SSAO_NEARER = 1 - SSAO_MARGIN
 ORIGIN_LIFT = 2e-4
 #: VBAO's sectors per slice: one 32-bit word, counted with popcount.
 VBAO_SECTORS = 32
+
+# --------------------------------------------------------------------------
+# the depth-only thickness model (voxel.thickness; issue 22)
+# --------------------------------------------------------------------------
+
+#: Two neighbouring pixels lie on one surface when each one's tangent plane predicts the other's
+#: depth within this fraction of it: a rendered plane, slanted or curved, predicts its neighbours to
+#: far better than 1 % (creases between flat faces break a run only where they fold by more), while
+#: a silhouette over a floor misses by the gap beneath it.
+EXTENT_TOLERANCE = 0.02
+#: The least thickness behind a depth-only sample, in units of R: a ray's step must not jump over a
+#: slab thinner than a bin or two at the steps of the presets (R / 16 per step).
+THICKNESS_FLOOR = 0.1
 
 # --------------------------------------------------------------------------
 # the edge-aware blur (methods.screen.edge_aware_blur)

@@ -174,7 +174,7 @@ def _serving(kernel: str, how: str):
 
 def pack_bins(k, bins, thickness):
     """Bin indices packed into voxel words (contract of :func:`vsao_torch.voxel.pack.pack_bins`;
-    ``thickness`` an int, None or (B,) integers, one per image). CUDA: Triton,
+    ``thickness`` an int, None, (B,) integers, one per image, or (B, 1, H, W), one per pixel). CUDA: Triton,
     CPU: numba; both bitwise the oracle (:func:`vsao_torch.voxel.pack.pack_bins_torch`, else)."""
     how = backend(k.device, "pack_bins")
     if how == "torch":

@@ -26,9 +26,10 @@ tl = None  # triton.language, bound by tc.bind() at the first launch
 
 
 @tc.lazy_jit
-def _pack_kernel(k_ptr, t_ptr, out_ptr, HW, NW, BINS, SOLID: tl.constexpr, BLOCK: tl.constexpr):
-    """Words of ``BLOCK`` pixels of image ``program_id(1)``: bins k .. k + t - 1, t = thickness[b]
-    (int64, so that any t is exact), or with SOLID to the last bin."""
+def _pack_kernel(k_ptr, t_ptr, out_ptr, HW, NW, BINS, T_IMAGE, T_PIXEL, SOLID: tl.constexpr, BLOCK: tl.constexpr):
+    """Words of ``BLOCK`` pixels of image ``program_id(1)``: bins k .. k + t - 1, t = thickness at
+    ``b * T_IMAGE + p * T_PIXEL`` (strides: (1, 0) one per image, (HW, 1) one per pixel; int64, so
+    that any t is exact), or with SOLID to the last bin."""
     b = tl.program_id(1).to(tl.int64)
     p = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)
     inside = p < HW
@@ -36,7 +37,8 @@ def _pack_kernel(k_ptr, t_ptr, out_ptr, HW, NW, BINS, SOLID: tl.constexpr, BLOCK
     if SOLID:
         hi = tl.zeros(lo.shape, tl.int64) + (BINS - 1)
     else:
-        hi = tl.minimum(lo + tl.load(t_ptr + b) - 1, BINS - 1)
+        t = tl.load(t_ptr + b * T_IMAGE + p * T_PIXEL, mask=inside, other=1)
+        hi = tl.minimum(lo + t - 1, BINS - 1)
     hi = tl.where(lo >= 0, hi, -1)  # no bins for background: an empty range
     one = tl.full(lo.shape, 1, tl.int64)
     out = out_ptr + b * NW * HW + p
@@ -63,8 +65,9 @@ def pack_bins_triton(k: torch.Tensor, bins: int, thickness, block: int = BLOCK) 
         k: (B, 1, H, W) integer bin indices, negative = none.
         bins: bins per pixel, a multiple of 32.
         thickness: bins set from each pixel's own away from the camera (>= 1):
-            an int, or a (B,) (or one-element) integer tensor of one per image
-            (read on the device, never on the host); or None: to the far end.
+            an int, a (B,) (or one-element) integer tensor of one per image, or a
+            (B, 1, H, W) one of one per pixel (read on the device, never on the
+            host); or None: to the far end.
         block: pixels per program, a power of two.
 
     Returns:
@@ -81,13 +84,16 @@ def pack_bins_triton(k: torch.Tensor, bins: int, thickness, block: int = BLOCK) 
     out = torch.empty(B, NW, H, W, dtype=torch.int32, device=k.device)
     if out.numel() == 0:
         return out
+    strides = (1, 0)  # one per image
     if isinstance(thickness, torch.Tensor):
-        if thickness.dtype.is_floating_point or thickness.numel() not in (1, B):
-            raise ValueError(f"`thickness` as a tensor must hold integers, one per image (B = {B}), got "
-                             f"{thickness.numel()} {thickness.dtype} values")
-        t = thickness.to(device=k.device, dtype=torch.int64).reshape(-1).expand(B).contiguous()
+        pixel = thickness.dim() == 4 and tuple(thickness.shape) == (B, 1, H, W)
+        if thickness.dtype.is_floating_point or not (pixel or thickness.numel() in (1, B)):
+            raise ValueError(f"`thickness` as a tensor must hold integers, one per image (B = {B}) or one per "
+                             f"pixel {(B, 1, H, W)}, got {thickness.dtype} of shape {tuple(thickness.shape)}")
+        t = thickness.to(device=k.device, dtype=torch.int64)
+        t, strides = (t.contiguous(), (H * W, 1)) if pixel else (t.reshape(-1).expand(B).contiguous(), strides)
     else:  # filled on the device: no copy from the host
         t = torch.full((B,), 0 if thickness is None else int(thickness), dtype=torch.int64, device=k.device)
-    _kernel()[(-(-(H * W) // block), B)](k.detach().contiguous(), t, out, H * W, NW, bins, SOLID=thickness is None,
-                                         BLOCK=block, enable_fp_fusion=False)
+    _kernel()[(-(-(H * W) // block), B)](k.detach().contiguous(), t, out, H * W, NW, bins, *strides,
+                                         SOLID=thickness is None, BLOCK=block, enable_fp_fusion=False)
     return out

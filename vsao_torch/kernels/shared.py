@@ -13,8 +13,17 @@ import torch
 from ..constants import GOLDEN_ANGLE
 from ..scenes import as_mesh
 
-__all__ = ["direction_table", "step_table", "slice_table", "radius_table", "length_table", "PreparedMesh",
+__all__ = ["direction_table", "step_table", "slice_table", "radius_table", "length_table", "per_pixel", "PreparedMesh",
            "prepare_mesh"]
+
+
+def per_pixel(thickness, B: int, H: int, W: int) -> torch.Tensor:
+    """A pack's thickness in bins as a (B, H, W) int64 view: an int or a one-element tensor (every
+    pixel), (B,) values (one per image, broadcast with stride 0: no copy) or (B, 1, H, W) (one per pixel)."""
+    t = torch.as_tensor(thickness, dtype=torch.int64)
+    if t.dim() == 4:
+        return t[:, 0].expand(B, H, W)
+    return t.reshape(-1).expand(B).view(B, 1, 1).expand(B, H, W)
 
 
 # --------------------------------------------------------------------------

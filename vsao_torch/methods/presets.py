@@ -125,6 +125,11 @@ class OrientedPreset(_Mapping):
     #: (:func:`~vsao_torch.methods.screen.sensor_inputs`); 0: off. Rendered depth
     #: measures none: its AO is the same bit for bit.
     sensor_bias: float = SENSOR_BIAS
+    #: Depth-only thickness per unit of the surface's screen extent, c in
+    #: T = clamp(c e, THICKNESS_FLOOR R, thickness_at(R)) (:mod:`vsao_torch.voxel.thickness`):
+    #: a part as deep as it is wide on screen, a thin part thin. None: the
+    #: constant slab thickness_at(R) behind every sample.
+    thickness_per_extent: float | None = None
 
     def __post_init__(self):
         if self.traversal not in TRAVERSALS:
@@ -142,6 +147,9 @@ class OrientedPreset(_Mapping):
         v = self.sensor_bias
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
             raise ValueError(f"`sensor_bias` must be a finite number of noise sigmas >= 0 (0: off), got {v!r}")
+        v = self.thickness_per_extent
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf):
+            raise ValueError(f"`thickness_per_extent` must be a positive finite number or None, got {v!r}")
         v = self.softness
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
             raise ValueError(f"`softness` must be a finite logistic width in units of R, > 0, got {v!r} "

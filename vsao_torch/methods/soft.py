@@ -125,7 +125,7 @@ from torch.utils.checkpoint import checkpoint
 from ..checks import check_count, check_thickness, check_voxels, foreground, per_image
 from ..constants import LIFT_PULLBACK
 from ..geometry import project
-from ..voxel import depth_bins
+from ..voxel import depth_bins, depth_thickness
 from ..voxel.grid import resolve_grid
 from .presets import DEFAULT_SOFTNESS, OrientedPreset
 from .screen import edge_aware_blur_torch, finish, foreground_indices, half_back_depths, pixel_frame, prepare, \
@@ -226,6 +226,8 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
         runs = MeshRuns(column_runs(voxels), depth_bins(depth, near_t, far_t, per[0]).reshape(-1).to(torch.int16))
     th = radius * config.thickness_per_radius if thickness is None or runs is not None \
         else _soft_thickness(thickness)
+    if runs is None:  # the hard path's thickness model, the same map (voxel.thickness)
+        th = depth_thickness(depth, normals, K, radius, config.thickness_per_extent, th)
     grid = SoftGrid(near_t, far_t, (far_t - near_t) / bins_t)
     rays = SoftRays(radius, config.directions, config.steps, th, config.softness * radius)
     origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)  # as the hard march
@@ -252,7 +254,8 @@ class SoftGrid(NamedTuple):
 class SoftRays(NamedTuple):
     """What the soft march's rays are: R, M directions, S steps, the
     depth-only thickness T in scene units (``math.inf``: to ``far``; a
-    float64 scalar tensor to fit it) and the logistic width s in scene units."""
+    float64 scalar tensor to fit it; a (B, 1, H, W) map, one per pixel:
+    :func:`~vsao_torch.voxel.thickness.depth_thickness`) and the logistic width s in scene units."""
 
     radius: float
     directions: int
@@ -349,7 +352,10 @@ def _chunk_visibility(z, zo, n_view, K, idx, columns, own, near, far, bin_size, 
     if own is None:  # depth-only: one layer, [d_c, d_c + T] clipped at far
         present = (inside & columns[row])[..., None]
         start = torch.where(present, z.reshape(-1)[row][..., None], torch.ones_like(z_lo))
-        end = torch.minimum(start + rays.thickness, far[f.b][:, None, None, None])
+        t = rays.thickness
+        if torch.is_tensor(t) and t.dim() == 4:  # one per pixel: the thickness of the column's own sample
+            t = torch.where(present, t.reshape(-1)[row][..., None], torch.ones_like(z_lo))
+        end = torch.minimum(start + t, far[f.b][:, None, None, None])
     else:
         first, last = columns[row].long().unbind(-1)  # bins, -1 for no run
         present = inside[..., None] & (first >= 0)

@@ -28,7 +28,7 @@ from .. import kernels
 from ..checks import check_depth, check_K, check_normals, check_radius, check_voxels, per_image
 from ..constants import STEP_SPAN  # bins one step tests at most (importable from here, as before)
 from ..geometry import project
-from ..voxel import bin_range_masks, depth_bins, pack_bins, popcount, thickness_bins
+from ..voxel import bin_range_masks, depth_bins, depth_thickness, pack_bins, popcount, thickness_bins
 from ..voxel.grid import resolve_grid
 from .poster import poster_ao
 from .presets import OrientedPreset, PosterPreset, configure, get_preset
@@ -164,9 +164,9 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
     near_t = per_image(near, B, depth.device, "near")
     far_t = per_image(far, B, depth.device, "far")
     if voxels is None:
-        th = float(config.thickness_at(radius))
-        # Each image's thickness in its own bins (as one by one), in one pass.
-        t = None if math.isinf(th) else thickness_bins(th, near_t, far_t, bins, by_image=True)
+        th = depth_thickness(depth, normals, K, radius, config.thickness_per_extent, float(config.thickness_at(radius)))
+        # Each image's (or pixel's) thickness in its own bins (as one by one), in one pass.
+        t = None if not torch.is_tensor(th) and math.isinf(th) else thickness_bins(th, near_t, far_t, bins, by_image=True)
         voxels = pack_bins(depth_bins(depth, near_t, far_t, bins), bins, t)  # the bin indices die here
     # sensor depth: averaged normals and origins lifted by the noise (both as given on rendered depth)
     origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)

@@ -210,11 +210,16 @@ def resolve_grid(depth: torch.Tensor, radius: float, bins_per_radius: float, nea
     return near, far, per
 
 
-def thickness_bins(thickness: float, near, far, bins: int, *, by_image: bool = False):
+def thickness_bins(thickness, near, far, bins: int, *, by_image: bool = False):
     """A thickness in scene units as a whole number of bins (at least one):
     of the finest image's grid (an int, one host read), or with ``by_image``
-    of each image's own grid ((B,) int64 on near's device, no host read)."""
+    of each image's own grid ((B,) int64 on near's device, no host read).
+    A (B, 1, H, W) map of thicknesses (:func:`~vsao_torch.voxel.thickness.depth_thickness`)
+    gives (B, 1, H, W) int64 bins, each pixel in its image's grid (1 on background)."""
     size = torch.as_tensor(far, dtype=torch.float64) - torch.as_tensor(near, dtype=torch.float64)
+    if torch.is_tensor(thickness) and thickness.dim() == 4:
+        per = torch.ceil(thickness.detach().double() / (size.reshape(-1, 1, 1, 1).to(thickness.device) / bins))
+        return torch.nan_to_num(per, nan=1.0).clamp(min=1, max=2.0 ** 40).long()
     # A tensor numerator: torch computes ``number / tensor`` as a reciprocal
     # times the number (two roundings), not as the division the int form was.
     t = torch.full((), float(thickness), dtype=torch.float64, device=size.device)  # no host-to-device copy

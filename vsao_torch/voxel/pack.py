@@ -90,10 +90,11 @@ def pack_bins(k: torch.Tensor, bins: int, thickness_bins=1) -> torch.Tensor:
         k: (B, 1, H, W) int64 bin indices, -1 = none (see :func:`depth_bins`).
         bins: bins per pixel, a multiple of 32.
         thickness_bins: bins set from each pixel's own away from the camera: a
-            positive int, a (B,) int64 tensor of one per image (each image's
+            positive int; a (B,) int64 tensor of one per image (each image's
             thickness in its own grid, as :func:`thickness_bins` gives with
-            ``by_image``; its values, >= 1, are not read back from the
-            device), or None: to the far end (solid).
+            ``by_image``); a (B, 1, H, W) int64 tensor of one per pixel (the
+            depth-only thickness model, :func:`~vsao_torch.voxel.thickness.depth_thickness`);
+            tensor values (>= 1) are not read back from the device; or None: to the far end (solid).
 
     Returns:
         (B, bins // 32, H, W) int32: bit ``b % 32`` of word ``b // 32`` set for
@@ -102,10 +103,11 @@ def pack_bins(k: torch.Tensor, bins: int, thickness_bins=1) -> torch.Tensor:
     thickness = thickness_bins
     if isinstance(thickness, torch.Tensor):
         B = k.shape[0]
-        if thickness.dtype != torch.int64 or thickness.numel() not in (1, B):
-            raise ValueError(f"`thickness_bins` as a tensor must be int64 with one value per image (B = {B}), got "
-                             f"{thickness.dtype} of {thickness.numel()} values")
-        thickness = thickness.to(k.device).reshape(-1).expand(B)
+        pixel = thickness.dim() == 4 and thickness.shape == k.shape
+        if thickness.dtype != torch.int64 or not (pixel or thickness.numel() in (1, B)):
+            raise ValueError(f"`thickness_bins` as a tensor must be int64 with one value per image (B = {B}) or "
+                             f"one per pixel {tuple(k.shape)}, got {thickness.dtype} of shape {tuple(thickness.shape)}")
+        thickness = thickness.to(k.device) if pixel else thickness.to(k.device).reshape(-1).expand(B)
     elif thickness is not None:
         check_count(thickness, "thickness_bins", " (or None, solid)")
     return kernels.pack_bins(k, bins, thickness)  # the fused kernel where one serves, else pack_bins_torch
@@ -117,7 +119,8 @@ def pack_bins_torch(k: torch.Tensor, bins: int, thickness_bins=1) -> torch.Tenso
     if thickness_bins is None:
         hi = torch.full_like(k, bins - 1)
     else:
-        hi = k + torch.as_tensor(thickness_bins, dtype=torch.int64, device=k.device).reshape(-1, 1, 1) - 1
+        t = torch.as_tensor(thickness_bins, dtype=torch.int64, device=k.device)
+        hi = k + (t[:, 0] if t.dim() == 4 else t.reshape(-1, 1, 1)) - 1  # per pixel, or per image
     hi = torch.where(k >= 0, hi, torch.full_like(k, -1))  # empty range for background
     # One word at a time: the int64 temporaries of bin_range_masks then take
     # 8 bytes per pixel each, not 8 per pixel per word (a 128-bin column of
