@@ -226,11 +226,11 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
         runs = MeshRuns(column_runs(voxels), depth_bins(depth, near_t, far_t, per[0]).reshape(-1).to(torch.int16))
     th = radius * config.thickness_per_radius if thickness is None or runs is not None \
         else _soft_thickness(thickness)
+    origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)  # as the hard march
     if runs is None:  # the hard path's thickness model, the same map (voxel.thickness)
         th = depth_thickness(depth, normals, K, radius, config.thickness_per_extent, th)
     grid = SoftGrid(near_t, far_t, (far_t - near_t) / bins_t)
     rays = SoftRays(radius, config.directions, config.steps, th, config.softness * radius)
-    origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)  # as the hard march
     ao = soft_march(depth, normals, K, grid, rays, runs, origin=None if origin is depth else origin)
     if config.blur:
         # Weights from finite stand-ins on background: a NaN there makes a NaN

@@ -163,13 +163,13 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
         bins = per[0]
     near_t = per_image(near, B, depth.device, "near")
     far_t = per_image(far, B, depth.device, "far")
+    # sensor depth: averaged normals and origins lifted by the noise (both as given on rendered depth)
+    origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)
     if voxels is None:
         th = depth_thickness(depth, normals, K, radius, config.thickness_per_extent, float(config.thickness_at(radius)))
         # Each image's (or pixel's) thickness in its own bins (as one by one), in one pass.
         t = None if not torch.is_tensor(th) and math.isinf(th) else thickness_bins(th, near_t, far_t, bins, by_image=True)
         voxels = pack_bins(depth_bins(depth, near_t, far_t, bins), bins, t)  # the bin indices die here
-    # sensor depth: averaged normals and origins lifted by the noise (both as given on rendered depth)
-    origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)
     ao = march_voxels(voxels, near_t, far_t, origin, normals, K, radius, config.directions, config.steps,
                       config.traversal)
     del voxels  # dead: the blur's memory is then its own (a caller's voxels stay the caller's)
