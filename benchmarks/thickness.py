@@ -30,7 +30,7 @@ from vsao_torch.methods.vsao import oriented_ao
 from vsao_torch.scenes import SCENE_KINDS, scene_suite
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
-#: (label, thickness_per_extent, thickness_per_radius): None = the constant slab of that many R.
+#: (label, thickness_per_extent, cap in R): c None = the constant slab of that many R.
 CANDIDATES = [("slab 0.5 R", None, 0.5), ("slab 1 R", None, 1.0)] + [
     (f"extent c={c:g}, cap {cap:g} R", c, cap) for c in (0.75, 1.0, 1.5, 2.0) for cap in (1.0, 2.0)]
 
@@ -55,7 +55,10 @@ def main():
             ref, _ = cached_reference(a.cache, name, v, escene, cam, radius, a.spp)
             fg = gb.depth > 0
             for label, c, cap in CANDIDATES:
-                cfg = dataclasses.replace(PRESETS["balanced"], thickness_per_extent=c, thickness_per_radius=cap)
+                # the slab: thickness_per_radius; the extent model: capped at `thickness` (scene units)
+                cfg = dataclasses.replace(PRESETS["balanced"], thickness_per_extent=c, thickness_per_radius=cap) \
+                    if c is None else dataclasses.replace(PRESETS["balanced"], thickness_per_extent=c,
+                                                         thickness=cap * radius)
                 ao = oriented_ao(gb.depth, gb.normals, gb.K, radius=radius, config=cfg)
                 rows.append(dict(scene=name, kind=SCENE_KINDS.get(name, "?"), view=v, setting=label,
                                  **score(ao, ref, fg)))

@@ -24,7 +24,7 @@ import math
 __all__ = ["BAYER4", "BAYER4_FLAT", "BAYER_RANKS", "GOLDEN_ANGLE", "STEP_SPAN", "LIFT_BINS", "LIFT_PIXELS", "LIFT_PULLBACK",
            "IN_FRONT", "NORMAL_MIN_LENGTH", "NORMAL_FILL_PASSES", "NORMAL_LENGTH_FLOOR", "NORMAL_UNIT_TOLERANCE", "SHADING_NORMAL_LEAN", "FACING_MARGIN", "SSAO_INV_PHI", "SSAO_NEARER", "SSAO_MARGIN", "ORIGIN_LIFT", "VBAO_SECTORS", "BLUR_TAPS", "BLUR_TAP_SUM", "BLUR_SIGMA_DIVISOR",
            "BLUR_WEIGHT_FLOOR", "NOISE_BLOCK", "NOISE_EDGE", "NOISE_MAD", "NOISE_FLOOR", "SENSOR_NORMAL_HALF",
-           "SENSOR_BIAS", "EXTENT_TOLERANCE", "THICKNESS_FLOOR"]
+           "SENSOR_BIAS", "EXTENT_TOLERANCE", "THICKNESS_FLOOR", "EXTENT_CAP"]
 
 # --------------------------------------------------------------------------
 # ray sets: rotation, jitter, directions
@@ -174,6 +174,12 @@ EXTENT_TOLERANCE = 0.02
 #: The least thickness behind a depth-only sample, in units of R: a ray's step must not jump over a
 #: slab thinner than a bin or two at the steps of the presets (R / 16 per step).
 THICKNESS_FLOOR = 0.1
+#: The most thickness behind a depth-only sample under the extent model, in units of R, unless a
+#: ``thickness`` is given: chosen by cross-validation over the suite's scenes with c (issue 22,
+#: benchmarks/results/thickness.md: 1 R beat 2 R at every c, and 0.5 R lost on the first 16 scenes).
+#: Mesh layers keep ``thickness_per_radius`` (0.5 R) behind open surfaces: 1 R there cost the
+#: samurai monastery 0.026 SSIM.
+EXTENT_CAP = 1.0
 
 # --------------------------------------------------------------------------
 # the edge-aware blur (methods.screen.edge_aware_blur)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields, replace
 import torch
 
 from ..checks import MAX_SAMPLES, check_bins, check_count, check_thickness, check_window
-from ..constants import SENSOR_BIAS
+from ..constants import EXTENT_CAP, SENSOR_BIAS
 
 __all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "TRAVERSALS", "DEFAULT_PRESET", "get_preset",
            "configure"]
@@ -126,9 +126,10 @@ class OrientedPreset(_Mapping):
     #: measures none: its AO is the same bit for bit.
     sensor_bias: float = SENSOR_BIAS
     #: Depth-only thickness per unit of the surface's screen extent, c in
-    #: T = clamp(c e, THICKNESS_FLOOR R, thickness_at(R)) (:mod:`vsao_torch.voxel.thickness`):
-    #: a part as deep as it is wide on screen, a thin part thin. None: the
-    #: constant slab thickness_at(R) behind every sample.
+    #: T = clamp(c e, THICKNESS_FLOOR R, cap) (:mod:`vsao_torch.voxel.thickness`;
+    #: cap: ``thickness`` if given, else EXTENT_CAP R): a part as deep as it is
+    #: wide on screen, a thin part thin. None: the constant slab
+    #: thickness_at(R) behind every sample (0.1's model).
     thickness_per_extent: float | None = None
 
     def __post_init__(self):
@@ -155,30 +156,36 @@ class OrientedPreset(_Mapping):
             raise ValueError(f"`softness` must be a finite logistic width in units of R, > 0, got {v!r} "
                              "(differentiable='straight_through' keeps the hard forward)")
 
+    def depth_cap(self, radius: float):
+        """What the depth-only model fills behind a sample at most, scene units: the slab
+        (``thickness_at``) without the extent model, else ``thickness`` or EXTENT_CAP R."""
+        if self.thickness_per_extent is None or self.thickness is not None:
+            return self.thickness_at(radius)
+        return EXTENT_CAP * radius
+
     def thickness_at(self, radius: float):
         """The thickness in scene units at radius R: ``thickness``, or ``thickness_per_radius`` R."""
         return radius * self.thickness_per_radius if self.thickness is None else self.thickness
 
 
-#: The oriented settings sit on the Pareto front of SSIM against time over
-#: the suite's tuning views, depth only and with mesh layers alike
-#: (``benchmarks/tune_presets.py``, benchmarks/results/tune/tune.md; view 2
-#: of every scene never seen). Steps buy more than directions there: the
-#: blur already merges 16 rotations of the rays, while steps decide which
-#: thin occluders a ray sees, so `balanced` went from 12 x 10 to 8 x 16
-#: (both modes: higher SSIM, lower MAE, less time).
+#: The oriented settings' rays (directions x steps, bins per R) sit on the Pareto front of SSIM
+#: against time over the 16 scenes of the suite before issue 22 (``benchmarks/tune_presets.py``,
+#: tuned then on views 0 and 1, a hold-out of views: rerun it, now by scene, before moving them).
+#: Steps buy more than directions there: the blur already merges 16 rotations of the rays, while
+#: steps decide which thin occluders a ray sees, so `balanced` went from 12 x 10 to 8 x 16.
 PRESETS = {
     "poster": PosterPreset(),
-    "fast": OrientedPreset(directions=6, steps=6, bins_per_radius=12),
-    "balanced": OrientedPreset(directions=8, steps=16, bins_per_radius=48),
-    "accurate": OrientedPreset(directions=24, steps=16, bins_per_radius=48),
-    # balanced's rays with the thickness and the tone curve fitted by gradient
-    # descent (straight-through) to 1024-spp Embree references on the tuning
-    # views, depth-only input (benchmarks/soft_fit.py, benchmarks/results/
-    # soft_fit.md). Held out: mean SSIM 0.9605 -> 0.9629, MAE 0.0132 -> 0.0126
-    # over the 16 scenes, but thin parts lose (thin_chair 0.967 -> 0.953):
-    # a thicker T closes gaps behind them. So it is its own name, and
-    # balanced keeps 0.5 R.
+    # Depth-only thickness: the extent model at c = 0.75 (cap EXTENT_CAP R), chosen in every fold
+    # of the cross-validation over the suite's 33 scenes (benchmarks/thickness.py,
+    # benchmarks/results/thickness.md): held-out SSIM 0.9605 -> 0.9692, MAE 0.0138 -> 0.0113, pixels
+    # off by > 0.5 0.091 -> 0.060 %, thin parts over floors 0.949 -> 0.982 (balanced's rays).
+    "fast": OrientedPreset(directions=6, steps=6, bins_per_radius=12, thickness_per_extent=0.75),
+    "balanced": OrientedPreset(directions=8, steps=16, bins_per_radius=48, thickness_per_extent=0.75),
+    "accurate": OrientedPreset(directions=24, steps=16, bins_per_radius=48, thickness_per_extent=0.75),
+    # balanced's rays with a slab and the tone curve fitted by gradient descent (straight-through)
+    # to 1024-spp Embree references on views of the first 16 suite scenes, depth-only input
+    # (benchmarks/soft_fit.py). Kept while it is measured against balanced held out by scene
+    # (`vsao bench`, "fitted").
     "fitted": OrientedPreset(directions=8, steps=16, bins_per_radius=48, thickness_per_radius=0.774,
                              exponent=1.406, occlusion_gain=0.721),
 }

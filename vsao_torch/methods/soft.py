@@ -224,8 +224,7 @@ def soft_oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=
         # Each pixel's own bin, as the hard path bins depth: its run (if one
         # starts there) takes the pixel's depth as its start.
         runs = MeshRuns(column_runs(voxels), depth_bins(depth, near_t, far_t, per[0]).reshape(-1).to(torch.int16))
-    th = radius * config.thickness_per_radius if thickness is None or runs is not None \
-        else _soft_thickness(thickness)
+    th = config.depth_cap(radius) if thickness is None or runs is not None else _soft_thickness(thickness)
     origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)  # as the hard march
     if runs is None:  # the hard path's thickness model, the same map (voxel.thickness)
         th = depth_thickness(depth, normals, K, radius, config.thickness_per_extent, th)

@@ -166,7 +166,7 @@ def oriented_ao(depth, normals, K, *, radius, config: OrientedPreset, near=None,
     # sensor depth: averaged normals and origins lifted by the noise (both as given on rendered depth)
     origin, normals = sensor_inputs(depth, normals, radius, config.sensor_bias)
     if voxels is None:
-        th = depth_thickness(depth, normals, K, radius, config.thickness_per_extent, float(config.thickness_at(radius)))
+        th = depth_thickness(depth, normals, K, radius, config.thickness_per_extent, float(config.depth_cap(radius)))
         # Each image's (or pixel's) thickness in its own bins (as one by one), in one pass.
         t = None if not torch.is_tensor(th) and math.isinf(th) else thickness_bins(th, near_t, far_t, bins, by_image=True)
         voxels = pack_bins(depth_bins(depth, near_t, far_t, bins), bins, t)  # the bin indices die here
