@@ -50,8 +50,9 @@ EMBREE_SEED = 7
 
 def trade_settings(full: bool = False):
     """(family, label, params) for every point of the trade study."""
-    s = [("vsao", p, dict(preset=p)) for p in ("fast", "balanced", "accurate")]
-    s += [("vsao", f"balanced, {b} bins", dict(preset="balanced", bins=b)) for b in (32, 64, 128, 256)]
+    s = [("vsao", p, dict(preset=p)) for p in ("fast", "balanced", "accurate", "fitted")]
+    if full:  # the bins study: the cost tables' subject, not a choice a user makes here
+        s += [("vsao", f"balanced, {b} bins", dict(preset="balanced", bins=b)) for b in (32, 64, 128, 256)]
     s += [("vsao mesh", p, dict(preset=p)) for p in ("fast", "balanced", "accurate")]
     s += [("ssao", f"{n} samples", dict(samples=n)) for n in ((4, 8, 16, 32, 64) if full else (4, 8, 16, 32))]
     grid = ((2, 4), (4, 8), (8, 12), (12, 16)) if full else ((2, 4), (4, 8), (8, 12))
