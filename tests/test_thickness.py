@@ -135,3 +135,15 @@ def test_the_map_in_bins_is_one_per_pixel_in_each_images_grid():
     # bins of 2/64 and 4/64: 0.25 -> 8 and 4 bins, 1.0 -> 32; background (NaN) -> 1
     assert bins.tolist() == [[[[8, 32]]], [[[4, 1]]]]
     assert math.isclose(float(thickness_bins(0.25, 1.0, 3.0, 64)), 8)
+
+
+def test_the_retired_fitted_preset_warns_and_is_balanced():
+    """`fitted` lost to `balanced` held out by scene (issue 22): its name stays for scripts, meaning balanced."""
+    mesh, cam = _legs_over_floor(24, 18)
+    gb = render_gbuffer(mesh, cam)
+    want = oriented_ao(gb.depth, gb.normals, gb.K, radius=0.4, config=PRESETS["balanced"])
+    from vsao_torch import voxel_ao
+
+    with pytest.warns(DeprecationWarning, match="retired and now means 'balanced'"):
+        got = voxel_ao(gb.depth, gb.normals, gb.K, radius=0.4, preset="fitted")
+    assert torch.equal(got, want)

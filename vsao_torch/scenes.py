@@ -49,6 +49,10 @@ SCENE_KINDS = {
     "a1_trunk_isolated": "isolated", "lego_closeup": "closeup", "panel_closeup": "closeup",
 }
 
+#: The scenes whose views the rays of the oriented presets were tuned on and `fitted` was fitted on
+#: before scenes were held out (0.1): a fair test of those settings leaves them out.
+SEEN_BY_0_1 = tuple(list(SCENE_KINDS)[:16])
+
 #: The kinds the suite must hold (the issue's list of what a hold-out by scene needs).
 REQUIRED_KINDS = frozenset({"thin", "clutter", "interior", "scanned", "cad", "isolated", "grazing", "closeup"})
 

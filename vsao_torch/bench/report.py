@@ -181,6 +181,22 @@ def targets_table(case_rows, means, scenes, meta) -> list:
             if hbg and vg:
                 md.append(f"- Pixels off by > 0.5, vsao {DEFAULTS['vsao']} no more than hbao {DEFAULTS['hbao']}: "
                           f"{verdict(vg['gross'] <= hbg['gross'])} ({_pct(vg['gross'])} against {_pct(hbg['gross'])}).")
+    fit, bal = held.get(("vsao", "fitted")), held.get(("vsao", DEFAULTS["vsao"]))
+    if fit and bal:
+        from ..scenes import SEEN_BY_0_1
+
+        unseen = [r for r in case_rows if r["scene"] not in SEEN_BY_0_1 and r["family"] == "vsao"]
+
+        def on_unseen(setting, m):
+            return _nanmean([r[m] for r in unseen if r["setting"] == setting])
+
+        better = fit["ssim"] > bal["ssim"] and fit["mae"] < bal["mae"]
+        md.append(f"- `fitted` against `{DEFAULTS['vsao']}` held out by scene: SSIM {fit['ssim']:.4f} / "
+                  f"{bal['ssim']:.4f}, MAE {fit['mae']:.4f} / {bal['mae']:.4f}; on the scenes neither was tuned "
+                  f"on (not in scenes.SEEN_BY_0_1): SSIM {on_unseen('fitted', 'ssim'):.4f} / "
+                  f"{on_unseen(DEFAULTS['vsao'], 'ssim'):.4f}, MAE {on_unseen('fitted', 'mae'):.4f} / "
+                  f"{on_unseen(DEFAULTS['vsao'], 'mae'):.4f}: fitted {'beats' if better else 'does not beat'} it "
+                  "held out.")
     mesh = means.get(("vsao mesh", DEFAULTS["vsao mesh"]))
     emb = [dict(means[key], **held[key]) for key in means if key[0] == "embree"]
     if mesh and emb:

@@ -50,7 +50,7 @@ EMBREE_SEED = 7
 
 def trade_settings(full: bool = False):
     """(family, label, params) for every point of the trade study."""
-    s = [("vsao", p, dict(preset=p)) for p in ("fast", "balanced", "accurate", "fitted")]
+    s = [("vsao", p, dict(preset=p)) for p in ("fast", "balanced", "accurate")]
     if full:  # the bins study: the cost tables' subject, not a choice a user makes here
         s += [("vsao", f"balanced, {b} bins", dict(preset="balanced", bins=b)) for b in (32, 64, 128, 256)]
     s += [("vsao mesh", p, dict(preset=p)) for p in ("fast", "balanced", "accurate")]

@@ -10,6 +10,7 @@ behind a name may move when the estimator does.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, fields, replace
 
 import torch
@@ -17,7 +18,7 @@ import torch
 from ..checks import MAX_SAMPLES, check_bins, check_count, check_thickness, check_window
 from ..constants import EXTENT_CAP, SENSOR_BIAS
 
-__all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "ORIENTED", "TRAVERSALS", "DEFAULT_PRESET", "get_preset",
+__all__ = ["PosterPreset", "OrientedPreset", "PRESETS", "RETIRED", "ORIENTED", "TRAVERSALS", "DEFAULT_PRESET", "get_preset",
            "configure"]
 
 #: The preset every VSAO entry point uses when none is named (function,
@@ -182,13 +183,19 @@ PRESETS = {
     "fast": OrientedPreset(directions=6, steps=6, bins_per_radius=12, thickness_per_extent=0.75),
     "balanced": OrientedPreset(directions=8, steps=16, bins_per_radius=48, thickness_per_extent=0.75),
     "accurate": OrientedPreset(directions=24, steps=16, bins_per_radius=48, thickness_per_extent=0.75),
-    # balanced's rays with a slab and the tone curve fitted by gradient descent (straight-through)
-    # to 1024-spp Embree references on views of the first 16 suite scenes, depth-only input
-    # (benchmarks/soft_fit.py). Kept while it is measured against balanced held out by scene
-    # (`vsao bench`, "fitted").
-    "fitted": OrientedPreset(directions=8, steps=16, bins_per_radius=48, thickness_per_radius=0.774,
-                             exponent=1.406, occlusion_gain=0.721),
 }
+#: Names kept for the scripts that use them, each the preset it now means and why (a
+#: DeprecationWarning says so once per call of :func:`get_preset`).
+RETIRED = {
+    # `fitted` (balanced's rays, a 0.774 R slab and a tone curve fitted to Embree on views of the
+    # first 16 suite scenes) lost to `balanced` held out by scene (issue 22, `vsao bench`, 33 scenes,
+    # 4 folds): SSIM 0.9580 against 0.9692, MAE 0.0152 against 0.0113; on the 17 scenes neither saw,
+    # 0.9502 against 0.9698. So it goes, and its name means `balanced`.
+    "fitted": ("balanced", "it lost to 'balanced' held out by scene (SSIM 0.958 against 0.969 on the 33-scene "
+                           "suite, CHANGELOG 0.2.0)"),
+}
+
+PRESETS.update({name: PRESETS[target] for name, (target, _) in RETIRED.items()})
 
 #: The oriented presets' names.
 ORIENTED = tuple(k for k, v in PRESETS.items() if isinstance(v, OrientedPreset))
@@ -200,6 +207,9 @@ def get_preset(name, kind=None):
     kinds = (PosterPreset, OrientedPreset) if kind is None else (kind,)
     if isinstance(name, kinds):
         return name
+    if isinstance(name, str) and name in RETIRED:
+        target, why = RETIRED[name]
+        warnings.warn(f"preset {name!r} is retired and now means {target!r}: {why}", DeprecationWarning, stacklevel=3)
     if not isinstance(name, str) or name not in PRESETS or not isinstance(PRESETS[name], kinds):
         allowed = [k for k, v in PRESETS.items() if isinstance(v, kinds)]
         raise ValueError(f"`preset` must be one of {allowed} or a {' or '.join(k.__name__ for k in kinds)}, "
