@@ -105,11 +105,11 @@ def test_the_floor_under_thin_legs_is_lit_as_the_ray_tracer_says():
     gb = render_gbuffer(mesh, cam)
     ref = reference_ao(mesh, cam, radius, spp=256, seed=5).ao
     fg = gb.depth > 0
-    slab = PRESETS["balanced"]
-    extent = dataclasses.replace(slab, thickness_per_extent=1.0, thickness_per_radius=1.0)
+    extent = PRESETS["balanced"]  # the default: the extent model
+    slab = dataclasses.replace(extent, thickness_per_extent=None)  # 0.1's constant slab of 0.5 R
     err = {name: float((oriented_ao(gb.depth, gb.normals, gb.K, radius=radius, config=cfg) - ref)[fg].abs().mean())
            for name, cfg in (("slab", slab), ("extent", extent))}
-    # measured: slab 0.0191, extent 0.0066 (64 x 48, 256 spp)
+    # measured: slab 0.0132, extent 0.0054 (64 x 48, 256 spp)
     assert err["extent"] < 0.6 * err["slab"], err
 
 
