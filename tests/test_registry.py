@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import vsao_torch as vs
+from vsao_torch.constants import EXTENT_CAP
 from vsao_torch.methods.registry import METHODS, Inputs
 from vsao_torch.voxel import depth_bins, fit_depth_range, pack_bins
 
@@ -83,7 +84,11 @@ def test_thickness_is_scene_units_for_every_preset():
     assert torch.equal(solid, vs.poster_ao(depth, thickness=math.inf))
     K = torch.tensor([[14.0, 0, 7], [0, 14.0, 6], [0, 0, 1]])
     a = vs.voxel_ao(depth, None, K, radius=0.5, preset="fast")
-    assert torch.equal(a, vs.voxel_ao(depth, None, K, radius=0.5, preset="fast", thickness=0.25))
+    # the extent model's cap (EXTENT_CAP R = 0.5 here) and the slab's 0.5 R, each in scene units
+    assert torch.equal(a, vs.voxel_ao(depth, None, K, radius=0.5, preset="fast", thickness=EXTENT_CAP * 0.5))
+    slab = vs.voxel_ao(depth, None, K, radius=0.5, preset="fast", thickness_per_extent=None)
+    assert torch.equal(slab, vs.voxel_ao(depth, None, K, radius=0.5, preset="fast", thickness_per_extent=None,
+                                         thickness=0.25))
     for bad in (0.0, -1.0, float("nan"), "1"):
         with pytest.raises(ValueError, match="`thickness`"):
             vs.voxel_ao(depth, None, K, radius=0.5, preset="fast", thickness=bad)
