@@ -41,8 +41,10 @@ def _bumpy(H=6, W=7, dtype=torch.float64, seed=0):
 #: the perturbed depth) and a softness well above the perturbation.
 # sensor_bias=0: _bumpy's jittered floor measures as sensor noise, and the noise estimate (a median) is a
 # statistic of the input held fixed, as the voxel range is here (near, far): gradcheck would see it move.
+# thickness_per_extent=None: the extent model's map (run lengths, voxel.thickness) is piecewise constant in
+# the depth and held fixed by the soft march likewise; finite differences across its jumps are no gradient.
 SMALL = dict(radius=1.0, preset="fast", directions=3, steps=4, near=1.5, far=5.0, bins=32, differentiable="soft",
-             sensor_bias=0)
+             sensor_bias=0, thickness_per_extent=None)
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +65,10 @@ def test_gradcheck_depth_and_normals_float64(blur):
 def test_soft_forward_tends_to_the_hard_march_as_softness_shrinks(render):
     """Mean |soft - hard| over the foreground falls with the softness; what
     is left at s -> 0 is the hard march's quantisation (interval ends move by
-    up to a bin), so it halves with the bin depth: measured 0.0031 at 384
-    bins (balanced's own here) and 0.0015 at 768 for s = 0.0003 R."""
+    up to a bin), so it falls with the bin depth: measured 0.0027 at 384
+    bins (balanced's own here) and 0.0017 at 768 for s = 0.0003 R (the
+    extent model's per-pixel thickness rounds to bins too; 0.0031 and 0.0015
+    with 0.1's slab)."""
     fg = foreground(render.depth)
     args = (render.depth, render.normals, render.K)
 
@@ -78,7 +82,7 @@ def test_soft_forward_tends_to_the_hard_march_as_softness_shrinks(render):
     assert all(a > b for a, b in zip(errors, errors[1:])), errors
     assert errors[-1] < 0.004, errors
     finer = error(0.0003, 768)
-    assert finer < 0.002 and finer < 0.6 * errors[-1], (finer, errors)
+    assert finer < 0.002 and finer < 0.7 * errors[-1], (finer, errors)
 
 
 def test_an_open_plane_does_not_darken_itself():
@@ -513,7 +517,7 @@ def test_gradcheck_with_the_tone_curve_float64():
     """A toned preset (the fitted preset's kind) keeps the exact gradient."""
     depth, normals, K = _bumpy()
     cfg = dataclasses.replace(get_preset("fast"), directions=3, steps=4, blur=False, occlusion_gain=1.2,
-                              exponent=0.8, sensor_bias=0)  # the noise held fixed, as SMALL says
+                              exponent=0.8, sensor_bias=0, thickness_per_extent=None)  # held fixed, as SMALL says
     depth.requires_grad_(True)
     assert torch.autograd.gradcheck(
         lambda d: soft_oriented_ao(d, normals, K, radius=1.0, config=dataclasses.replace(cfg, bins=32, softness=0.2),
