@@ -67,19 +67,19 @@ def test_march_kernel_reads_narrow_inputs_as_the_oracle_widens_them(depth_dtype,
 
 
 def test_march_kernel_reads_contiguous_inputs_in_place_and_others_by_copy():
-    from vsao_torch.kernels.march_cpu import _as_read
+    from vsao_torch.kernels.march_cpu import as_read
 
     for dt in (torch.float32, torch.float64):
         t = torch.rand(2, 3, 5, 7, dtype=dt)
-        assert _as_read(t, "normals").dtype == t.numpy().dtype and \
-            _as_read(t, "normals").ctypes.data == t.data_ptr()
+        assert as_read(t, "normals").dtype == t.numpy().dtype and \
+            as_read(t, "normals").ctypes.data == t.data_ptr()
     # channels-last normals (a permuted view) are read through a contiguous copy: the same AO
     case = _random_case(5)
     nhwc = case[4].permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
     assert not nhwc.is_contiguous()
     _bitwise(kernels.march(*case[:4], nhwc, *case[5:]), march_voxels_torch(*case))
     with pytest.raises(TypeError, match="depth"):
-        _as_read(torch.ones(1, 1, 2, 2, dtype=torch.int32), "depth")
+        as_read(torch.ones(1, 1, 2, 2, dtype=torch.int32), "depth")
 
 
 def test_march_kernel_threads_and_jobs_change_no_bit():

@@ -346,7 +346,7 @@ def test_dispatch_serves_cuda_with_triton():
         assert kernels.available("cuda", stage) == kernels.available("cuda:1", stage) == kernels.TRITON
         assert kernels.available("cpu", stage) == (kernels.BACKEND == "numba")
     assert set(kernels.CUDA_KERNELS) == {"march", "march_dda", "march_pyramid", "pack_bins", "box_counts",
-                                         "edge_aware_blur", "voxelize_mesh"}
+                                         "edge_aware_blur", "voxelize_mesh", "ssao", "hbao", "gtao", "vbao"}
     assert not kernels.available("cuda", "a stage with no kernel")
 
 
@@ -461,7 +461,8 @@ def _ptx_main(path_out):
 
     jobs = {
         "pack": (pk._kernel(), {"k_ptr": "*i64", "t_ptr": "*i64", "out_ptr": "*i32", "HW": "i32", "NW": "i32",
-                                "BINS": "i32", "SOLID": "constexpr", "BLOCK": "constexpr"},
+                                "BINS": "i32", "T_IMAGE": "i32", "T_PIXEL": "i32", "SOLID": "constexpr",
+                                "BLOCK": "constexpr"},
                  {"SOLID": False, "BLOCK": pk.BLOCK}),
         "poster": (po._kernel(), {"vox_ptr": "*i32", "k_ptr": "*i64", "set_ptr": "*i64", "sampled_ptr": "*i64",
                                   "H": "i32", "W": "i32", "NW": "i32", "P": "i32", "D": "i32", "NT": "constexpr",
@@ -476,7 +477,7 @@ def _ptx_main(path_out):
                                "TILE_H": bl.TILE[0], "TILE_W": bl.TILE[1]})
     # Triton makes an int argument equal to 1 a constexpr (1-pixel images, 32 bins, a 1 x 1 x 1 window):
     # the kernels must compile that way too.
-    ones = {"pack": ("HW", "NW"), "poster": ("H", "W", "NW", "P", "D"), "blur_fp32": ("H", "W")}
+    ones = {"pack": ("HW", "NW", "T_IMAGE", "T_PIXEL"), "poster": ("H", "W", "NW", "P", "D"), "blur_fp32": ("H", "W")}
     for name, names in ones.items():
         kernel, sig, consts = jobs[name]
         jobs[f"{name}/ones"] = (kernel, {**sig, **{n: "constexpr" for n in names}},

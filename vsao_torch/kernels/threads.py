@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
-__all__ = ["thread_pool", "run_jobs", "num_threads"]
+__all__ = ["thread_pool", "run_jobs", "num_threads", "one_torch_thread"]
 
 _POOL = {}  # thread count -> ThreadPoolExecutor, made on first use
 
@@ -54,3 +55,24 @@ def run_jobs(pool, fn, jobs):
     if pool is None or len(jobs) < 2:
         return [fn(*a) for a in jobs]
     return list(pool.map(lambda a: fn(*a), jobs))
+
+
+@contextmanager
+def one_torch_thread():
+    """torch ops inside run on the calling thread only. For the short image-sized torch passes
+    around the kernels (the thickness map, the noise estimate): each op above torch's parallel grain
+    opens an OpenMP region, and on a machine whose cores are all busy every region waits a time
+    slice for a descheduled worker (issue 22: depth-only VSAO ran 18.8x slower beside two busy
+    processes on 2 cores). Their results do not depend on the thread count (no floating-point sums
+    that torch splits by thread)."""
+    import torch
+
+    n = 1 if torch.compiler.is_compiling() else torch.get_num_threads()  # traced: the graph's own business
+    if n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)

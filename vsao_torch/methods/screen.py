@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .. import kernels
+from ..kernels.threads import one_torch_thread
 from ..checks import check_depth, check_K, check_normals, check_radius, foreground
 from ..constants import (BAYER4, BLUR_SIGMA_DIVISOR, BLUR_TAP_SUM, BLUR_TAPS, BLUR_WEIGHT_FLOOR, GOLDEN_ANGLE, IN_FRONT,
                          LIFT_BINS, LIFT_PIXELS, LIFT_PULLBACK, NOISE_BLOCK, NOISE_EDGE, NOISE_FLOOR, NOISE_MAD, NORMAL_LENGTH_FLOOR,
@@ -166,6 +167,7 @@ def prepare(depth, normals, K, radius, who):
     return normals, K, radius
 
 
+@one_torch_thread()  # image-sized passes: on a busy machine a parallel region waits a time slice
 def depth_noise(depth: torch.Tensor) -> torch.Tensor:
     """Each pixel's depth noise, a standard deviation in scene units, estimated from the depth itself.
 
@@ -221,6 +223,7 @@ def depth_noise(depth: torch.Tensor) -> torch.Tensor:
     return torch.where(fg & (sigma >= NOISE_FLOOR * zz), sigma, torch.zeros_like(sigma))
 
 
+@one_torch_thread()
 def sensor_inputs(depth, normals, radius, bias):
     """What the march reads from sensor depth: ``(origin_depth, normals)``.
 

@@ -322,6 +322,10 @@ def mesh_voxel_ao(mesh, cameras, depth, normals, K, radius: float, preset="balan
     """
     differentiable = gradient_mode(differentiable, overrides)
     cfg = configure(preset, overrides, OrientedPreset)
+    if "sensor_bias" not in overrides:
+        # The G-buffer is the mesh's own render: no sensor noise to model, and the noise estimate reads a
+        # mesh that fills the view with pixel-scale detail (a scan, an isolated bunny) as noise (issue 22).
+        cfg = dataclasses.replace(cfg, sensor_bias=0)
     radius = check_radius(radius, "mesh_voxel_ao")
     if radius == 0:
         return voxel_ao(depth, normals, K, radius=0.0, preset=cfg, differentiable=differentiable)

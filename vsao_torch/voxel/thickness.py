@@ -33,6 +33,7 @@ import torch
 from ..camera import pixel_rays
 from ..checks import foreground
 from ..constants import EXTENT_TOLERANCE, THICKNESS_FLOOR
+from ..kernels.threads import one_torch_thread
 
 __all__ = ["surface_extent", "depth_thickness"]
 
@@ -68,6 +69,7 @@ def _run_lengths(linked):
     return (end - start + 1).double()
 
 
+@one_torch_thread()  # image-sized passes: on a busy machine a parallel region waits a time slice
 def surface_extent(depth: torch.Tensor, normals: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     r"""Per pixel, the width in scene units of the depth-continuous surface through it: the shorter
     of its row's and its column's run, times a pixel's width at its depth (module notes, e(p)).
