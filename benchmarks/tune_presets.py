@@ -78,6 +78,7 @@ def main():
     ap.add_argument("--steps", type=int, nargs="+", default=list(STEPS), help="grid (default: STEPS)")
     ap.add_argument("--bins-per-radius", type=int, nargs="+", default=list(BINS_PER_RADIUS),
                     help="grid (default: BINS_PER_RADIUS)")
+    ap.add_argument("--modes", nargs="+", default=["depth", "mesh"], choices=["depth", "mesh"])
     a = ap.parse_args()
     cache = os.path.join(os.path.dirname(a.out), "cache")
     os.makedirs(cache, exist_ok=True)
@@ -105,15 +106,21 @@ def main():
                 near, far, bins = fit_voxel_range(d, radius, bpr)
                 t_bins = thickness_bins(a.thickness * radius, near, far, bins)
                 # As mesh_voxel_ao voxelizes: rasterized where the kernels serve, else Embree multi-hit.
-                vox, vox_ms, _ = measure(
-                    lambda: kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True, thickness_bins=t_bins), repeats=3)
+                vox, vox_ms = None, 0.0
+                if "mesh" in a.modes:
+                    vox, vox_ms, _ = measure(lambda: kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True,
+                                                                           thickness_bins=t_bins), repeats=3)
                 for dirs, steps in itertools.product(directions, steps_grid):
+                    # depth only: the presets' thickness model (the extent, c of `balanced`); mesh layers:
+                    # --thickness behind open surfaces, as mesh_voxel_ao packs them
                     cfg = OrientedPreset(directions=dirs, steps=steps, bins_per_radius=bpr,
-                                         thickness_per_radius=a.thickness)
+                                         thickness_per_radius=a.thickness,
+                                         thickness_per_extent=PRESETS["balanced"].thickness_per_extent)
                     run_d = lambda: oriented_ao(d, n, K, radius=radius, config=cfg)  # noqa: E731
                     run_m = lambda: oriented_ao(d, n, K, radius=radius, config=cfg, near=near, far=far,  # noqa: E731
                                                 voxels=vox)
-                    for mode, run, extra in (("depth", run_d, 0.0), ("mesh", run_m, vox_ms)):
+                    for mode, run, extra in [m for m in (("depth", run_d, 0.0), ("mesh", run_m, vox_ms))
+                                             if m[0] in a.modes]:
                         if timed:
                             ao, ms, _ = measure(run, repeats=3)
                             ms += extra
@@ -132,7 +139,7 @@ def main():
     key = lambda x: (x["mode"], x["directions"], x["steps"], x["bins_per_radius"])  # noqa: E731
     folds = scene_folds(names, min(a.folds, len(names)))
     table = []
-    for mode in ("depth", "mesh"):
+    for mode in a.modes:
         for dirs, steps, bpr in grid:
             k = (mode, dirs, steps, bpr)
             r = [x for x in rows if key(x) == k]
@@ -142,7 +149,7 @@ def main():
                                                                                    "gross")},
                               cv_mean=cv["mean"], cv_worst=cv["worst"]))
     choices = []
-    for mode in ("depth", "mesh"):
+    for mode in a.modes:
         for name in ("fast", "balanced", "accurate"):
             c = PRESETS[name]
             today = (mode, c.directions, c.steps, c.bins_per_radius)
@@ -169,7 +176,7 @@ def main():
           "SSIM / MAE / > 0.5 off: mean over every scene and view (all), and cross-validated by scene: mean over "
           "folds / worst fold (held out). ms: view 0 of the time scenes.", ""]
     md += [f"- fold {i}: {', '.join(f)}" for i, f in enumerate(folds)] + [""]
-    for mode in ("depth", "mesh"):
+    for mode in a.modes:
         pts = [t for t in table if t["mode"] == mode]
         md += [f"Pareto front, {mode} (SSIM over all scenes; held out: the setting fixed, scored per fold):", "",
                "| directions x steps, bins/R | ms | SSIM (all) | MAE (all) | SSIM held out | MAE held out "
