@@ -60,7 +60,7 @@ class Camera:
         return d
 
 
-#: A ``cam_to_world`` is rigid when its rotation part R has max |R^T R - I| at most this, det R > 0 and
+#: A ``cam_to_world`` is rigid when its rotation part R has max ``|R^T R - I|`` at most this, det R > 0 and
 #: its last row is (0, 0, 0, 1) (to this too): a pose printed with 5 significant digits passes, a
 #: scale or shear of 2e-4 and more does not (the renderer would draw it; depth and normals would be wrong).
 RIGID_TOLERANCE = 1e-4

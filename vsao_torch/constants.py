@@ -87,7 +87,7 @@ NOISE_BLOCK = 8
 #: out of the estimate: a block of a thin object's edges otherwise measured 0.3 % of depth on clean
 #: renders (demo scene, 64 x 48).
 NOISE_EDGE = 0.05
-#: The median of |N(0, 1)|: a median absolute deviation over this is the standard deviation.
+#: The median of ``|N(0, 1)|``: a median absolute deviation over this is the standard deviation.
 NOISE_MAD = 0.6744897501960817
 #: A noise estimate below this share of the pixel's depth is none: rendered depth (float32, or a 24-bit
 #: buffer linearised) measures 3e-6 of depth at most on the suite (open_plane), sensors 3e-3 (Kinect v1

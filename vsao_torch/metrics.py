@@ -4,7 +4,7 @@
 images so that only geometry is compared; by default over scikit-image's
 uniform 7x7 window (every figure of this project uses it), with
 ``gaussian=True`` over Wang et al.'s 11x11 Gaussian window (sigma 1.5,
-population covariances), as papers report it. ``mae``: mean |a - b| over
+population covariances), as papers report it. ``mae``: mean ``|a - b|`` over
 foreground pixels. ``contact_mae``: the same over contact pixels, where the
 reference is below 0.9 (creases and contact shadows, where AO matters).
 ``gross``: the share of foreground pixels off by more than 0.5 (an occluder
@@ -17,7 +17,7 @@ import torch
 
 __all__ = ["ssim", "mae", "contact_mae", "gross", "score"]
 
-#: |ao - ref| above which a pixel counts as a gross error (``gross``): half the
+#: ``|ao - ref|`` above which a pixel counts as a gross error (``gross``): half the
 #: range, so the pixel is nearer the wrong end than the right one.
 GROSS_ERROR = 0.5
 
@@ -77,7 +77,7 @@ def contact_mae(ao, ref, mask=None, threshold: float = 0.9) -> float:
 
 
 def gross(ao, ref, mask=None, threshold: float = GROSS_ERROR) -> float:
-    """Fraction of foreground pixels with |ao - ref| > ``threshold``; NaN if the mask is empty."""
+    """Fraction of foreground pixels with ``|ao - ref|`` > ``threshold``; NaN if the mask is empty."""
     a, r, m = _prep(ao, ref, mask)
     return float((np.abs(a - r)[m] > threshold).mean()) if m.any() else float("nan")
 

@@ -415,7 +415,7 @@ def cost_figure(rows, path):
 
 
 def demo_figure(path, depth, normals, poster, ao, ref):
-    """depth | normals | VSAO poster | VSAO accurate | reference | |error| strip, one PNG."""
+    """depth | normals | VSAO poster | VSAO accurate | reference | ``|error|`` strip, one PNG."""
     plt = _figure_module()
     d = depth[0, 0].numpy()
     fg = d > 0

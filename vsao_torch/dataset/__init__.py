@@ -2,6 +2,8 @@
 datasets (``vsao ao``), resumable, sharded, on one machine or on Ray; and
 AO on the fly inside a torch ``DataLoader``.
 
+::
+
     views -> bake.render_mesh (G-buffers, worker processes)
           -> bake.shade_and_write (AO, files) -> manifest (what is done)
     depth maps -> depthmaps (AO, files) -> manifest

@@ -10,6 +10,7 @@ operator as one batch; each map's AO is written beside its mirrored name,
 line (``depth``: the input path, ``view`` 0) is appended after its files.
 
 Choices, and why:
+
 - Intrinsics default to the OpenCV convention (pixel centres at integers,
   +Y down, +Z forward), which TUM RGB-D (cx = 319.5 for 640 columns),
   ScanNet's ``intrinsic_depth.txt`` and Replica's renders (cx = 599.5 for

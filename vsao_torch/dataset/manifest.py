@@ -3,6 +3,7 @@ line per view, see the conventions), ``run.json`` (the settings every run
 into the folder must share), and the progress and summary of one run.
 
 Why a run survives being killed at any moment (SIGKILL included):
+
 - every image is written to a temporary name and renamed (``io.atomic_path``),
   so a final name only ever holds a whole file;
 - a view's manifest line is appended only after its files are in place, in
@@ -20,6 +21,7 @@ Why a run survives being killed at any moment (SIGKILL included):
   skipped, counted in one line on stderr, never trusted and never fatal.
   A resume reads each done file once to check it (SHA-256 runs near disk speed;
   hours of compute are worth the minutes of a large dataset's re-read).
+
 Two runs (``--shard 0/2`` and ``1/2``) can append to one manifest at once:
 appends of whole lines with ``O_APPEND`` do not interleave on a local disk.
 """

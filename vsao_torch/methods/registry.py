@@ -108,6 +108,8 @@ def _slice_counts(directions, steps, what):
             Count("steps", steps, help="samples per direction (per slice side)"))
 
 
+#: Every AO method, name -> :class:`Method`: VSAO (depth only, and over the mesh's layers), the
+#: screen-space peers and the ray-traced reference.
 METHODS = {m.name: m for m in (
     Method("vsao", "vsao", "voxel-space AO from the depth buffer (any preset)", ("depth",), _vsao,
            counts=(Count("directions", None, help="rays per pixel (oriented presets)"),

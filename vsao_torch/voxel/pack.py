@@ -51,10 +51,10 @@ def bin_range_masks(lo: torch.Tensor, hi: torch.Tensor, bins: int, words: torch.
 
     Args:
         lo, hi: int64 tensors of one shape S.
-        words: optional int64 (*S, T) word indices: the masks of just those
+        words: optional int64 ``(*S, T)`` word indices: the masks of just those
             words (cheaper than all ``bins // 32`` when a range spans few).
     Returns:
-        (*S, bins // 32) int32 masks, or (*S, T) with ``words``.
+        ``(*S, bins // 32)`` int32 masks, or ``(*S, T)`` with ``words``.
     """
     if words is None:
         base = torch.arange(0, bins, 32, device=lo.device, dtype=torch.int64)
