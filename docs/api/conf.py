@@ -10,6 +10,7 @@ referenced by the pages (the browser fetches it to show the math).
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
 import os
 import sys
@@ -66,6 +67,13 @@ from sphinx.ext.napoleon.docstring import GoogleDocstring  # noqa: E402
 GoogleDocstring._escape_args_and_kwargs = _escape_each_name(GoogleDocstring._escape_args_and_kwargs)
 
 
+@functools.lru_cache(maxsize=None)
+def _tree(path: str) -> ast.Module:
+    """A module's source, parsed once (every name of its ``__all__`` asks: seconds, uncached)."""
+    with open(path, encoding="utf-8") as f:
+        return ast.parse(f.read())
+
+
 def _top_level(body):
     """A module's statements, those inside a top-level ``if``/``try``/``with`` included."""
     for node in body:
@@ -80,8 +88,7 @@ def definition(modname: str, name: str) -> str | None:
     following ``from .x import y as name`` down (data such as ``PRESETS`` carries no
     ``__module__``); None where ``modname`` neither defines nor imports it at its top level."""
     module = importlib.import_module(modname)
-    tree = ast.parse(open(module.__file__, encoding="utf-8").read())
-    for node in _top_level(tree.body):
+    for node in _top_level(_tree(module.__file__).body):
         if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and node.name == name:
             return f"{modname}.{name}"
         if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == name for t in node.targets):
