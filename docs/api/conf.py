@@ -43,7 +43,10 @@ napoleon_custom_sections = [("Shape", "params_style")]
 napoleon_use_rtype = False
 
 autodoc_member_order = "bysource"
-autodoc_typehints = "none"  # the signatures and Args say the types; hints repeated would double them
+# Hints beside the arguments the docstring documents (the signature stays short); an
+# argument the docstring leaves out gains no line of its own.
+autodoc_typehints = "description"
+autodoc_typehints_description_target = "documented"
 # No "members" default: Sphinx 9 lets a default True override a directive's own member list,
 # and each page names its members (the Module directive below); every public name shows, with
 # a docstring or without (dataclass fields, NamedTuple fields).
