@@ -1,6 +1,6 @@
 """vsao_torch: voxel-space ambient occlusion in PyTorch.
 
-Data flow, one stage a module or folder, each usable alone:
+Data flow, one stage a module or folder, each usable alone::
 
     render (G-buffers) -> voxel (grid, packed bitmask voxels, mesh layers)
     -> methods (VSAO presets; SSAO, HBAO, GTAO, VBAO; the registry)

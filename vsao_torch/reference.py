@@ -1,4 +1,4 @@
-"""Ray-traced reference AO with Embree (``embreex``), per the conventions:
+"""Ray-traced reference AO with Embree (``embreex``), per the conventions::
 
     A_R(x) = (1/pi) * integral over the hemisphere of (1 - V_R(x, w)) (w . n) dw
 

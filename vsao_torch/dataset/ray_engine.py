@@ -1,6 +1,6 @@
 """``vsao bake --engine ray``: the bake of :mod:`vsao_torch.dataset.bake` on Ray Data.
 
-The same two stages as the local engine, placed by Ray:
+The same two stages as the local engine, placed by Ray::
 
     chunks (one row each) -> render_mesh in Ray tasks (num_cpus=1, ``workers`` at once)
         -> shade_and_write in actors (one per GPU with ``--device cuda``, else one per node)

@@ -3,7 +3,7 @@ counts in the screen-space voxel buffer.
 
 For a pixel p in depth bin b_p, sample the box of ``P x P`` pixels and ``D``
 bins centred on its voxel (default 7 x 7 x 33) and estimate the occluded
-fraction of the AO integral by the fraction of sampled voxels that are set:
+fraction of the AO integral by the fraction of sampled voxels that are set::
 
     A(p) = 1 - (set voxels in the box, p's own excluded) / (voxels sampled)
 

@@ -5,7 +5,7 @@ count included).
 
 For a world-space radius R, per foreground pixel, M directions are drawn
 cosine-distributed about the normal (a Fibonacci disk lifted to the
-hemisphere, rotated per pixel in a 4x4 ordered pattern), so that
+hemisphere, rotated per pixel in a 4x4 ordered pattern), so that ::
 
     A_R(x) = (1/pi) integral (1 - V_R(x, w)) (w . n) dw  ~=  (1/M) sum_m (1 - V_m)
 
