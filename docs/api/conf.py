@@ -70,6 +70,17 @@ from sphinx.ext.napoleon.docstring import GoogleDocstring  # noqa: E402
 GoogleDocstring._escape_args_and_kwargs = _escape_each_name(GoogleDocstring._escape_args_and_kwargs)
 
 
+def _whole_description(self):
+    """An attribute's or a constant's docstring, all of it the description. napoleon reads a
+    first line "X: Y" as type X and description Y, and the ``#:`` comments here are prose
+    ("What serves CPU tensors: "numba" or "torch""): X would vanish into a bogus type."""
+    lines = [self._lines.next(), *self._dedent(self._consume_to_end())]
+    return "", self.__class__(lines, self._config).lines()
+
+
+GoogleDocstring._consume_inline_attribute = _whole_description
+
+
 @functools.lru_cache(maxsize=None)
 def _tree(path: str) -> ast.Module:
     """A module's source, parsed once (every name of its ``__all__`` asks: seconds, uncached)."""
@@ -143,10 +154,31 @@ class FlatAPI(Directive):
 
     def run(self):
         lines = [".. autosummary::", "   :nosignatures:", ""]
-        lines += [f"   ~{definition('vsao_torch', name)}" for name in vsao_torch.__all__]
+        # relative to the page's module, vsao_torch (autosummary asks it), so that the
+        # summaries' own references (:func:`voxel_ao`) resolve as vsao_torch.voxel_ao does
+        lines += [f"   ~{definition('vsao_torch', name).removeprefix('vsao_torch.')}" for name in vsao_torch.__all__]
         return _nested(self, lines)
 
 
+def _link_reexport(app, env, node, contnode):
+    """A cross-reference to a name where it is imported (``:func:`ssao``` in the registry,
+    ``vsao_torch.voxel_ao``) links to its one entry, where it is defined."""
+    if node.get("refdomain") != "py":
+        return None
+    target, modname = node["reftarget"].lstrip(".~"), node.get("py:module")
+    for name in ([f"{modname}.{target}"] if modname else []) + [target]:
+        module, _, attr = name.rpartition(".")
+        try:
+            where = definition(module, attr) if module.startswith("vsao_torch") else None
+        except (ImportError, AttributeError, TypeError):  # not a module: a class's member, say
+            continue
+        if where and where != name:
+            return env.domains["py"].resolve_xref(env, node["refdoc"], app.builder, node["reftype"], where, node,
+                                                  contnode)
+    return None
+
+
 def setup(app):
+    app.connect("missing-reference", _link_reexport)
     app.add_directive("vsao-flat-api", FlatAPI)
     app.add_directive("vsao-module", Module)
