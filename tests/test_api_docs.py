@@ -103,3 +103,23 @@ def test_each_function_and_class_documented_once(built):
             seen.setdefault(id(obj), []).append(name)
     twice = [names for names in seen.values() if len(names) > 1]
     assert not twice, f"documented under more than one name: {twice}"
+
+
+def _text(html_file: Path) -> str:
+    """A page's text, tags dropped, whitespace collapsed."""
+    import html as html_lib
+
+    page = re.sub(r"<[^>]+>", " ", html_file.read_text(encoding="utf-8"))
+    return re.sub(r"\s+", " ", html_lib.unescape(page))
+
+
+def test_docstrings_render_whole(built):
+    """What conf.py changes in napoleon's reading shows on the page: a constant's ``#:`` comment
+    whose first line has a colon keeps its words (not read as "type: text"), and each name of a
+    shared Args entry ("radius, **kwargs:") is a parameter, ``**kwargs`` not read as bold."""
+    run, html = built
+    assert run.returncode == 0, run.stderr[-4000:]
+    kernels = _text(html / "kernels.html")
+    assert "What serves CPU tensors:" in kernels, "BACKEND's comment lost its first words"
+    dataset = _text(html / "dataset.html")
+    assert "**kwargs – the arguments of AddAO" in dataset
