@@ -12,6 +12,7 @@ from __future__ import annotations
 import ast
 import functools
 import importlib
+import importlib.util
 import os
 import sys
 
@@ -156,7 +157,14 @@ class FlatAPI(Directive):
         lines = [".. autosummary::", "   :nosignatures:", ""]
         # relative to the page's module, vsao_torch (autosummary asks it), so that the
         # summaries' own references (:func:`voxel_ao`) resolve as vsao_torch.voxel_ao does
-        lines += [f"   ~{definition('vsao_torch', name).removeprefix('vsao_torch.')}" for name in vsao_torch.__all__]
+        for name in vsao_torch.__all__:
+            where = definition("vsao_torch", name)
+            if where is None:
+                logging.getLogger(__name__).warning(f"vsao_torch.__all__ names {name!r}, which it neither defines "
+                                                    "nor imports", location=(self.state.document.current_source,
+                                                                             self.lineno))
+                continue
+            lines.append(f"   ~{where.removeprefix('vsao_torch.')}")
         return _nested(self, lines)
 
 
