@@ -115,11 +115,15 @@ def _text(html_file: Path) -> str:
 
 def test_docstrings_render_whole(built):
     """What conf.py changes in napoleon's reading shows on the page: a constant's ``#:`` comment
-    whose first line has a colon keeps its words (not read as "type: text"), and each name of a
-    shared Args entry ("radius, **kwargs:") is a parameter, ``**kwargs`` not read as bold."""
+    whose first line has a colon keeps its words (not read as "type: text"), each name of a
+    shared Args entry ("radius, **kwargs:") is a parameter, ``**kwargs`` not read as bold, and
+    the Shape and Math sections are headings."""
     run, html = built
     assert run.returncode == 0, run.stderr[-4000:]
     kernels = _text(html / "kernels.html")
     assert "What serves CPU tensors:" in kernels, "BACKEND's comment lost its first words"
     dataset = _text(html / "dataset.html")
     assert "**kwargs – the arguments of AddAO" in dataset
+    # "Shape:" (kornia's section) is a heading over the text as written, not an argument list
+    methods = (html / "methods.html").read_text(encoding="utf-8")
+    assert '<p class="rubric">Shape</p>' in methods and '<p class="rubric">Math</p>' in methods

@@ -37,10 +37,12 @@ html_theme = "alabaster"
 html_static_path: list[str] = []
 templates_path: list[str] = []
 
-# Google style (kornia's): Args, Returns, Raises, and kornia's "Shape" (tensor shapes).
+# Google style (kornia's): Args, Returns, Raises, and kornia's "Shape" (tensor shapes) with
+# "Math" (the estimator), both prose: generic sections (a heading and the text as written;
+# "params_style" read "depth (B, 1, H, W), ..." as an argument named depth).
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
-napoleon_custom_sections = [("Shape", "params_style")]
+napoleon_custom_sections = ["Shape", "Math"]
 napoleon_use_rtype = False
 
 autodoc_member_order = "bysource"
