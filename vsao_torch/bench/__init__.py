@@ -3,6 +3,7 @@ bench``, ``benchmarks/trade.py``): timed side by side in one process with the
 same threads, scored against a high-spp Embree reference on the same pixels.
 
 - :mod:`.timing`: the timer, peak memory, the machine's description;
+- :mod:`.harness`: the one harness of every ``benchmarks/*.py`` script (flags, JSON + markdown);
 - :mod:`.trade`: the trade study over the scene suite (every view);
 - :mod:`.folds`: the hold-out by scene (k-fold cross-validation over scenes);
 - :mod:`.cost`: time and memory against resolution, bins and radius;
@@ -19,6 +20,7 @@ import torch
 
 from ..io import atomic_write_text
 from .cost import run_cost
+from .harness import Benchmark
 from .folds import DEFAULT_FOLDS, FOLD_SEED, best_by, cross_validate, fixed, scene_folds
 from .report import cost_figure, cost_tables, fastest_reaching, pareto_figure, trade_tables
 from .timing import Timing, machine_info, measure, peak_memory
@@ -26,7 +28,7 @@ from .trade import FAMILIES, LIGHT_SCENES, SIZES, VIEWS, cached_reference, run_t
 
 __all__ = ["trade_settings", "run_trade", "run_cost", "cached_reference", "measure", "peak_memory", "machine_info",
            "fastest_reaching", "trade_tables", "cost_tables", "pareto_figure", "cost_figure", "add_arguments",
-           "run", "main", "scene_folds", "cross_validate", "fixed", "best_by"]
+           "run", "main", "Benchmark", "scene_folds", "cross_validate", "fixed", "best_by"]
 
 
 def _size(s):

@@ -1,0 +1,194 @@
+"""The one harness every ``benchmarks/*.py`` script runs on: its arguments,
+the machine's description, the timer and the JSON + markdown it writes.
+
+A script::
+
+    \"\"\"What it measures (this is its --help text).\"\"\"
+    import vsao_torch as vs
+    from vsao_torch.bench.harness import Benchmark
+
+    bench = Benchmark("demo_speed", __doc__, repeats=5)
+    bench.parser.add_argument("--radius", type=float, default=1.0, help="AO radius (default: %(default)s)")
+
+    def main(argv=None):
+        a = bench.parse(argv)                     # sets torch's threads; --smoke: 1 repeat
+        w, h = (32, 24) if a.smoke else (320, 240)  # --smoke: the tiniest case
+        gb = vs.render_gbuffer(*vs.demo_scene(w, h))
+        _, ms, _ = bench.timing.measure(lambda: vs.voxel_ao(gb.depth, gb.normals, gb.K, radius=a.radius))
+        md = bench.table(["size", "ms"], [[f"{w}x{h}", f"{ms:.1f}"]])
+        bench.write(dict(size=[w, h], ms=ms), md)  # <out>/demo_speed.json and .md
+
+    if __name__ == "__main__":
+        main()
+
+Common flags (each with its help and default): ``--out DIR`` (default
+``benchmarks/results``: the folder beside the script), ``--threads N``
+(torch threads, and so the CPU kernels'; default 2, the figures' setting),
+``--device``, ``--repeats N`` (timed runs after one warm-up) and ``--smoke``
+(the smallest size, for ``tests/test_benchmarks.py``: the script picks its
+tiniest case and finishes in a few seconds; ``--repeats`` becomes 1).
+
+A smoke run never writes into the checked-in results: without ``--out`` it
+writes to a fresh temporary folder (printed), so its numbers cannot replace
+a real run's.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import shlex
+import sys
+import tempfile
+import time
+
+import torch
+
+from ..io import atomic_write_text
+from .timing import Timing, machine_info
+
+__all__ = ["Benchmark", "DEFAULT_THREADS"]
+
+#: torch threads of the checked-in figures (2 cores, the machine they were measured on).
+DEFAULT_THREADS = 2
+
+
+def _script_results_dir(depth: int = 2) -> str:
+    """``results`` beside the file of the module that made the Benchmark (its
+    ``__file__``), else ``benchmarks/results`` under the working folder."""
+    f = sys._getframe(depth).f_globals.get("__file__")
+    base = os.path.dirname(os.path.abspath(f)) if f else os.path.join(os.getcwd(), "benchmarks")
+    return os.path.join(base, "results")
+
+
+class Benchmark:
+    """One benchmark script's harness (see the module docstring).
+
+    ``name``: the results' file stem (``<out>/<name>.json`` and ``.md``);
+    ``description``: the --help text (the script's ``__doc__``);
+    ``repeats``/``budget_s``/``device``/``threads``: the script's defaults of
+    those flags and of :attr:`timing` (``budget_s=None``: always ``repeats``
+    timed runs; a number: fewer, at least one, when they would take longer).
+    """
+
+    def __init__(self, name: str, description: str | None = None, *, repeats: int = 3,
+                 budget_s: float | None = None, device: str = "cpu", threads: int = DEFAULT_THREADS,
+                 out: str | None = None):
+        self.name = name
+        self.budget_s = budget_s
+        self.default_out = out or _script_results_dir()
+        self.args = None
+        self.argv = None
+        self._t0 = time.perf_counter()
+        p = argparse.ArgumentParser(prog=f"benchmarks/{name}.py", description=description,
+                                    formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument("--out", default=None,
+                       help=f"folder of {name}.json and {name}.md (default: benchmarks/results; "
+                            "with --smoke a fresh temporary folder)")
+        p.add_argument("--threads", type=int, default=threads,
+                       help="torch threads, which the CPU kernels follow (default: %(default)s, the figures' setting)")
+        p.add_argument("--device", default=device, help="torch device of the timed methods (default: %(default)s)")
+        p.add_argument("--repeats", type=int, default=repeats,
+                       help="timed runs after one warm-up run (default: %(default)s; --smoke: 1)")
+        p.add_argument("--smoke", action="store_true",
+                       help="the smallest case (tiny images, one scene, one view, 1 repeat), in a few seconds: "
+                            "a check that the script runs, not a measurement")
+        self.parser = p
+
+    # -- arguments -----------------------------------------------------
+    def parse(self, argv=None) -> argparse.Namespace:
+        """Parse ``argv`` (default ``sys.argv[1:]``), set torch's threads, return the args."""
+        self.argv = list(sys.argv[1:] if argv is None else argv)
+        a = self.parser.parse_args(self.argv)
+        if a.threads < 1:
+            self.parser.error(f"--threads must be >= 1, got {a.threads}")
+        if a.repeats < 1:
+            self.parser.error(f"--repeats must be >= 1, got {a.repeats}")
+        if a.smoke:
+            a.repeats = 1
+        if a.out is None:
+            a.out = tempfile.mkdtemp(prefix=f"{self.name}_smoke_") if a.smoke else self.default_out
+        torch.set_num_threads(a.threads)
+        self.args = a
+        return a
+
+    def _need_args(self):
+        if self.args is None:
+            raise RuntimeError(f"{self.name}: call bench.parse() first")
+        return self.args
+
+    @property
+    def smoke(self) -> bool:
+        return bool(self._need_args().smoke)
+
+    @property
+    def out(self) -> str:
+        return self._need_args().out
+
+    @property
+    def timing(self) -> Timing:
+        """The :class:`~vsao_torch.bench.timing.Timing` of the parsed args."""
+        a = self._need_args()
+        return Timing(a.device, a.repeats, self.budget_s)
+
+    @property
+    def command(self) -> str:
+        """The command line that reproduces this run (from the repository root)."""
+        return shlex.join(["python", f"benchmarks/{self.name}.py", *(self.argv or [])])
+
+    def path(self, filename: str) -> str:
+        """``<out>/<filename>``, its folder made: for a script's other files (figures, sub-tables)."""
+        p = os.path.join(self.out, filename)
+        os.makedirs(os.path.dirname(p), exist_ok=True)
+        return p
+
+    # -- output --------------------------------------------------------
+    @staticmethod
+    def table(headers, rows) -> str:
+        """A markdown table: ``headers`` a list of column names, ``rows`` lists of
+        cells (str as given, float as ``.4g``, None as empty, anything else ``str``)."""
+        def cell(v):
+            if v is None:
+                return ""
+            if isinstance(v, float):
+                return f"{v:.4g}"
+            return str(v)
+
+        lines = ["| " + " | ".join(map(str, headers)) + " |", "|" + "---|" * len(headers)]
+        for r in rows:
+            if len(r) != len(headers):
+                raise ValueError(f"a row of {len(r)} cells under {len(headers)} headers: {r!r}")
+            lines.append("| " + " | ".join(cell(v) for v in r) + " |")
+        return "\n".join(lines)
+
+    def header(self) -> str:
+        """The markdown's first line: machine, date, command."""
+        return f"Machine: {self._machine}. Date: {self._date}. Command: `{self.command}`."
+
+    def write(self, result: dict, markdown: str) -> tuple[str, str]:
+        """Write ``<out>/<name>.json`` (machine, date, command, args, smoke, then
+        ``result``'s keys) and ``<out>/<name>.md`` (:meth:`header`, then
+        ``markdown``), each atomically; print the markdown; return both paths."""
+        a = self._need_args()
+        self._machine = machine_info(a.device)
+        self._date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        data = {"machine": self._machine, "date": self._date, "command": self.command,
+                "args": vars(a), "smoke": bool(a.smoke), **result}
+        js, md = self.path(f"{self.name}.json"), self.path(f"{self.name}.md")
+        atomic_write_text(js, json.dumps(data, indent=1, default=str) + "\n")
+        atomic_write_text(md, self.header() + "\n\n" + markdown.strip() + "\n")
+        print(markdown.strip())
+        print(f"{self.name}: {time.perf_counter() - self._t0:.0f} s; wrote {js} and {md}", file=sys.stderr)
+        return js, md
+
+    def nothing_measured(self, reason: str):
+        """Stop: this machine cannot run the benchmark (no CUDA device, no numba).
+        With --smoke: write a result saying so (``"measured": false``) and exit
+        0, the script having run as far as it can here; otherwise exit 1 with
+        ``reason``, writing nothing, so the checked-in results stay."""
+        a = self._need_args()
+        if a.smoke:
+            self.write(dict(measured=False, reason=reason), f"{reason}: nothing measured.")
+            sys.exit(0)
+        sys.exit(f"{self.name}: {reason}: nothing measured")
