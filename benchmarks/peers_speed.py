@@ -10,19 +10,16 @@ HBAO one per step, GTAO and VBAO one per step on each of a slice's two
 sides); VSAO's per D x S (rays x steps).
 
     python benchmarks/peers_speed.py [--out benchmarks/results] [--repeats 5] [--radius 1.0]
+
+--smoke: 32x24, each peer at its default setting only.
 """
-import argparse
-import json
-import os
 import sys
-import time
 
 import torch
 
 import vsao_torch as vs
 from vsao_torch import kernels
-from vsao_torch.bench import Timing, machine_info
-from vsao_torch.io import atomic_write_text
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.methods import PEERS
 from vsao_torch.methods.screen import edge_aware_blur, finish, peer_ao_torch, prepare
 
@@ -51,16 +48,21 @@ def label(params):
     return "x".join(str(v) for v in params.values())
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--radius", type=float, default=1.0)
-    a = ap.parse_args()
+bench = Benchmark("peers_speed", __doc__, repeats=5)
+bench.parser.add_argument("--radius", type=float, default=1.0, help="AO radius (default: %(default)s)")
+
+
+def main(argv=None):
+    a = bench.parse(argv)
     if kernels.BACKEND != "numba":
-        sys.exit("peers_speed: numba is not installed (or VSAO_KERNELS=torch); nothing to compare")
-    timing = Timing(repeats=a.repeats, budget_s=None)
-    mesh, cam = vs.demo_scene(320, 240)
+        bench.nothing_measured("numba is not installed (or VSAO_KERNELS=torch); nothing to compare")
+    timing = bench.timing
+    w, h = (32, 24) if a.smoke else (320, 240)
+    defaults = {}
+    for name, params, _, _ in SETTINGS:  # the first setting of each method is its default
+        defaults.setdefault(name, params)
+    settings = [s for s in SETTINGS if not a.smoke or defaults[s[0]] is s[1]]
+    mesh, cam = vs.demo_scene(w, h)
     gb = vs.render_gbuffer(mesh, cam)
     d, n, K, R = gb.depth, gb.normals, gb.K, a.radius
     fg = int((d > 0).sum())
@@ -68,38 +70,32 @@ def main():
     _, t_vsao, _ = timing.measure(lambda: vs.voxel_ao(d, n, K, radius=R, preset="balanced"))
     vsao_ds = bal.directions * bal.steps
     rows = []
-    for name, params, ds, fetches in SETTINGS:
+    for name, params, ds, fetches in settings:
         want, t_torch, _ = timing.measure(lambda: oracle(name, d, n, K, R, params))
         got, t_kernel, _ = timing.measure(lambda: PEERS[name](d, n, K, radius=R, **params))
-        rows.append(dict(method=name, setting=label(params), default=params == SETTINGS[[s[0] for s in SETTINGS].index(
-            name)][1], ds=ds, fetches=fetches, torch_ms=t_torch, kernel_ms=t_kernel, speedup=t_torch / t_kernel,
-            kernel_over_vsao=t_kernel / t_vsao, torch_over_vsao=t_torch / t_vsao,
-            ns_per_ds=t_kernel * 1e6 / (fg * ds), ns_per_fetch=t_kernel * 1e6 / (fg * fetches),
-            torch_ns_per_ds=t_torch * 1e6 / (fg * ds), max_diff=float((got.double() - want.double()).abs().max())))
+        rows.append(dict(method=name, setting=label(params), default=params is defaults[name], ds=ds,
+                         fetches=fetches, torch_ms=t_torch, kernel_ms=t_kernel, speedup=t_torch / t_kernel,
+                         kernel_over_vsao=t_kernel / t_vsao, torch_over_vsao=t_torch / t_vsao,
+                         ns_per_ds=t_kernel * 1e6 / (fg * ds), ns_per_fetch=t_kernel * 1e6 / (fg * fetches),
+                         torch_ns_per_ds=t_torch * 1e6 / (fg * ds),
+                         max_diff=float((got.double() - want.double()).abs().max())))
         print(rows[-1], file=sys.stderr)
-    machine = machine_info()
     threads = torch.get_num_threads()
-    md = [f"Machine: {machine}; {threads} threads (torch's count, the kernels' too).", "",
-          f"Built-in scene 320x240, R = {R}, {fg} foreground pixels; median ms of {a.repeats} after a warm-up, "
-          "one process. Both peer paths end in the same fused blur.", "",
+    md = [f"{threads} torch threads (the kernels' too). Built-in scene {w}x{h}, R = {R}, {fg} foreground pixels; "
+          f"median ms of {a.repeats} after a warm-up, one process. Both peer paths end in the same fused blur.", "",
           f"`vsao depth balanced` ({bal.directions} x {bal.steps}): {t_vsao:.1f} ms, "
           f"{t_vsao * 1e6 / (fg * vsao_ds):.2f} ns per pixel per ray step.", "",
-          "| method | setting | D x S | fetches | torch oracle ms | fused kernel ms | speed-up | kernel / vsao balanced "
-          "| oracle / vsao balanced | kernel ns/px/(DxS) | kernel ns/px/fetch | oracle ns/px/(DxS) | max diff |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    md += [f"| {r['method']} | {r['setting']}{' (default)' if r['default'] else ''} | {r['ds']} | {r['fetches']} | "
-           f"{r['torch_ms']:.1f} | {r['kernel_ms']:.1f} | {r['speedup']:.1f}x | {r['kernel_over_vsao']:.2f}x | "
-           f"{r['torch_over_vsao']:.1f}x | {r['ns_per_ds']:.2f} | {r['ns_per_fetch']:.2f} | "
-           f"{r['torch_ns_per_ds']:.1f} | {r['max_diff']:.1e} |" for r in rows]
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "peers_speed.json"),
-                      json.dumps(dict(machine=machine, threads=threads, radius=R, foreground=fg, vsao_balanced_ms=t_vsao,
-                                      vsao_ns_per_ds=t_vsao * 1e6 / (fg * vsao_ds), rows=rows), indent=1))
-    atomic_write_text(os.path.join(a.out, "peers_speed.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+          bench.table(["method", "setting", "D x S", "fetches", "torch oracle ms", "fused kernel ms", "speed-up",
+                       "kernel / vsao balanced", "oracle / vsao balanced", "kernel ns/px/(DxS)", "kernel ns/px/fetch",
+                       "oracle ns/px/(DxS)", "max diff"],
+                      [[r["method"], r["setting"] + (" (default)" if r["default"] else ""), r["ds"], r["fetches"],
+                        f"{r['torch_ms']:.1f}", f"{r['kernel_ms']:.1f}", f"{r['speedup']:.1f}x",
+                        f"{r['kernel_over_vsao']:.2f}x", f"{r['torch_over_vsao']:.1f}x", f"{r['ns_per_ds']:.2f}",
+                        f"{r['ns_per_fetch']:.2f}", f"{r['torch_ns_per_ds']:.1f}", f"{r['max_diff']:.1e}"]
+                       for r in rows])]
+    bench.write(dict(threads=threads, size=[w, h], radius=R, foreground=fg, vsao_balanced_ms=t_vsao,
+                     vsao_ns_per_ds=t_vsao * 1e6 / (fg * vsao_ds), rows=rows), "\n".join(md))
 
 
 if __name__ == "__main__":
-    t0 = time.perf_counter()
     main()
-    print(f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)

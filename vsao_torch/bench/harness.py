@@ -166,16 +166,18 @@ class Benchmark:
         """The markdown's first line: machine, date, command."""
         return f"Machine: {self._machine}. Date: {self._date}. Command: `{self.command}`."
 
-    def write(self, result: dict, markdown: str) -> tuple[str, str]:
+    def write(self, result: dict, markdown: str, stem: str | None = None) -> tuple[str, str]:
         """Write ``<out>/<name>.json`` (machine, date, command, args, smoke, then
         ``result``'s keys) and ``<out>/<name>.md`` (:meth:`header`, then
-        ``markdown``), each atomically; print the markdown; return both paths."""
+        ``markdown``), each atomically; print the markdown; return both paths.
+        ``stem``: another file stem than ``name`` (a tagged variant of the run)."""
         a = self._need_args()
+        stem = stem or self.name
         self._machine = machine_info(a.device)
         self._date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         data = {"machine": self._machine, "date": self._date, "command": self.command,
                 "args": vars(a), "smoke": bool(a.smoke), **result}
-        js, md = self.path(f"{self.name}.json"), self.path(f"{self.name}.md")
+        js, md = self.path(f"{stem}.json"), self.path(f"{stem}.md")
         atomic_write_text(js, json.dumps(data, indent=1, default=str) + "\n")
         atomic_write_text(md, self.header() + "\n\n" + markdown.strip() + "\n")
         print(markdown.strip())
