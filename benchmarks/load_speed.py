@@ -17,21 +17,17 @@ On 2 cores, a fair share beside one busy process is 1.5x the time alone
 (3 runnable threads on 2 cores), beside two 2x.
 
     python benchmarks/load_speed.py [--out benchmarks/results] [--repeats 7]
+
+--smoke: 32x24, the first two methods only.
 """
-import argparse
-import json
-import os
 import subprocess
 import sys
 import time
 
-import torch
-
 from vsao_torch import demo_scene, render_gbuffer
-from vsao_torch.bench import machine_info, measure
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.bench.trade import DEFAULTS, runner, trade_settings
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_write_text
 
 #: Seconds a busy process is given to start spinning before the timing starts.
 BUSY_WARMUP_S = 0.3
@@ -55,48 +51,43 @@ def stop(procs):
         p.wait()
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-    ap.add_argument("--repeats", type=int, default=7, help="timed runs after the warm-up, per load")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--width", type=int, default=320)
-    ap.add_argument("--height", type=int, default=240)
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
-    mesh, cam = demo_scene(a.width, a.height)
+bench = Benchmark("load_speed", __doc__, repeats=7)
+bench.parser.add_argument("--width", type=int, default=320, help="image width (default: %(default)s)")
+bench.parser.add_argument("--height", type=int, default=240, help="image height (default: %(default)s)")
+
+def main(argv=None):
+    a = bench.parse(argv)
+    w, h = (32, 24) if a.smoke else (a.width, a.height)
+    mesh, cam = demo_scene(w, h)
     gb = render_gbuffer(mesh, cam)
     escene = EmbreeScene(mesh)
     settings = {(f, label): params for f, label, params in trade_settings()}
+    families = list(DEFAULTS.items())[:2] if a.smoke else list(DEFAULTS.items())
     rows = []
-    for family, label in DEFAULTS.items():
+    for family, label in families:
         fn = runner(family, settings[(family, label)], gb, escene, cam, 1.0, "cpu")
         fn()  # compile and warm caches alone, so no load pays the first call
         ms = {}
         for n in LOADS:
             procs = busy(n)
             try:
-                ms[n] = measure(fn, repeats=a.repeats, budget_s=None)[1]
+                ms[n] = bench.timing.measure(fn)[1]
             finally:
                 stop(procs)
         rows.append(dict(family=family, setting=label, ms={str(n): ms[n] for n in LOADS},
                          slowdown={str(n): ms[n] / ms[0] for n in LOADS if n}))
         print(f"{family} {label}: " + ", ".join(f"{ms[n]:.1f} ms beside {n}" for n in LOADS), file=sys.stderr)
-    machine = machine_info()
-    meta = dict(machine=machine, size=[a.width, a.height], threads=a.threads, repeats=a.repeats,
+    meta = dict(size=[w, h], threads=a.threads, repeats=a.repeats,
                 busy="a Python subprocess spinning on float arithmetic", radius=1.0, scene="demo_scene")
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "load_speed.json"), json.dumps(dict(meta, rows=rows), indent=1))
-    md = [f"`python benchmarks/load_speed.py` - {machine}; built-in scene {a.width}x{a.height}, R = 1, "
-          f"{a.threads} torch threads; median of {a.repeats} runs after a warm-up, alone and beside 1 and 2 busy "
-          "processes (each a Python loop on one core's worth of arithmetic, started before and killed after "
-          "each measurement). Fair share on 2 cores: 1.5x beside one, 2x beside two.", "",
-          "| method | setting | alone ms | beside 1 ms | beside 2 ms | slowdown beside 1 | slowdown beside 2 |",
-          "|---|---|---|---|---|---|---|"]
-    md += [f"| {r['family']} | {r['setting']} | {r['ms']['0']:.1f} | {r['ms']['1']:.1f} | {r['ms']['2']:.1f} | "
-           f"{r['slowdown']['1']:.2f}x | {r['slowdown']['2']:.2f}x |" for r in rows]
-    atomic_write_text(os.path.join(a.out, "load_speed.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+    md = [f"Built-in scene {w}x{h}, R = 1, {a.threads} torch threads; median of {a.repeats} runs after a warm-up, "
+          "alone and beside 1 and 2 busy processes (each a Python loop on one core's worth of arithmetic, started "
+          "before and killed after each measurement). Fair share on 2 cores: 1.5x beside one, 2x beside two.", "",
+          bench.table(["method", "setting", "alone ms", "beside 1 ms", "beside 2 ms", "slowdown beside 1",
+                       "slowdown beside 2"],
+                      [[r["family"], r["setting"], f"{r['ms']['0']:.1f}", f"{r['ms']['1']:.1f}",
+                        f"{r['ms']['2']:.1f}", f"{r['slowdown']['1']:.2f}x", f"{r['slowdown']['2']:.2f}x"]
+                       for r in rows])]
+    bench.write(dict(meta, rows=rows), "\n".join(md))
 
 
 if __name__ == "__main__":
