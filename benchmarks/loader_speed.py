@@ -6,11 +6,10 @@ Medians of --repeats epochs after a warm-up epoch, the configurations
 interleaved (round-robin) in one process.
 
     python benchmarks/loader_speed.py [--size 256] [--views 16] [--out benchmarks/results]
+
+--smoke: 4 views at 32x32, the main-process configurations only (no workers to start).
 """
-import argparse
-import json
 import math
-import os
 import statistics
 import time
 
@@ -18,11 +17,14 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 import vsao_torch as vs
-from vsao_torch.bench import machine_info
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.dataset.loader import AddAO, WithAO
-from vsao_torch.io import atomic_write_text
 
 RADIUS, BATCH = 0.5, 4
+
+bench = Benchmark("loader_speed", __doc__, repeats=7)
+bench.parser.add_argument("--size", type=int, default=256, help="image width and height (default: %(default)s)")
+bench.parser.add_argument("--views", type=int, default=16, help="views of the demo scene (default: %(default)s)")
 
 
 class Views(Dataset):
@@ -56,18 +58,14 @@ def epoch(loader, want, transform=None):
     return t
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--size", type=int, default=256)
-    ap.add_argument("--views", type=int, default=16)
-    ap.add_argument("--repeats", type=int, default=7)
-    a = ap.parse_args()
-    gb = render_views(a.views, a.size)
+def main(argv=None):
+    a = bench.parse(argv)
+    size, views = (32, 4) if a.smoke else (a.size, a.views)
+    gb = render_views(views, size)
     ds = Views(gb)
     want = vs.voxel_ao(gb.depth, gb.normals, gb.K, radius=RADIUS, preset="balanced")
     rows = [("WithAO, num_workers=0", DataLoader(WithAO(ds, RADIUS), batch_size=BATCH), None)]
-    for ctx in ("fork", "spawn"):
+    for ctx in () if a.smoke else ("fork", "spawn"):
         rows.append((f"WithAO, num_workers=2 ({ctx})",
                      DataLoader(WithAO(ds, RADIUS), batch_size=BATCH, num_workers=2, persistent_workers=True,
                                 multiprocessing_context=ctx), None))
@@ -80,17 +78,13 @@ def main():
     out = []
     for (name, _, _), t, t0 in zip(rows, times, first):
         med = statistics.median(t)
-        out.append(dict(config=name, epoch_ms=med * 1e3, samples_per_s=a.views / med, first_epoch_s=t0))
-        print(f"{name:44s} {a.views / med:6.1f} samples/s (epoch median {med * 1e3:.0f} ms; first epoch {t0:.2f} s)")
-    machine = machine_info()
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "loader_speed.json"),
-                      json.dumps(dict(machine=machine, size=a.size, views=a.views, batch=BATCH, rows=out), indent=1))
-    md = [f"Machine: {machine}. {a.views} views of the demo scene at {a.size}x{a.size}, `balanced`, R = {RADIUS}, "
-          f"batch {BATCH}; medians of {a.repeats} epochs after one.", "",
-          "| configuration | samples/s | epoch ms |", "|---|---|---|"]
-    md += [f"| {r['config']} | {r['samples_per_s']:.1f} | {r['epoch_ms']:.0f} |" for r in out]
-    atomic_write_text(os.path.join(a.out, "loader_speed.md"), "\n".join(md) + "\n")
+        out.append(dict(config=name, epoch_ms=med * 1e3, samples_per_s=views / med, first_epoch_s=t0))
+        print(f"{name:44s} {views / med:6.1f} samples/s (epoch median {med * 1e3:.0f} ms; first epoch {t0:.2f} s)")
+    md = [f"{views} views of the demo scene at {size}x{size}, `balanced`, R = {RADIUS}, batch {BATCH}, "
+          f"{a.threads} torch threads; medians of {a.repeats} epochs after one.", "",
+          bench.table(["configuration", "samples/s", "epoch ms"],
+                      [[r["config"], f"{r['samples_per_s']:.1f}", f"{r['epoch_ms']:.0f}"] for r in out])]
+    bench.write(dict(size=size, views=views, batch=BATCH, rows=out), "\n".join(md))
 
 
 if __name__ == "__main__":
