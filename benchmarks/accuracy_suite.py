@@ -10,9 +10,9 @@ scenes is benchmarks/tune_presets.py's and benchmarks/soft_fit.py's to say.
 
 References are cached under OUT/cache (delete it to recompute). Writes
 accuracy_suite.json, accuracy_suite.md and accuracy_grid.png to OUT.
+
+--smoke: one scene (box_on_plane), one view, 32x24, a 16-spp reference.
 """
-import argparse
-import json
 import os
 import sys
 import time
@@ -21,9 +21,10 @@ import numpy as np
 from tqdm import tqdm
 
 from vsao_torch import render_gbuffer, score
-from vsao_torch.bench import cached_reference, cross_validate, fixed, machine_info, scene_folds
+from vsao_torch.bench import cached_reference, cross_validate, fixed, scene_folds
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_path, atomic_write_text
+from vsao_torch.io import atomic_path
 from vsao_torch.methods.registry import METHODS, Inputs
 from vsao_torch.scenes import scene_suite
 
@@ -40,6 +41,15 @@ VARIANTS = {
     "fast, mesh layers": ("vsao mesh", dict(preset="fast")),
     "fitted, mesh layers": ("vsao mesh", dict(preset="fitted")),
 }
+#: The view of each scene shown in accuracy_grid.png (the held-out view; --smoke: its only view, 0).
+GRID_VIEW = 2
+
+bench = Benchmark("accuracy_suite", __doc__)
+bench.parser.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
+bench.parser.add_argument("--width", type=int, default=240, help="image width (default: %(default)s)")
+bench.parser.add_argument("--height", type=int, default=180, help="image height (default: %(default)s)")
+bench.parser.add_argument("--scenes", nargs="*", default=None, help="suite scenes to run (default: all)")
+bench.parser.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene (default: %(default)s)")
 
 
 def methods(gb, cam, radius, escene):
@@ -53,18 +63,16 @@ def methods(gb, cam, radius, escene):
     return out
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--spp", type=int, default=1024)
-    ap.add_argument("--width", type=int, default=240)
-    ap.add_argument("--height", type=int, default=180)
-    ap.add_argument("--scenes", nargs="*", default=None, help="names to run (default: all)")
-    ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene")
-    a = ap.parse_args()
+def main(argv=None):
+    a = bench.parse(argv)
+    if a.smoke:
+        a.width, a.height, a.spp, a.scenes = 32, 24, 16, ["box_on_plane"]
+    grid_view = 0 if a.smoke else GRID_VIEW
     cache = os.path.join(a.out, "cache")
     os.makedirs(cache, exist_ok=True)
     suite = [s for s in scene_suite(a.width, a.height) if not a.scenes or s[0] in a.scenes]
+    if a.smoke:
+        suite = [(name, mesh, cams[:1], radius) for name, mesh, cams, radius in suite]
     rows, grid = [], []
     bar = tqdm(total=sum(len(c) for _, _, c, _ in suite), desc="views", file=sys.stderr)
     for name, mesh, cams, radius in suite:
@@ -81,7 +89,7 @@ def main():
                 ms = (time.perf_counter() - t) * 1e3
                 s = score(ao, ref, fg)
                 rows.append(dict(scene=name, view=v, method=method, ms=ms, **s))
-                if v == 2:
+                if v == grid_view:
                     grid.append((name, method, ao[0, 0].numpy(), ref[0, 0].numpy()))
             bar.update(1)
     bar.close()
@@ -96,27 +104,21 @@ def main():
 
     summary = {m: dict(all={k: mean(m, k) for k in ("ssim", "mae", "contact_mae", "gross", "ms")},
                        held_out=cross_validate(rows, fixed(m), folds, key=lambda r: r["method"])) for m in names}
-    machine = machine_info()
-    atomic_write_text(os.path.join(a.out, "accuracy_suite.json"),
-                      json.dumps(dict(machine=machine, spp=a.spp, size=[a.width, a.height], folds=folds, rows=rows,
-                                      summary=summary), indent=1))
-    md = [f"Suite at {a.width}x{a.height}, every view, reference {a.spp} spp (Embree); {machine}. Held out by "
-          f"scene: {len(folds)} folds, mean over folds / worst fold.", "",
-          "| method | SSIM | MAE | contact MAE | > 0.5 off | SSIM held out | MAE held out | ms (mean) |",
-          "|---|---|---|---|---|---|---|---|"]
+    md = [f"Suite at {a.width}x{a.height}, every view, reference {a.spp} spp (Embree). Held out by "
+          f"scene: {len(folds)} folds, mean over folds / worst fold.", ""]
+    rows_md = []
     for m in names:
         t, cv = summary[m]["all"], summary[m]["held_out"]
-        md.append(f"| {m} | {t['ssim']:.4f} | {t['mae']:.4f} | {t['contact_mae']:.4f} | {100 * t['gross']:.2f} % | "
-                  f"{cv['mean']['ssim']:.4f} / {cv['worst']['ssim']:.4f} | {cv['mean']['mae']:.4f} / "
-                  f"{cv['worst']['mae']:.4f} | {t['ms']:.0f} |")
-    md += ["", "Per scene (mean over its views), SSIM / MAE:", "",
-           "| scene | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
-    for scene in scenes:
-        md.append(f"| {scene} | " + " | ".join(f"{mean(m, 'ssim', scene):.3f} / {mean(m, 'mae', scene):.3f}"
-                                              for m in names) + " |")
-    atomic_write_text(os.path.join(a.out, "accuracy_suite.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
-    _figure(grid, names, os.path.join(a.out, "accuracy_grid.png"))
+        rows_md.append([m, f"{t['ssim']:.4f}", f"{t['mae']:.4f}", f"{t['contact_mae']:.4f}", f"{100 * t['gross']:.2f} %",
+                        f"{cv['mean']['ssim']:.4f} / {cv['worst']['ssim']:.4f}",
+                        f"{cv['mean']['mae']:.4f} / {cv['worst']['mae']:.4f}", f"{t['ms']:.0f}"])
+    md += [bench.table(["method", "SSIM", "MAE", "contact MAE", "> 0.5 off", "SSIM held out", "MAE held out",
+                        "ms (mean)"], rows_md),
+           "", "Per scene (mean over its views), SSIM / MAE:", "",
+           bench.table(["scene", *names], [[scene, *(f"{mean(m, 'ssim', scene):.3f} / {mean(m, 'mae', scene):.3f}"
+                                                     for m in names)] for scene in scenes])]
+    bench.write(dict(spp=a.spp, size=[a.width, a.height], folds=folds, rows=rows, summary=summary), "\n".join(md))
+    _figure(grid, names, bench.path("accuracy_grid.png"))
 
 
 def _figure(grid, names, path):
