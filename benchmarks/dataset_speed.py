@@ -12,8 +12,10 @@ kernel load and GL set-up fall inside the loop); load and render run in the
 render workers (beside the AO) when workers >= 1;
 AO and write in the main process. The voxelization share of a mesh-layer AO
 is measured apart, in this process, on the same views.
+
+--smoke: one mesh, one view at 32x32: one bake (balanced, mesh layers), one
+``vsao ao`` (fast), no ray engine.
 """
-import argparse
 import json
 import os
 import shutil
@@ -24,11 +26,15 @@ import time
 
 import numpy as np
 
-from vsao_torch.bench import machine_info
-from vsao_torch.io import atomic_write_text
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.scenes import pybullet_data_path
 
 MESHES = ["duck.obj", "teddy2_VHACD_CHs.obj", "bunny.obj", "stone.obj"]
+
+bench = Benchmark("dataset_speed", __doc__)
+bench.parser.add_argument("--size", type=int, default=512, help="image width and height (default: %(default)s)")
+bench.parser.add_argument("--views", type=int, default=16, help="views per mesh (default: %(default)s)")
+bench.parser.add_argument("--no-ray", action="store_true", help="leave out the ray engine's row")
 
 
 def run(cmd, summary):
@@ -41,7 +47,7 @@ def run(cmd, summary):
     return wall, s
 
 
-def bake_row(label, meshes, work, size, views, extra, engine="local"):
+def bake_row(label, meshes, work, size, views, extra, engine="local", threads=None):
     out = os.path.join(work, label.replace(" ", "_").replace(",", ""))
     shutil.rmtree(out, ignore_errors=True)
     summary = out + ".json"
@@ -76,13 +82,12 @@ def ao_row(label, depth_dir, work, intrinsics, extra):
     return row
 
 
-def voxelization_share(bake_out, preset):
+def voxelization_share(bake_out, preset, measure):
     """Of one mesh's mesh-layer AO, the part spent voxelizing the mesh (same views, this process)."""
     import torch
     import trimesh
 
     from vsao_torch import kernels, mesh_voxel_ao
-    from vsao_torch.bench import measure
     from vsao_torch.camera import load_camera
     from vsao_torch.methods.presets import get_preset
     from vsao_torch.voxel import fit_voxel_range, thickness_bins
@@ -99,21 +104,19 @@ def voxelization_share(bake_out, preset):
     cfg = get_preset(preset)
     near, far, bins = fit_voxel_range(depth, R, cfg.bins_per_radius)
     t = thickness_bins(cfg.thickness_per_radius * R, near, far, bins)
-    vox_ms = measure(lambda: kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness_bins=t),
-                     repeats=3, budget_s=None)[1]
-    all_ms = measure(lambda: mesh_voxel_ao(mesh, cams, depth, normals, K, R, preset), repeats=3, budget_s=None)[1]
+    vox_ms = measure(lambda: kernels.voxelize_mesh(mesh, cams, near, far, bins, solid=True, thickness_bins=t))[1]
+    all_ms = measure(lambda: mesh_voxel_ao(mesh, cams, depth, normals, K, R, preset))[1]
     return vox_ms, all_ms
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--size", type=int, default=512)
-    ap.add_argument("--views", type=int, default=16)
-    ap.add_argument("--no-ray", action="store_true")
-    a = ap.parse_args()
-    meshes = [pybullet_data_path(m) for m in MESHES]
-    work = tempfile.mkdtemp(prefix="vsao-dataset-speed-")
+def main(argv=None):
+    a = bench.parse(argv)
+    names = MESHES[:1] if a.smoke else MESHES
+    if a.smoke:
+        a.size, a.views, a.no_ray = 32, 1, True
+    meshes = [pybullet_data_path(m) for m in names]
+    os.makedirs(a.out, exist_ok=True)
+    work = tempfile.mkdtemp(prefix="vsao-dataset-speed-", dir=a.out if a.smoke else None)  # smoke: all under --out
     rows = []
     configs = [("vsao fast, mesh layers", ["--preset", "fast"]),
                ("vsao balanced, mesh layers", ["--preset", "balanced"]),
@@ -122,6 +125,8 @@ def main():
                ("reference 64 spp", ["--method", "reference", "--spp", "64"]),
                ("vsao balanced, workers 1", ["--preset", "balanced", "--workers", "1"]),
                ("vsao balanced, workers 2", ["--preset", "balanced", "--workers", "2"])]
+    if a.smoke:
+        configs = [c for c in configs if c[0] == "vsao balanced, mesh layers"]
     outs = {}
     for label, extra in configs:
         row, outs[label] = bake_row(label, meshes, work, a.size, a.views, extra)
@@ -144,31 +149,27 @@ def main():
         os.makedirs(os.path.dirname(dst), exist_ok=True)
         shutil.copy(os.path.join(src, r["files"]["depth"][0]), dst)
     intrinsics = os.path.join(src, recs[0]["files"]["camera"])
-    for preset in ("fast", "balanced", "accurate"):
+    for preset in ("fast",) if a.smoke else ("fast", "balanced", "accurate"):
         rows.append(ao_row(f"vsao {preset}", depth_dir, work, intrinsics, ["--preset", preset]))
-    rows.append(ao_row("hbao", depth_dir, work, intrinsics, ["--method", "hbao"]))
-    vox_ms, all_ms = voxelization_share(src, "balanced")
+    if not a.smoke:
+        rows.append(ao_row("hbao", depth_dir, work, intrinsics, ["--method", "hbao"]))
+    vox_ms, all_ms = voxelization_share(src, "balanced", bench.timing.measure)
     print(f"balanced mesh-layer AO of {MESHES[0]}'s {a.views} views: {all_ms:.0f} ms, of which mesh voxelization "
           f"{vox_ms:.0f} ms ({100 * vox_ms / all_ms:.0f}%)")
-    machine = machine_info()
-    meta = dict(machine=machine, size=a.size, views_per_mesh=a.views, meshes=MESHES,
-                voxelization_ms=vox_ms, mesh_ao_ms=all_ms)
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "dataset_speed.json"), json.dumps(dict(meta=meta, rows=rows), indent=1))
+    meta = dict(size=a.size, views_per_mesh=a.views, meshes=names, voxelization_ms=vox_ms, mesh_ao_ms=all_ms)
     stages = ["startup_s", "load_s", "render_s", "ao_s", "write_s"]
-    md = [f"Machine: {machine}. {len(MESHES)} pybullet_data meshes x {a.views} views at {a.size}x{a.size}, "
+    md = [f"{len(names)} pybullet_data meshes x {a.views} views at {a.size}x{a.size}, "
           f"radius 0.05x; one process per row, wall time from outside.", "",
-          "| command | setting | engine | views | wall s | views/s | start-up s | load s | render s | AO s | write s |",
-          "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        md.append(f"| {r['command']} | {r['label']} | {r['engine']} | {r['views']} | {r['wall_s']:.1f} | "
-                  f"{r['views_per_s']:.2f} | " + " | ".join(f"{r[k]:.1f}" if k in r else "-" for k in stages) + " |")
+          bench.table(["command", "setting", "engine", "views", "wall s", "views/s", "start-up s", "load s",
+                       "render s", "AO s", "write s"],
+                      [[r["command"], r["label"], r["engine"], r["views"], f"{r['wall_s']:.1f}",
+                        f"{r['views_per_s']:.2f}", *(f"{r[k]:.1f}" if k in r else "-" for k in stages)]
+                       for r in rows])]
     md += ["", f"Mesh voxelization inside `balanced` mesh-layer AO ({MESHES[0]}, {a.views} views, this process): "
                f"{vox_ms:.0f} of {all_ms:.0f} ms ({100 * vox_ms / all_ms:.0f}%).",
            "Rows without a workers count use the default (0 here: 2 cores). With workers >= 1, load and render "
            "run in the render process(es), beside the AO."]
-    atomic_write_text(os.path.join(a.out, "dataset_speed.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+    bench.write(dict(meta=meta, rows=rows), "\n".join(md))
     shutil.rmtree(work, ignore_errors=True)
 
 
