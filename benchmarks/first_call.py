@@ -19,6 +19,8 @@ process (spawn to exit) from its resource usage.
 
 Targets: import + first call <= 10 s cold, <= 1 s warm.
 Writes first_call.json and first_call.md to OUT.
+
+--smoke: the ``fast`` case only, at 32x24 (a cold and a warm child still run).
 """
 import argparse
 import contextlib
@@ -37,7 +39,9 @@ CHILD_TIMEOUT_S = 300
 #: Where the pipeline looks each stage up (module, global name, label): wrapping
 #: those names times the stage wherever it is called from.
 STAGES = (
-    ("vsao_torch.methods.vsao", "fit_voxel_range", "range fit"),
+    ("vsao_torch.methods.vsao", "resolve_grid", "range fit"),
+    ("vsao_torch.methods.vsao", "sensor_inputs", "sensor inputs"),
+    ("vsao_torch.methods.vsao", "depth_thickness", "thickness"),
     ("vsao_torch.methods.vsao", "depth_bins", "bin indices"),
     ("vsao_torch.methods.vsao", "pack_bins", "packing"),
     ("vsao_torch.methods.vsao", "march_voxels", "march"),
@@ -154,62 +158,70 @@ def _cell(r, key):
     return f"{r[key + '_s']:.2f} ({r[key + '_cpu_s']:.2f})"
 
 
-def main():
+def _child_main(argv):
+    """A child's own flags, parsed without the harness: importing it imports vsao_torch, which the child times."""
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-    ap.add_argument("--size", default="160x120")
-    ap.add_argument("--radius", type=float, default=1.0)
-    ap.add_argument("--threads", type=int, default=0, help="torch and numba threads (0: their defaults)")
-    ap.add_argument("--cases", default=",".join(CASES))
-    ap.add_argument("--child", help=argparse.SUPPRESS)
-    ap.add_argument("--data", help=argparse.SUPPRESS)
-    a = ap.parse_args()
-    if a.child:
-        return child(a.child, a.data, a.threads)
+    ap.add_argument("--child")
+    ap.add_argument("--data")
+    ap.add_argument("--threads", type=int, default=0)
+    a = ap.parse_args(argv)
+    return child(a.child, a.data, a.threads)
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--child" in argv:
+        return _child_main(argv)
     import torch
 
     import vsao_torch as vs
-    from vsao_torch.bench import machine_info
-    from vsao_torch.io import atomic_write_text
+    from vsao_torch.bench.harness import Benchmark
 
+    bench = Benchmark("first_call", __doc__)
+    bench.parser.add_argument("--size", default="160x120", help="image size WxH (default: %(default)s)")
+    bench.parser.add_argument("--radius", type=float, default=1.0, help="AO radius (default: %(default)s)")
+    bench.parser.add_argument("--cases", default=",".join(CASES), help="comma-separated cases (default: %(default)s)")
+    a = bench.parse(argv)
+    if a.smoke:
+        a.size, a.cases = "32x24", "fast"
     cases = [c for c in a.cases.split(",") if c]
     if any(c not in CASES for c in cases):
         raise SystemExit(f"--cases: each of {CASES}, got {cases}")
     w, h = map(int, a.size.split("x"))
     mesh, cam = vs.demo_scene(w, h)
     gb = vs.render_gbuffer(mesh, cam)
-    res = dict(machine=machine_info(), size=[w, h], radius=a.radius, cases={})
-    with tempfile.TemporaryDirectory(prefix="vsao-first-call-") as tmp:
+    res = dict(size=[w, h], radius=a.radius, cases={})
+    with tempfile.TemporaryDirectory(prefix="vsao-first-call-", dir=a.out if a.smoke else None) as tmp:
         data = os.path.join(tmp, "gbuffer.pt")
         torch.save(dict(depth=gb.depth, normals=gb.normals, K=gb.K, radius=a.radius), data)
         for case in cases:
             cache = tempfile.mkdtemp(prefix=f"numba-{case}-", dir=tmp)  # empty: cold
             res["cases"][case] = {label: run_child(case, data, cache, a.threads) for label in ("cold", "warm")}
             print(case, json.dumps(res["cases"][case]), flush=True)
-    atomic_write_text(os.path.join(a.out, "first_call.json"), json.dumps(res, indent=1))
-    md = [f"First call in a fresh process, built-in scene {w}x{h}, R = {a.radius:g}; {machine_info()}.",
-          "Seconds wall (CPU, all threads). cold: empty numba cache (`NUMBA_CACHE_DIR` a new folder); warm: a "
-          "second process with that cache. `mesh`: `mesh_voxel_ao`, balanced.", "",
-          "| case | cache | import vsao_torch | first call | import + first call | second call | process |",
-          "|---|---|---|---|---|---|---|"]
+    md = [f"First call in a fresh process, built-in scene {w}x{h}, R = {a.radius:g}, {a.threads} torch and numba "
+          "threads. Seconds wall (CPU, all threads). cold: empty numba cache (`NUMBA_CACHE_DIR` a new folder); warm: "
+          "a second process with that cache. `mesh`: `mesh_voxel_ao`, balanced.", ""]
+    rows = []
     for case, runs in res["cases"].items():
         for label, r in runs.items():
             if "error" in r:
-                md.append(f"| {case} | {label} | {r['error']} | | | | |")
+                rows.append([case, label, r["error"], "", "", "", ""])
                 continue
             both = f"{r['import_s'] + r['first_s']:.2f} ({r['import_cpu_s'] + r['first_cpu_s']:.2f})"
-            md.append(f"| {case} | {label} | {_cell(r, 'import')} | {_cell(r, 'first')} | {both} | "
-                      f"{r['second_s']:.3f} | {r['process_s']:.2f} ({r['process_cpu_s']:.2f}) |")
+            rows.append([case, label, _cell(r, "import"), _cell(r, "first"), both, f"{r['second_s']:.3f}",
+                         f"{r['process_s']:.2f} ({r['process_cpu_s']:.2f})"])
+    md.append(bench.table(["case", "cache", "import vsao_torch", "first call", "import + first call", "second call",
+                           "process"], rows))
     labels = sorted({s for runs in res["cases"].values() for r in runs.values() for s in r.get("stages", {})})
     md += ["", "First call by stage, seconds wall (CPU):", "",
-           "| case | cache | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
-    for case, runs in res["cases"].items():
-        for label, r in runs.items():
-            st = r.get("stages", {})
-            md.append(f"| {case} | {label} | " + " | ".join(
-                f"{st[s][0]:.2f} ({st[s][1]:.2f})" if s in st else "" for s in labels) + " |")
-    atomic_write_text(os.path.join(a.out, "first_call.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+           bench.table(["case", "cache", *labels],
+                       [[case, label, *(f"{r.get('stages', {})[s][0]:.2f} ({r.get('stages', {})[s][1]:.2f})"
+                                        if s in r.get("stages", {}) else "" for s in labels)]
+                        for case, runs in res["cases"].items() for label, r in runs.items()])]
+    bench.write(res, "\n".join(md))
+    failed = [f"{case} {label}" for case, runs in res["cases"].items() for label, r in runs.items() if "error" in r]
+    if failed and a.smoke:  # a full run reports a failed child as its result; the smoke test must see it fail
+        sys.exit(f"first_call: children failed: {', '.join(failed)}")
 
 
 if __name__ == "__main__":

@@ -177,7 +177,7 @@ def main():
     atomic_write_text(os.path.join(a.out, "memory.json"), json.dumps(
         dict(machine=machine, size=[w, h], fg_px=fg, mmap_threshold=MMAP_BYTES if mmapped else None, rows=rows,
              stages_alone=alone, radius=radius_rows), indent=1))
-    labels = [s for s in ("range fit", "bin indices", "packing", "march", "blur", "finish", "mesh layers",
+    labels = [s for s in ("range fit", "sensor inputs", "thickness", "bin indices", "packing", "march", "blur", "finish", "mesh layers",
                           "box count", "other") if any(s in r["stages"] for r in rows)]
     md = [f"Built-in scene {w}x{h} ({fg} foreground px), R = 1; {machine}.", "",
           "Peak extra memory, bytes per image pixel, beyond the inputs: the whole call, and within it while each "

@@ -98,7 +98,7 @@ class Benchmark:
 
     # -- arguments -----------------------------------------------------
     def parse(self, argv=None) -> argparse.Namespace:
-        """Parse ``argv`` (default ``sys.argv[1:]``), set torch's threads, return the args."""
+        """Parse ``argv`` (default ``sys.argv[1:]``), make the --out folder, set torch's threads, return the args."""
         self.argv = list(sys.argv[1:] if argv is None else argv)
         a = self.parser.parse_args(self.argv)
         if a.threads < 1:
@@ -109,6 +109,7 @@ class Benchmark:
             a.repeats = 1
         if a.out is None:
             a.out = tempfile.mkdtemp(prefix=f"{self.name}_smoke_") if a.smoke else self.default_out
+        os.makedirs(a.out, exist_ok=True)  # a script may keep caches or work folders there
         torch.set_num_threads(a.threads)
         self.args = a
         return a
