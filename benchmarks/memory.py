@@ -21,21 +21,19 @@
 2. Time (median of 3 after a warm-up) and peak memory of `balanced` from R / 4
    to 4 R (R = 1 on the built-in scene), bins fitted to R as the preset does.
 
-Writes memory.json and memory.md to OUT.
+Writes memory.json and memory.md to OUT. "3 runs" is --repeats.
+
+--smoke: 32x24, `fast` depth-only and mesh-layer calls, R = 1 only.
 """
-import argparse
 import ctypes
 import functools
 import gc
-import json
 import os
 import threading
 import time
 
 import vsao_torch as vs
-from vsao_torch.bench import machine_info
-from vsao_torch.bench.timing import measure
-from vsao_torch.io import atomic_write_text
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.methods.screen import edge_aware_blur
 from vsao_torch.methods.vsao import march_voxels
 from vsao_torch.voxel import depth_bins, fit_voxel_range, pack_bins, thickness_bins
@@ -45,6 +43,9 @@ from first_call import instrument
 RADIUS_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
 #: glibc's mallopt parameter number of M_MMAP_THRESHOLD, and the threshold set.
 M_MMAP_THRESHOLD, MMAP_BYTES = -3, 1 << 16
+
+bench = Benchmark("memory", __doc__, repeats=3)
+bench.parser.add_argument("--size", default="640x480", help="image size WxH (default: %(default)s)")
 
 
 def _mmap_everything_large():
@@ -116,39 +117,38 @@ def stage_peaks(fn):
     return max(per.values(), default=0), per
 
 
-def _bpx(fn, px):
-    """Lowest peak of 3 runs after a warm-up (it compiles), bytes per pixel."""
+def _bpx(fn, px, runs):
+    """Lowest peak of ``runs`` runs after a warm-up (it compiles), bytes per pixel."""
     fn()
-    return min(stage_peaks(fn)[0] for _ in range(3)) / px
+    return min(stage_peaks(fn)[0] for _ in range(runs)) / px
 
 
-def _whole(fn, px):
-    """The run (of 3, after a warm-up) with the lowest whole-call peak: bytes per pixel, whole and by stage."""
+def _whole(fn, px, runs):
+    """The run (of ``runs``, after a warm-up) with the lowest whole-call peak: bytes per pixel, whole and by stage."""
     fn()
-    runs = [stage_peaks(fn) for _ in range(3)]
+    runs = [stage_peaks(fn) for _ in range(runs)]
     total, per = min(runs, key=lambda r: r[0])
     return total / px, {k: v / px for k, v in per.items()}
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-    ap.add_argument("--size", default="640x480")
-    a = ap.parse_args()
+def main(argv=None):
+    a = bench.parse(argv)
     mmapped = _mmap_everything_large()
-    w, h = map(int, a.size.split("x"))
+    w, h = (32, 24) if a.smoke else map(int, a.size.split("x"))
+    presets = ("fast",) if a.smoke else ("fast", "balanced", "accurate")
+    scales = (1.0,) if a.smoke else RADIUS_SCALES
     mesh, cam = vs.demo_scene(w, h)
     gb = vs.render_gbuffer(mesh, cam)
     d, n, K = gb.depth, gb.normals, gb.K
     px = w * h
     rows = []
     calls = [(f"voxel_ao {p}, 128 bins", lambda p=p: vs.voxel_ao(d, n, K, radius=1.0, preset=p, bins=128))
-             for p in ("fast", "balanced", "accurate")]
+             for p in presets]
     calls.append(("voxel_ao poster, 128 bins", lambda: vs.voxel_ao(d, preset="poster", bins=128)))
     calls += [(f"mesh_voxel_ao {p} (bins fitted)", lambda p=p: vs.mesh_voxel_ao(mesh, cam, d, n, K, 1.0, p))
-              for p in ("fast", "balanced", "accurate")]
+              for p in presets]
     for what, fn in calls:
-        total, per = _whole(fn, px)
+        total, per = _whole(fn, px, a.repeats)
         rows.append(dict(what=what, bytes_per_px=total, stages=per))
         print(f"{what}: {total:.1f} B/px; " + ", ".join(f"{k} {v:.1f}" for k, v in per.items()), flush=True)
     cfg = vs.PRESETS["balanced"]
@@ -164,40 +164,36 @@ def main():
                      ("march, balanced", lambda: march_voxels(vox, near, far, d, n, K, 1.0, cfg.directions,
                                                               cfg.steps)),
                      ("blur", lambda: edge_aware_blur(ao, d, n, 1.0))):
-        alone.append(dict(what=what, bytes_per_px=_bpx(fn, px)))
+        alone.append(dict(what=what, bytes_per_px=_bpx(fn, px, a.repeats)))
     radius_rows = []
-    for s in RADIUS_SCALES:
+    for s in scales:
         bins = fit_voxel_range(d, s, cfg.bins_per_radius)[2]
         for mode, fn in (("depth", lambda: vs.voxel_ao(d, n, K, radius=s, preset="balanced")),
                          ("mesh", lambda: vs.mesh_voxel_ao(mesh, cam, d, n, K, s, "balanced"))):
-            _, ms, _ = measure(fn, repeats=3, budget_s=None)
-            radius_rows.append(dict(radius=s, mode=mode, bins=bins, ms=ms, bytes_per_px=_bpx(fn, px)))
-    machine = machine_info()
+            _, ms, _ = bench.timing.measure(fn)
+            radius_rows.append(dict(radius=s, mode=mode, bins=bins, ms=ms, bytes_per_px=_bpx(fn, px, a.repeats)))
     fg = int((d > 0).sum())
-    atomic_write_text(os.path.join(a.out, "memory.json"), json.dumps(
-        dict(machine=machine, size=[w, h], fg_px=fg, mmap_threshold=MMAP_BYTES if mmapped else None, rows=rows,
-             stages_alone=alone, radius=radius_rows), indent=1))
-    labels = [s for s in ("range fit", "sensor inputs", "thickness", "bin indices", "packing", "march", "blur", "finish", "mesh layers",
-                          "box count", "other") if any(s in r["stages"] for r in rows)]
-    md = [f"Built-in scene {w}x{h} ({fg} foreground px), R = 1; {machine}.", "",
+    result = dict(size=[w, h], fg_px=fg, mmap_threshold=MMAP_BYTES if mmapped else None, rows=rows,
+                  stages_alone=alone, radius=radius_rows)
+    labels = [s for s in ("range fit", "sensor inputs", "thickness", "bin indices", "packing", "march", "blur",
+                          "finish", "mesh layers", "box count", "other") if any(s in r["stages"] for r in rows)]
+    by_r = {s: {x["mode"]: x for x in radius_rows if x["radius"] == s} for s in scales}
+    md = [f"Built-in scene {w}x{h} ({fg} foreground px), R = 1.", "",
           "Peak extra memory, bytes per image pixel, beyond the inputs: the whole call, and within it while each "
-          "stage ran (what earlier stages still hold included; \"other\": between stages). Lowest of 3 runs.", "",
-          "| call | whole call | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
-    md += [f"| {r['what']} | {r['bytes_per_px']:.1f} | " +
-           " | ".join(f"{r['stages'][s]:.1f}" if s in r["stages"] else "" for s in labels) + " |" for r in rows]
-    md += ["", "Each stage alone (its own working memory, result included), bytes per pixel:", "",
-           "| stage | bytes / px |", "|---|---|"]
-    md += [f"| {r['what']} | {r['bytes_per_px']:.1f} |" for r in alone]
-    md += ["", "`balanced` against the radius (bins fitted to R): ms (median of 3) / bytes per px", "",
-           "| R | bins | depth only | mesh layers |", "|---|---|---|---|"]
-    for s in RADIUS_SCALES:
-        r = {x["mode"]: x for x in radius_rows if x["radius"] == s}
-        md.append(f"| {s:g} | {r['depth']['bins']} | {r['depth']['ms']:.0f} / {r['depth']['bytes_per_px']:.0f} | "
-                  f"{r['mesh']['ms']:.0f} / {r['mesh']['bytes_per_px']:.0f} |")
+          f"stage ran (what earlier stages still hold included; \"other\": between stages). Lowest of {a.repeats} runs.",
+          "",
+          bench.table(["call", "whole call", *labels],
+                      [[r["what"], f"{r['bytes_per_px']:.1f}",
+                        *(f"{r['stages'][s]:.1f}" if s in r["stages"] else "" for s in labels)] for r in rows]),
+          "", "Each stage alone (its own working memory, result included), bytes per pixel:", "",
+          bench.table(["stage", "bytes / px"], [[r["what"], f"{r['bytes_per_px']:.1f}"] for r in alone]),
+          "", f"`balanced` against the radius (bins fitted to R): ms (median of {a.repeats}) / bytes per px", "",
+          bench.table(["R", "bins", "depth only", "mesh layers"],
+                      [[f"{s:g}", r["depth"]["bins"], f"{r['depth']['ms']:.0f} / {r['depth']['bytes_per_px']:.0f}",
+                        f"{r['mesh']['ms']:.0f} / {r['mesh']['bytes_per_px']:.0f}"] for s, r in by_r.items()])]
     if not mmapped:
         md += ["", "(glibc's mmap threshold could not be set: the peaks are lower bounds.)"]
-    atomic_write_text(os.path.join(a.out, "memory.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+    bench.write(result, "\n".join(md))
 
 
 if __name__ == "__main__":
