@@ -11,8 +11,9 @@ pixels are counted apart as ``one_sided``). Also counts the pixels whose
 rendered normal faces away from the camera (the silhouettes' shading normals).
 References are cached under OUT/cache/mesh_specks (delete to recompute).
 Writes mesh_specks.json and mesh_specks.md to OUT.
+
+--smoke: the duck from one view and one suite scene (box_on_plane), 32x24, a 16-spp reference.
 """
-import argparse
 import json
 import os
 import sys
@@ -22,10 +23,10 @@ import numpy as np
 import torch
 
 from vsao_torch import as_mesh, mesh_voxel_ao, reference_ao, render_gbuffer, voxel_ao
-from vsao_torch.bench import machine_info
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.dataset.views import view_cameras
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_path, atomic_write_text
+from vsao_torch.io import atomic_path
 from vsao_torch.scenes import pybullet_data_path, scene_suite
 
 #: Isolated meshes seen from outside: a scan that is not watertight (duck),
@@ -33,6 +34,19 @@ from vsao_torch.scenes import pybullet_data_path, scene_suite
 MESHES = ("duck.obj", "bunny.obj", "teddy2_VHACD_CHs.obj", "soccerball.obj")
 HELD_OUT = 2
 GROSS = 0.5
+
+bench = Benchmark("mesh_specks", __doc__)
+ap = bench.parser
+ap.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
+ap.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")
+ap.add_argument("--height", type=int, default=120, help="image height (default: %(default)s)")
+ap.add_argument("--views", type=int, default=4, help="sphere views per isolated mesh (default: %(default)s)")
+ap.add_argument("--radius", type=float, default=0.1, help="AO radius of the isolated meshes, a fraction of the "
+                "bounding-box diagonal (as `vsao bake --radius 0.1x`; default: %(default)s)")
+ap.add_argument("--meshes", nargs="*", default=list(MESHES), help="isolated pybullet_data meshes (default: %(default)s)")
+ap.add_argument("--scenes", nargs="*", default=None, help="suite scenes (default: all), held-out view only")
+ap.add_argument("--backend", default=None, help="G-buffer backend (render_gbuffer's; default auto)")
+ap.add_argument("--tag", default="", help="suffix of the output files' names (default: none)")
 
 
 def reference(cache, key, mesh, cams, radius, spp, seed):
@@ -79,20 +93,10 @@ def run_methods(mesh, cams, gb, radius):
             "depth balanced": voxel_ao(gb.depth, gb.normals, gb.K, radius=radius, preset="balanced")}
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--spp", type=int, default=1024)
-    ap.add_argument("--width", type=int, default=160)
-    ap.add_argument("--height", type=int, default=120)
-    ap.add_argument("--views", type=int, default=4, help="sphere views per isolated mesh")
-    ap.add_argument("--radius", type=float, default=0.1, help="AO radius of the isolated meshes, "
-                    "a fraction of the bounding-box diagonal (as `vsao bake --radius 0.1x`)")
-    ap.add_argument("--meshes", nargs="*", default=list(MESHES))
-    ap.add_argument("--scenes", nargs="*", default=None, help="suite scenes (default: all), held-out view only")
-    ap.add_argument("--backend", default=None, help="G-buffer backend (render_gbuffer's; default auto)")
-    ap.add_argument("--tag", default="", help="suffix of the output files' names")
-    a = ap.parse_args()
+def main(argv=None):
+    a = bench.parse(argv)
+    if a.smoke:
+        a.width, a.height, a.spp, a.views, a.meshes, a.scenes = 32, 24, 16, 1, ["duck.obj"], ["box_on_plane"]
     cache = os.path.join(a.out, "cache", "mesh_specks")
     os.makedirs(cache, exist_ok=True)
     W, H = a.width, a.height
@@ -131,23 +135,17 @@ def main():
                                                   "fraction": sum(r[m]["gross"] for r in part) / max(fg, 1),
                                                   "max_err": max((r[m]["max_err"] for r in part), default=0.0)}
                                               for m in methods}}
-    result = {"machine": machine_info(), "spp": a.spp, "size": [W, H], "views": a.views,
-              "radius_fraction": a.radius, "gross_threshold": GROSS, "backend": a.backend or "auto",
-              "command": "python " + " ".join(sys.argv), "summary": summary, "rows": rows}
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, f"mesh_specks{a.tag}.json"), json.dumps(result, indent=1))
+    result = {"spp": a.spp, "size": [W, H], "views": a.views, "radius_fraction": a.radius, "gross_threshold": GROSS,
+              "backend": a.backend or "auto", "summary": summary, "rows": rows}
+    table = [[r["case"], r["foreground"], r["facing_away_normals"],
+              *(f"{r[m]['gross']} ({r[m]['too_dark']}) / {r[m]['max_err']:.2f}" for m in methods)] for r in rows]
+    table += [[f"**{kind}**", s["foreground"], "",
+               *(f"{s[m]['gross']} ({s[m]['too_dark']}), {s[m]['fraction']:.2e} / {s[m]['max_err']:.2f}" for m in methods)]
+              for kind, s in summary.items()]
     lines = [f"# Gross errors (|AO - reference| > {GROSS}), {W}x{H}, {a.spp}-spp reference", "",
-             f"`{result['command']}`", "", "| case | foreground | facing-away normals | " +
-             " | ".join(f"{m}: gross (too dark) / max err" for m in methods) + " |", "|---|---|---|" + "---|" * len(methods)]
-    for r in rows:
-        lines.append(f"| {r['case']} | {r['foreground']} | {r['facing_away_normals']} | " +
-                     " | ".join(f"{r[m]['gross']} ({r[m]['too_dark']}) / {r[m]['max_err']:.2f}" for m in methods) + " |")
-    for kind, s in summary.items():
-        lines.append(f"| **{kind}** | {s['foreground']} | | " +
-                     " | ".join(f"{s[m]['gross']} ({s[m]['too_dark']}), {s[m]['fraction']:.2e} / {s[m]['max_err']:.2f}" for m in methods)
-                     + " |")
-    atomic_write_text(os.path.join(a.out, f"mesh_specks{a.tag}.md"), "\n".join(lines) + "\n")
-    print("\n".join(lines))
+             bench.table(["case", "foreground", "facing-away normals",
+                          *(f"{m}: gross (too dark) / max err" for m in methods)], table)]
+    bench.write(result, "\n".join(lines), stem=f"mesh_specks{a.tag}")
 
 
 if __name__ == "__main__":
