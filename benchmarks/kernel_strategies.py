@@ -29,6 +29,8 @@ after a numba call on that layer, in a fresh process.
     nice -n 10 python benchmarks/kernel_strategies.py [--out benchmarks/results] [--repeats 3] [--threads N]
         [--sizes 320x240,640x480] [--presets fast,balanced,accurate] [--compile-oracle] [--only NAMES]
         [--skip-first-call] [--numba-omp]
+
+--smoke: 32x24 fast; eager, numba and vectorised eager only (no compiles), no first-call processes.
 """
 import os
 
@@ -47,9 +49,9 @@ import torch  # noqa: E402
 
 import vsao_torch as vs  # noqa: E402
 from vsao_torch import kernels  # noqa: E402
-from vsao_torch.bench import machine_info, measure  # noqa: E402
+from vsao_torch.bench import measure  # noqa: E402
+from vsao_torch.bench.harness import Benchmark  # noqa: E402
 from vsao_torch.geometry import IN_FRONT  # noqa: E402
-from vsao_torch.io import atomic_write_text  # noqa: E402
 from vsao_torch.methods.screen import cosine_directions, foreground_indices, pixel_frame, pixel_noise  # noqa: E402
 from vsao_torch.methods.screen import ray_lift  # noqa: E402
 from vsao_torch.methods.vsao import STEP_SPAN, march_voxels_torch  # noqa: E402
@@ -157,6 +159,21 @@ def march_vectorised(voxels, near, far, depth, normals, K, radius, directions, s
                        H, W, NW)
         out[idx] = vis[:n]
     return out.view(B, 1, H, W)
+
+
+bench = Benchmark("kernel_strategies", __doc__, repeats=3)
+ap = bench.parser
+ap.add_argument("--compile-oracle", action="store_true",
+                help="also time torch.compile(march_voxels_torch) (many minutes of compiling per preset)")
+ap.add_argument("--sizes", default="320x240,640x480", help="image sizes WxH, comma-separated (default: %(default)s)")
+ap.add_argument("--presets", default="fast,balanced,accurate", help="oriented presets (default: %(default)s)")
+ap.add_argument("--only", help="comma-separated strategies to run (eager, the reference, always runs; default: all)")
+ap.add_argument("--skip-first-call", action="store_true", help="no first-call processes")
+ap.add_argument("--numba-omp", action="store_true", help="measure the omp-layer slow-down of eager torch")
+ap.add_argument("--first-call", help=argparse.SUPPRESS)
+ap.add_argument("--child-numba-omp", action="store_true", help=argparse.SUPPRESS)
+#: --smoke's strategies: nothing that compiles (inductor's first call takes minutes on 2 cores).
+SMOKE_STRATEGIES = "numba,vectorised eager"
 
 
 def strategies(compile_oracle: bool):
@@ -274,7 +291,7 @@ def fmt_ms(r, name):
 
 
 def markdown(res, names):
-    md = [f"Machine: {res['machine']}; torch and numba threads {res['threads']}; numba threading layer "
+    md = [f"Torch and numba threads {res['threads']}; numba threading layer "
           f"{res['numba_layer']}; load average at start {res['load_start']}, at end {res['load_end']}.", "",
           f"Oriented march on the built-in scene (R = 1), ms (speed-up vs eager), median of {res['repeats']} "
           "after a warm-up, all strategies in one process:", "",
@@ -308,27 +325,16 @@ def markdown(res, names):
     return md
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=torch.get_num_threads())
-    ap.add_argument("--compile-oracle", action="store_true",
-                    help="also time torch.compile(march_voxels_torch) (many minutes of compiling per preset)")
-    ap.add_argument("--sizes", default="320x240,640x480")
-    ap.add_argument("--presets", default="fast,balanced,accurate")
-    ap.add_argument("--only", help="comma-separated strategies to run (eager, the reference, always runs)")
-    ap.add_argument("--skip-first-call", action="store_true")
-    ap.add_argument("--numba-omp", action="store_true", help="measure the omp-layer slow-down of eager torch")
-    ap.add_argument("--first-call", help=argparse.SUPPRESS)
-    ap.add_argument("--child-numba-omp", action="store_true", help=argparse.SUPPRESS)
-    a = ap.parse_args()
+def main(argv=None):
+    a = bench.parse(argv)
+    if a.smoke:
+        a.sizes, a.presets, a.only, a.skip_first_call, a.numba_omp = "32x24", "fast", SMOKE_STRATEGIES, True, False
     if a.first_call:
         return child_first_call(a.first_call, a.threads)
     if a.child_numba_omp:
         return child_numba_omp(a.threads)
     if kernels.BACKEND != "numba":
-        sys.exit("kernel_strategies: numba is not installed (or VSAO_KERNELS=torch); nothing to compare")
+        bench.nothing_measured("numba is not installed (or VSAO_KERNELS=torch); nothing to compare")
     import numba
 
     set_threads(a.threads)
@@ -343,7 +349,7 @@ def main():
             ref = None
             for name in names:
                 try:
-                    got, ms, _ = measure(lambda: fns[name](args), repeats=a.repeats, budget_s=None)
+                    got, ms, _ = bench.timing.measure(lambda: fns[name](args))
                 except Exception as e:  # a compiler failure is a result too (gcc has crashed on inductor's C++)
                     row["error"][name] = f"{type(e).__name__}: {str(e).strip().splitlines()[0][:200]}"
                     print(f"{w}x{h} {preset} {name}: {row['error'][name]}", file=sys.stderr, flush=True)
@@ -356,20 +362,13 @@ def main():
             res["march"].append(row)
     res["load_end"] = " ".join(f"{v:.1f}" for v in os.getloadavg())
     res["numba_layer"] = numba.threading_layer()
-    res["machine"] = machine_info()
     if not a.skip_first_call:
         res["first_call"] = first_calls(names, a.threads)
     if a.numba_omp:
         env = dict(os.environ, NUMBA_THREADING_LAYER="omp", VSAO_KERNELS="torch")
         res["numba_omp"] = run_child(["--child-numba-omp"], env, a.threads)
-    md = markdown(res, names)
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "kernel_strategies.json"), json.dumps(res, indent=1))
-    atomic_write_text(os.path.join(a.out, "kernel_strategies.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+    bench.write(res, "\n".join(markdown(res, names)))
 
 
 if __name__ == "__main__":
-    t0 = time.perf_counter()
     main()
-    print(f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)
