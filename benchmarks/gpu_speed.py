@@ -23,38 +23,44 @@ ray, the blur's largest difference on the same input, the whole frame's.
 
     python benchmarks/gpu_speed.py [--out benchmarks/results] [--repeats 20]
 
-Without a CUDA device it exits with status 2 and says so. About a minute on
-one GPU (most of it renders, compiles and the CPU frames).
+Without a CUDA device it exits with status 1 and says so, writing nothing
+(--smoke: writes a result saying nothing was measured and exits 0). About a
+minute on one GPU (most of it renders, compiles and the CPU frames).
+
+--smoke: one 64x48 frame and a batch of 2 views at 32x32, no targets.
 """
-import argparse
 import json
 import math
-import os
 import sys
 import time
 import warnings
 
 import torch
 
+from vsao_torch.bench.harness import Benchmark
+
 R = 1.0  # AO radius on the built-in scene (as benchmarks/kernels_speed.py)
 TARGET_MS = {"1920x1080": 5.0, "16 x 512x512": 20.0}
 #: As tests/test_kernels_triton_stages.py: a frame pixel "differs" past the float32 blur's tolerance.
 BLUR_F32_ATOL = 2e-6
 
+bench = Benchmark("gpu_speed", __doc__, repeats=20, device="cuda")
 
-def views():
-    """(label, mesh, GBuffer on CPU) of the two workloads."""
+
+def views(smoke=False):
+    """(label, mesh, GBuffer on CPU) of the two workloads (--smoke: tiny ones)."""
     import vsao_torch as vs
 
-    mesh, cam = vs.demo_scene(1920, 1080)
-    out = [("1920x1080", mesh, vs.render_gbuffer(mesh, cam))]
+    (fw, fh), n, size = ((64, 48), 2, 32) if smoke else ((1920, 1080), 16, 512)
+    mesh, cam = vs.demo_scene(fw, fh)
+    out = [(f"{fw}x{fh}", mesh, vs.render_gbuffer(mesh, cam))]
     target = (-0.6, 0.5, -0.8)
     cams = []
-    for k in range(16):  # azimuths across the room's open quadrant, two heights
+    for k in range(n):  # azimuths across the room's open quadrant, two heights
         az = math.radians(15 + 60 * (k % 8) / 7)
         eye = (target[0] + 6.3 * math.cos(az), 2.0 + 1.5 * (k // 8), target[2] + 6.3 * math.sin(az))
-        cams.append(vs.Camera.from_fov(512, 512, 55.0, vs.look_at(eye, target), znear=0.1, zfar=30.0))
-    out.append(("16 x 512x512", mesh, vs.render_gbuffer(mesh, cams)))
+        cams.append(vs.Camera.from_fov(size, size, 55.0, vs.look_at(eye, target), znear=0.1, zfar=30.0))
+    out.append((f"{n} x {size}x{size}", mesh, vs.render_gbuffer(mesh, cams)))
     return out
 
 
@@ -164,23 +170,20 @@ def agreement(cuda: dict, cpu: dict, cpu_frame: Frame, directions: int) -> dict:
     return a
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--repeats", type=int, default=20)
-    a = ap.parse_args()
+def main(argv=None):
+    a = bench.parse(argv)
+    if not str(a.device).startswith("cuda"):
+        bench.parser.error(f"--device {a.device}: gpu_speed measures a CUDA device (e.g. --device cuda)")
     if not torch.cuda.is_available():
-        print("gpu_speed: needs a CUDA device (torch.cuda.is_available() is False); nothing measured", file=sys.stderr)
-        sys.exit(2)
+        bench.nothing_measured("no CUDA device (torch.cuda.is_available() is False)")
     import vsao_torch as vs
     from vsao_torch import kernels
-    from vsao_torch.bench import machine_info, measure
-    from vsao_torch.io import atomic_write_text
 
-    dev = torch.device("cuda")
+    measure = bench.timing.measure
+    dev = torch.device(a.device)
     p = vs.PRESETS["balanced"]
     rows = []
-    for label, mesh, gb in views():
+    for label, mesh, gb in views(a.smoke):
         g = gb.to(dev)
         frame = Frame(g, p)
 
@@ -194,7 +197,7 @@ def main():
         torch.cuda.synchronize()
         row["first_frame_s"] = time.perf_counter() - t  # triton compiles, or loads its on-disk cache
         row["host_syncs"] = host_syncs(voxel_ao)
-        _, row["voxel_ao_ms"], _ = measure(voxel_ao, dev, a.repeats, budget_s=None)
+        _, row["voxel_ao_ms"], _ = measure(voxel_ao)
         out = frame.run()
         row["bins"], row["bin_counts"] = out["fit"][2], frame.bin_counts
         near, far, bins = out["fit"]
@@ -205,7 +208,7 @@ def main():
                          ("march_f64", lambda: frame.march(out["pack"], near, far, torch.float64)),
                          ("blur", lambda: frame.blur(out["march"])), ("finish", lambda: frame.finish(out["blur"])),
                          ("box_counts", lambda: frame.box_counts(near, far))):
-            _, ms[name], _ = measure(fn, dev, a.repeats, budget_s=None)
+            _, ms[name], _ = measure(fn)
         row["stage_ms"] = ms
         row["stages_sum_ms"] = sum(v for k, v in ms.items() if k not in ("march_f64", "box_counts"))
         cpu_frame = Frame(gb, p)
@@ -220,23 +223,18 @@ def main():
         vox_cpu = kernels.voxelize_mesh(mesh, gb.cameras, fit_near.cpu(), fit_far.cpu(), fit_bins, solid=True)
         row["voxelize_mesh_columns_differing"] = float((vox_cuda.cpu() != vox_cpu).any(1).float().mean())
         _, row["voxelize_mesh_ms"], _ = measure(
-            lambda: kernels.voxelize_mesh(mesh, g.cameras, fit_near, fit_far, fit_bins, solid=True), dev, a.repeats,
-            budget_s=None)
+            lambda: kernels.voxelize_mesh(mesh, g.cameras, fit_near, fit_far, fit_bins, solid=True))
         _, row["mesh_voxel_ao_ms"], _ = measure(
-            lambda: vs.mesh_voxel_ao(mesh, g.cameras, g.depth, g.normals, g.K, R, "balanced"), dev, a.repeats,
-            budget_s=None)
+            lambda: vs.mesh_voxel_ao(mesh, g.cameras, g.depth, g.normals, g.K, R, "balanced"))
         d = g.depth.clone().requires_grad_(True)
-        _, row["soft_forward_backward_ms"], _ = measure(
-            lambda: vs.voxel_ao(d, g.normals, g.K, radius=R, preset="balanced", differentiable="soft").sum().backward(),
-            dev, max(3, a.repeats // 4), budget_s=None)
-        row["target_ms"] = TARGET_MS[label]
-        row["met"] = row["voxel_ao_ms"] <= row["target_ms"]
+        _, row["soft_forward_backward_ms"], _ = bench.timing._replace(repeats=max(1, a.repeats // 4)).measure(
+            lambda: vs.voxel_ao(d, g.normals, g.K, radius=R, preset="balanced", differentiable="soft").sum().backward())
+        row["target_ms"] = TARGET_MS.get(label)  # None: a --smoke workload, no target
+        row["met"] = None if row["target_ms"] is None else row["voxel_ao_ms"] <= row["target_ms"]
         rows.append(row)
         print(json.dumps(row), file=sys.stderr)
-    machine = machine_info(dev)
     stages = list(rows[0]["stage_ms"])
-    md = [f"Machine: {machine}.", "",
-          f"`balanced` ({p.directions} directions x {p.steps} steps, {p.bins_per_radius} bins per R, depth only), "
+    md = [f"`balanced` ({p.directions} directions x {p.steps} steps, {p.bins_per_radius} bins per R, depth only), "
           f"built-in scene, R = {R}; ms, synchronised, median of {a.repeats} after a warm-up. voxel_ao: the whole "
           "frame through the CUDA dispatch; the stages alone, each on the previous one's output (march in float32 "
           "compute, as voxel_ao; float64 for comparison); box_counts: the poster's (128 bins, 7 x 7 x 33).", "",
@@ -244,8 +242,9 @@ def main():
           + " | host syncs | first frame s |",
           "|---" * (9 + len(stages)) + "|"]
     for r in rows:
+        target, met = ("-", "-") if r["target_ms"] is None else (f"<= {r['target_ms']:.0f}", "yes" if r["met"] else "no")
         md.append(f"| {r['workload']} | {r['foreground']} | {r['bins']} | {r['voxel_ao_ms']:.2f} | "
-                  f"<= {r['target_ms']:.0f} | {'yes' if r['met'] else 'no'} | {r['stages_sum_ms']:.2f} | "
+                  f"{target} | {met} | {r['stages_sum_ms']:.2f} | "
                   + " | ".join(f"{r['stage_ms'][s]:.3f}" for s in stages)
                   + f" | {r['host_syncs']} | {r['first_frame_s']:.1f} |")
     md += ["", "CUDA against the CPU kernels (numba; bitwise the torch oracles), same inputs:", "",
@@ -266,10 +265,7 @@ def main():
     for r in rows:
         md.append(f"| {r['workload']} | {r['voxelize_mesh_ms']:.2f} | {100 * r['voxelize_mesh_columns_differing']:.3f} % "
                   f"| {r['mesh_voxel_ao_ms']:.2f} | {r['soft_forward_backward_ms']:.1f} |")
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "gpu_speed.json"), json.dumps(dict(machine=machine, rows=rows), indent=1))
-    atomic_write_text(os.path.join(a.out, "gpu_speed.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+    bench.write(dict(rows=rows), "\n".join(md))
 
 
 if __name__ == "__main__":

@@ -174,7 +174,8 @@ class Benchmark:
         ``stem``: another file stem than ``name`` (a tagged variant of the run)."""
         a = self._need_args()
         stem = stem or self.name
-        self._machine = machine_info(a.device)
+        cuda = str(a.device).startswith("cuda") and torch.cuda.is_available()
+        self._machine = machine_info(a.device if cuda else "cpu")  # no GPU to name where none is (a smoke run)
         self._date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         data = {"machine": self._machine, "date": self._date, "command": self.command,
                 "args": vars(a), "smoke": bool(a.smoke), **result}
