@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
@@ -52,3 +53,38 @@ def test_smoke(name, tmp_path):
     md = (out / f"{name}.md").read_text()
     assert md.startswith("Machine: ") and md.strip().count("\n") >= 2, md
     assert _snapshot(BENCH) == before, "a smoke run wrote into benchmarks/"
+
+
+def test_harness_writes_machine_date_command_and_never_smokes_into_the_results(tmp_path, monkeypatch):
+    """The harness itself, in process: flags and defaults, the table, the files it writes; a --smoke run
+    without --out goes to a fresh temporary folder, not the script's results folder."""
+    import torch
+
+    from vsao_torch.bench.harness import Benchmark
+
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # keep this process's threads as they are
+    results = tmp_path / "results"
+    bench = Benchmark("tiny", "what it measures", repeats=4, out=str(results))
+    bench.parser.add_argument("--radius", type=float, default=1.0)
+    a = bench.parse(["--radius", "2"])
+    assert (a.out, a.threads, a.device, a.repeats, a.smoke, a.radius) == (str(results), 2, "cpu", 4, False, 2.0)
+    assert bench.timing.repeats == 4 and bench.timing.device == "cpu"
+    table = bench.table(["a", "b"], [["x", 0.123456], [3, None]])
+    assert table.splitlines() == ["| a | b |", "|---|---|", "| x | 0.1235 |", "| 3 |  |"]
+    with pytest.raises(ValueError):
+        bench.table(["a", "b"], [["only one"]])
+    js, md = bench.write({"rows": [1, 2]}, table)
+    data = json.loads(open(js).read())
+    assert data["command"] == "python benchmarks/tiny.py --radius 2" and data["rows"] == [1, 2]
+    assert data["args"]["radius"] == 2.0 and data["smoke"] is False and data["machine"] and data["date"]
+    text = open(md).read()
+    assert text.splitlines()[0] == f"Machine: {data['machine']}. Date: {data['date']}. Command: " \
+                                   "`python benchmarks/tiny.py --radius 2`." and text.rstrip().endswith(table)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # the smoke folder lands in tmp_path
+    os.makedirs(tempfile.tempdir)
+    smoke = Benchmark("tiny", out=str(results))
+    a = smoke.parse(["--smoke", "--repeats", "9"])
+    assert a.repeats == 1 and os.path.dirname(a.out) == tempfile.tempdir
+    smoke.write({}, "x")
+    assert sorted(os.listdir(a.out)) == ["tiny.json", "tiny.md"]
+    assert sorted(os.listdir(results)) == ["tiny.json", "tiny.md"] and json.loads(open(js).read()) == data
