@@ -44,7 +44,7 @@ VARIANTS = {
 #: The view of each scene shown in accuracy_grid.png (the held-out view; --smoke: its only view, 0).
 GRID_VIEW = 2
 
-bench = Benchmark("accuracy_suite", __doc__)
+bench = Benchmark("accuracy_suite", __doc__, devices=("cpu",))
 bench.parser.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
 bench.parser.add_argument("--width", type=int, default=240, help="image width (default: %(default)s)")
 bench.parser.add_argument("--height", type=int, default=180, help="image height (default: %(default)s)")

@@ -31,7 +31,7 @@ from vsao_torch.scenes import pybullet_data_path
 
 MESHES = ["duck.obj", "teddy2_VHACD_CHs.obj", "bunny.obj", "stone.obj"]
 
-bench = Benchmark("dataset_speed", __doc__)
+bench = Benchmark("dataset_speed", __doc__, devices=("cpu",))
 bench.parser.add_argument("--size", type=int, default=512, help="image width and height (default: %(default)s)")
 bench.parser.add_argument("--views", type=int, default=16, help="views per mesh (default: %(default)s)")
 bench.parser.add_argument("--no-ray", action="store_true", help="leave out the ray engine's row")

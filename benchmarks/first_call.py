@@ -177,7 +177,7 @@ def main(argv=None):
     import vsao_torch as vs
     from vsao_torch.bench.harness import Benchmark
 
-    bench = Benchmark("first_call", __doc__)
+    bench = Benchmark("first_call", __doc__, devices=("cpu",))
     bench.parser.add_argument("--size", default="160x120", help="image size WxH (default: %(default)s)")
     bench.parser.add_argument("--radius", type=float, default=1.0, help="AO radius (default: %(default)s)")
     bench.parser.add_argument("--cases", default=",".join(CASES), help="comma-separated cases (default: %(default)s)")

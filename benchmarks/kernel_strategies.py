@@ -161,7 +161,7 @@ def march_vectorised(voxels, near, far, depth, normals, K, radius, directions, s
     return out.view(B, 1, H, W)
 
 
-bench = Benchmark("kernel_strategies", __doc__, repeats=3)
+bench = Benchmark("kernel_strategies", __doc__, repeats=3, devices=("cpu",))
 ap = bench.parser
 ap.add_argument("--compile-oracle", action="store_true",
                 help="also time torch.compile(march_voxels_torch) (many minutes of compiling per preset)")

@@ -44,7 +44,7 @@ def first_calls():
     return out
 
 
-bench = Benchmark("kernels_speed", __doc__, repeats=3)
+bench = Benchmark("kernels_speed", __doc__, repeats=3, devices=("cpu",))
 
 
 def main(argv=None):

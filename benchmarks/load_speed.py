@@ -51,7 +51,7 @@ def stop(procs):
         p.wait()
 
 
-bench = Benchmark("load_speed", __doc__, repeats=7)
+bench = Benchmark("load_speed", __doc__, repeats=7, devices=("cpu",))
 bench.parser.add_argument("--width", type=int, default=320, help="image width (default: %(default)s)")
 bench.parser.add_argument("--height", type=int, default=240, help="image height (default: %(default)s)")
 

@@ -22,7 +22,7 @@ from vsao_torch.dataset.loader import AddAO, WithAO
 
 RADIUS, BATCH = 0.5, 4
 
-bench = Benchmark("loader_speed", __doc__, repeats=7)
+bench = Benchmark("loader_speed", __doc__, repeats=7, devices=("cpu",))
 bench.parser.add_argument("--size", type=int, default=256, help="image width and height (default: %(default)s)")
 bench.parser.add_argument("--views", type=int, default=16, help="views of the demo scene (default: %(default)s)")
 

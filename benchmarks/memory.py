@@ -44,7 +44,7 @@ RADIUS_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)
 #: glibc's mallopt parameter number of M_MMAP_THRESHOLD, and the threshold set.
 M_MMAP_THRESHOLD, MMAP_BYTES = -3, 1 << 16
 
-bench = Benchmark("memory", __doc__, repeats=3)
+bench = Benchmark("memory", __doc__, repeats=3, devices=("cpu",))
 bench.parser.add_argument("--size", default="640x480", help="image size WxH (default: %(default)s)")
 
 

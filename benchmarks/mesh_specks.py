@@ -35,7 +35,7 @@ MESHES = ("duck.obj", "bunny.obj", "teddy2_VHACD_CHs.obj", "soccerball.obj")
 HELD_OUT = 2
 GROSS = 0.5
 
-bench = Benchmark("mesh_specks", __doc__)
+bench = Benchmark("mesh_specks", __doc__, devices=("cpu",))
 ap = bench.parser
 ap.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
 ap.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")

@@ -48,7 +48,7 @@ def label(params):
     return "x".join(str(v) for v in params.values())
 
 
-bench = Benchmark("peers_speed", __doc__, repeats=5)
+bench = Benchmark("peers_speed", __doc__, repeats=5, devices=("cpu",))
 bench.parser.add_argument("--radius", type=float, default=1.0, help="AO radius (default: %(default)s)")
 
 

@@ -80,6 +80,8 @@ def test_harness_writes_machine_date_command_and_never_smokes_into_the_results(t
     text = open(md).read()
     assert text.splitlines()[0] == f"Machine: {data['machine']}. Date: {data['date']}. Command: " \
                                    "`python benchmarks/tiny.py --radius 2`." and text.rstrip().endswith(table)
+    with pytest.raises(SystemExit):  # a CPU study refuses another device rather than ignore it
+        Benchmark("tiny", devices=("cpu",), out=str(results)).parse(["--device", "cuda"])
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # the smoke folder lands in tmp_path
     os.makedirs(tempfile.tempdir)
     smoke = Benchmark("tiny", out=str(results))

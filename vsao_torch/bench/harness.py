@@ -69,12 +69,14 @@ class Benchmark:
     ``description``: the --help text (the script's ``__doc__``);
     ``repeats``/``budget_s``/``device``/``threads``: the script's defaults of
     those flags and of :attr:`timing` (``budget_s=None``: always ``repeats``
-    timed runs; a number: fewer, at least one, when they would take longer).
+    timed runs; a number: fewer, at least one, when they would take longer);
+    ``devices``: the only --device values the script measures on (e.g.
+    ``("cpu",)`` for a CPU kernel's study), None: any torch device.
     """
 
     def __init__(self, name: str, description: str | None = None, *, repeats: int = 3,
                  budget_s: float | None = None, device: str = "cpu", threads: int = DEFAULT_THREADS,
-                 out: str | None = None):
+                 out: str | None = None, devices: tuple[str, ...] | None = None):
         self.name = name
         self.budget_s = budget_s
         self.default_out = out or _script_results_dir()
@@ -88,7 +90,9 @@ class Benchmark:
                             "with --smoke a fresh temporary folder)")
         p.add_argument("--threads", type=int, default=threads,
                        help="torch threads, which the CPU kernels follow (default: %(default)s, the figures' setting)")
-        p.add_argument("--device", default=device, help="torch device of the timed methods (default: %(default)s)")
+        p.add_argument("--device", default=device, choices=devices,
+                       help="torch device of the timed methods (default: %(default)s" +
+                            (f"; this script measures only {', '.join(devices)})" if devices else ")"))
         p.add_argument("--repeats", type=int, default=repeats,
                        help="timed runs after one warm-up run (default: %(default)s; --smoke: 1)")
         p.add_argument("--smoke", action="store_true",
