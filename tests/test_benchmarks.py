@@ -1,0 +1,92 @@
+"""Every benchmarks/*.py script runs at its smallest size (``--smoke``) on the
+one harness (vsao_torch.bench.harness): exit 0, its <name>.json (with the
+machine and the command that reproduces it) and <name>.md written under
+--out, and nothing written into the checked-in results.
+
+One real subprocess per script, from the repository root, as a user runs it;
+a new script is covered by being in benchmarks/.
+"""
+import glob
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BENCH = os.path.join(ROOT, "benchmarks")
+SCRIPTS = sorted(os.path.splitext(os.path.basename(p))[0] for p in glob.glob(os.path.join(BENCH, "*.py")))
+#: A smoke run longer than this is a hang, not a slow machine (seconds).
+SMOKE_TIMEOUT_S = 300
+#: Scripts whose smallest run still takes more than ~10 s on 2 busy cores: each starts fresh
+#: processes that import torch and compile numba kernels with an empty cache, which is what they measure.
+SLOW = {"first_call", "dataset_speed", "kernels_speed", "kernel_strategies"}
+
+
+def _snapshot(folder):
+    """path -> (size, mtime, sha256) of every file under ``folder`` (bytecode caches left out)."""
+    out = {}
+    for dirpath, dirnames, files in os.walk(folder):
+        dirnames[:] = [d for d in dirnames if d != "__pycache__"]
+        for f in files:
+            p = os.path.join(dirpath, f)
+            st = os.stat(p)
+            with open(p, "rb") as fh:
+                out[os.path.relpath(p, folder)] = (st.st_size, st.st_mtime_ns, hashlib.sha256(fh.read()).hexdigest())
+    return out
+
+
+@pytest.mark.parametrize("name", [pytest.param(s, marks=pytest.mark.slow) if s in SLOW else s for s in SCRIPTS])
+def test_smoke(name, tmp_path):
+    before = _snapshot(BENCH)
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, os.path.join("benchmarks", f"{name}.py"), "--smoke", "--out", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=SMOKE_TIMEOUT_S)
+    assert r.returncode == 0, f"{name} --smoke exited {r.returncode}:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
+    data = json.loads((out / f"{name}.json").read_text())
+    assert data["machine"] and f"benchmarks/{name}.py" in data["command"] and "--smoke" in data["command"]
+    assert data["smoke"] is True
+    md = (out / f"{name}.md").read_text()
+    assert md.startswith("Machine: ") and md.strip().count("\n") >= 2, md
+    assert _snapshot(BENCH) == before, "a smoke run wrote into benchmarks/"
+
+
+def test_harness_writes_machine_date_command_and_never_smokes_into_the_results(tmp_path, monkeypatch):
+    """The harness itself, in process: flags and defaults, the table, the files it writes; a --smoke run
+    without --out goes to a fresh temporary folder, not the script's results folder."""
+    import torch
+
+    from vsao_torch.bench.harness import Benchmark
+
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # keep this process's threads as they are
+    results = tmp_path / "results"
+    bench = Benchmark("tiny", "what it measures", repeats=4, out=str(results))
+    bench.parser.add_argument("--radius", type=float, default=1.0)
+    a = bench.parse(["--radius", "2"])
+    assert (a.out, a.threads, a.device, a.repeats, a.smoke, a.radius) == (str(results), 2, "cpu", 4, False, 2.0)
+    assert bench.timing.repeats == 4 and bench.timing.device == "cpu"
+    table = bench.table(["a", "b"], [["x", 0.123456], [3, None]])
+    assert table.splitlines() == ["| a | b |", "|---|---|", "| x | 0.1235 |", "| 3 |  |"]
+    with pytest.raises(ValueError):
+        bench.table(["a", "b"], [["only one"]])
+    js, md = bench.write({"rows": [1, 2]}, table)
+    data = json.loads(open(js).read())
+    assert data["command"] == "python benchmarks/tiny.py --radius 2" and data["rows"] == [1, 2]
+    assert data["args"]["radius"] == 2.0 and data["smoke"] is False and data["machine"] and data["date"]
+    text = open(md).read()
+    assert text.splitlines()[0] == f"Machine: {data['machine']}. Date: {data['date']}. Command: " \
+                                   "`python benchmarks/tiny.py --radius 2`." and text.rstrip().endswith(table)
+    with pytest.raises(SystemExit):  # a CPU study refuses another device rather than ignore it
+        Benchmark("tiny", devices=("cpu",), out=str(results)).parse(["--device", "cuda"])
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))  # the smoke folder lands in tmp_path
+    os.makedirs(tempfile.tempdir)
+    smoke = Benchmark("tiny", out=str(results))
+    a = smoke.parse(["--smoke", "--repeats", "9"])
+    assert a.repeats == 1 and os.path.dirname(a.out) == tempfile.tempdir
+    smoke.write({}, "x")
+    assert sorted(os.listdir(a.out)) == ["tiny.json", "tiny.md"]
+    assert sorted(os.listdir(results)) == ["tiny.json", "tiny.md"] and json.loads(open(js).read()) == data
