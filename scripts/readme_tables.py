@@ -85,11 +85,14 @@ def _meta(stem):
     machine = data.get("machine") or meta.get("machine") or "machine not recorded"
     if isinstance(machine, dict):
         machine = ", ".join(f"{v}" for v in machine.values())
-    date = data.get("date") or DATES.get(stem, "date not recorded")
+    if data.get("date"):
+        date = f"measured {str(data['date'])[:10]}"
+    else:  # before the harness: the day the file was committed
+        date = f"committed {DATES[stem]}" if stem in DATES else "date not recorded"
     command = data.get("command") or COMMANDS.get(stem) or f"python benchmarks/{os.path.basename(stem)}.py"
     if isinstance(command, (list, tuple)):
         command = shlex.join(str(c) for c in command)
-    return str(machine), str(date)[:10], str(command)
+    return str(machine), date, str(command)
 
 
 def source_line(path):
