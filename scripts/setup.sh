@@ -29,7 +29,7 @@ fi
 #    `pyrender` package folder as upstream `pyrender`. Two distributions owning
 #    one folder break each other on upgrade or uninstall, so upstream goes first.
 if "$PY" -m pip show -q pyrender >/dev/null 2>&1; then
-  echo "setup: replacing upstream 'pyrender' with 'pyrender-maintained' (same import name; see README)" >&2
+  echo "setup: replacing upstream 'pyrender' with 'pyrender-maintained' (same import name; see docs/install.md)" >&2
   "$PY" -m pip uninstall -y -q pyrender
   # if the fork was there too, upstream's uninstall took the shared files with it
   pip_install --force-reinstall --no-deps pyrender-maintained==1.0.1

@@ -1,8 +1,9 @@
 """Pinhole cameras: camera.json files, intrinsics matrices and pixel rays.
 
-Conventions (``shared/CONVENTIONS.md``): OpenGL camera axes (+X right, +Y up,
-looking down -Z); pixel (i, j) has its centre at ``u = j + 0.5, v = i + 0.5``
-and the camera-space ray ``d = ((u - cx) / fx, -(v - cy) / fy, -1)``.
+Conventions (docs/conventions.md, shipped as ``vsao_torch/CONVENTIONS.md``):
+OpenGL camera axes (+X right, +Y up, looking down -Z); pixel (i, j) has its
+centre at ``u = j + 0.5, v = i + 0.5`` and the camera-space ray
+``d = ((u - cx) / fx, -(v - cy) / fy, -1)``.
 """
 from __future__ import annotations
 
@@ -150,11 +151,11 @@ def camera_from_dict(d, where: str = "camera") -> Camera:
 
 
 #: What a camera file holds, for the errors that name it.
-CAMERA_FILE = "a camera.json object (see the conventions)"
+CAMERA_FILE = "a camera.json object (see docs/conventions.md)"
 
 
 def load_camera(path: str | os.PathLike) -> Camera:
-    """Read a camera.json (see the conventions). Errors name the file and the key."""
+    """Read a camera.json (see docs/conventions.md). Errors name the file and the key."""
     path = os.fspath(path)
     where = f"camera file {path}"
     text = read_text(path, where, CAMERA_FILE)

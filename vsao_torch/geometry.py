@@ -1,6 +1,6 @@
 """View-space geometry shared by every stage: tangent frames, the screen
 projection and normals estimated from depth (OpenGL camera axes, pixel
-centres at ``j + 0.5``, as in the conventions)."""
+centres at ``j + 0.5``, as in docs/conventions.md)."""
 from __future__ import annotations
 
 import numpy as np

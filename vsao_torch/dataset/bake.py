@@ -383,8 +383,11 @@ def _rendered_local(chunks, spec, workers):
             try:
                 yield t, fut.result()
             except cf.process.BrokenProcessPool:
-                # a worker died (a crash in the GL driver or the mesh loader): this mesh fails, the rest goes on
-                yield t, {"error": f"mesh file {t.path}: the render worker died (exit by signal) rendering it"}
+                # a worker died (a crash in the GL driver or the mesh loader, or a spawned worker re-running a
+                # caller's script that has no main guard): this mesh fails, the rest goes on
+                yield t, {"error": f"mesh file {t.path}: the render worker died rendering it (a crash in the GL "
+                                   "driver or the mesh loader; from a script, call bake under "
+                                   "`if __name__ == \"__main__\":`, see docs/troubleshooting.md)"}
                 pool.shutdown(wait=False, cancel_futures=True)
                 todo.extendleft(reversed([p for p, _ in pending]))
                 pending.clear()
@@ -408,7 +411,7 @@ def default_workers(spec: BakeSpec) -> int:
 
 def bake(inputs, out, spec: BakeSpec, *, workers: int | None = None, shard=(0, 1), webdataset: bool = False,
          progress: bool = True) -> dict:
-    """Bake every view of every mesh in ``inputs`` into ``out`` (see the module doc and the README).
+    """Bake every view of every mesh in ``inputs`` into ``out`` (see the module doc and docs/datasets.md).
 
     Args:
         inputs: mesh files, folders (recursive) and globs.

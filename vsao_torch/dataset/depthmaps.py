@@ -462,7 +462,7 @@ def depth_inputs(inputs, out, spec: AoSpec, shard=(0, 1)) -> list[tuple[str, str
 
 
 def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = True) -> dict:
-    """AO for every depth map in ``inputs`` into ``out`` (see the module doc and the README).
+    """AO for every depth map in ``inputs`` into ``out`` (see the module doc and docs/datasets.md).
 
     Args:
         inputs: depth map files (``.png``, ``.exr``, ``.npy``), folders (recursive) and globs.

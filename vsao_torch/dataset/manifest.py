@@ -1,5 +1,5 @@
 """A dataset run's bookkeeping in its output folder: ``manifest.jsonl`` (one
-line per view, see the conventions), ``run.json`` (the settings every run
+line per view, see docs/conventions.md), ``run.json`` (the settings every run
 into the folder must share), and the progress and summary of one run.
 
 Why a run survives being killed at any moment (SIGKILL included):
