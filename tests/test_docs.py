@@ -8,7 +8,8 @@
   ```bash or ```text blocks, which are not run.
 - Every relative link of those pages resolves to a file inside the
   repository (and a ``#fragment`` to a heading of the page it names); no
-  link leaves it: no http(s) link, none to ``../shared``.
+  link leaves it: no http(s) link, none to ``../shared``; docs/index.md
+  links every page of docs/.
 - README.md stays short enough to read (at most README_MAX_LINES lines).
 - docs/conventions.md is the package's ``CONVENTIONS.md`` (the wheel ships
   it) and its camera.json example is a camera the package reads.
@@ -138,6 +139,14 @@ def test_links_stay_in_the_repository(rel):
         elif fragment and full.endswith(".md") and fragment not in github_anchors(open(full, encoding="utf-8").read()):
             bad.append(f"{where}: no heading #{fragment} in {os.path.relpath(full, REPO)}")
     assert not bad, f"{rel}:\n" + "\n".join(bad)
+
+
+def test_index_lists_every_page():
+    """docs/index.md links every page of docs/ (a new page is found from the index)."""
+    index = os.path.join(REPO, "docs", "index.md")
+    listed = {os.path.realpath(os.path.join(REPO, "docs", t.partition("#")[0])) for _, t in links(_read(index))}
+    pages = {os.path.realpath(p) for p in glob.glob(os.path.join(REPO, "docs", "*.md"))} - {index}
+    assert not pages - listed, f"docs/index.md lacks {sorted(os.path.relpath(p, REPO) for p in pages - listed)}"
 
 
 def test_readme_is_short():
