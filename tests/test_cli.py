@@ -48,19 +48,23 @@ def test_render_unseen_mesh_both_methods(tmp_path, bunny_on_floor, method, extra
 def test_render_errors_name_the_file(tmp_path):
     cam = tmp_path / "cam.json"
     cam.write_text(json.dumps({"width": 10}))
-    r = _vsao("render", str(tmp_path / "missing.obj"), "--camera", str(cam), "--out", str(tmp_path / "a.png"))
+    r = _vsao("render", str(tmp_path / "missing.obj"), "--camera", str(cam), "--radius", "1",
+              "--out", str(tmp_path / "a.png"))
     assert r.returncode == 2 and "camera file" in r.stderr and "missing key" in r.stderr and "fx" in r.stderr
     good = tmp_path / "good.json"
     from vsao_torch import Camera
 
     save_camera(Camera.from_fov(8, 6), good)
-    r = _vsao("render", str(tmp_path / "missing.obj"), "--camera", str(good), "--out", str(tmp_path / "a.png"))
+    r = _vsao("render", str(tmp_path / "missing.obj"), "--camera", str(good), "--radius", "1",
+              "--out", str(tmp_path / "a.png"))
     assert r.returncode == 2 and "missing.obj" in r.stderr
     bad_mesh = tmp_path / "bad.obj"
     bad_mesh.write_text("this is not a mesh\n")
-    r = _vsao("render", str(bad_mesh), "--camera", str(good), "--out", str(tmp_path / "a.png"))
+    r = _vsao("render", str(bad_mesh), "--camera", str(good), "--radius", "1",
+              "--out", str(tmp_path / "a.png"))
     assert r.returncode == 2 and "bad.obj" in r.stderr
-    r = _vsao("render", str(bad_mesh), "--camera", str(good), "--out", str(tmp_path / "a.jpg"))
+    r = _vsao("render", str(bad_mesh), "--camera", str(good), "--radius", "1",
+              "--out", str(tmp_path / "a.jpg"))
     assert r.returncode == 2 and "a.jpg" in r.stderr
     assert not (tmp_path / "a.png").exists()
 
@@ -70,7 +74,7 @@ def test_render_rejects_counts_a_method_does_not_take(tmp_path):
 
     save_camera(Camera.from_fov(8, 6), tmp_path / "c.json")
     r = _vsao("render", pybullet_data_path("bunny.obj"), "--camera", str(tmp_path / "c.json"), "--method", "ssao",
-              "--steps", "3", "--out", str(tmp_path / "a.png"))
+              "--steps", "3", "--radius", "1", "--out", str(tmp_path / "a.png"))
     assert r.returncode == 2 and "--method ssao does not take --steps" in r.stderr
     assert not (tmp_path / "a.png").exists()
 

@@ -11,7 +11,7 @@ ROOT = os.path.dirname(vsao_torch.__file__)
 # stage and those below it, never above (render -> voxel -> methods ->
 # metrics -> testing -> bench -> cli). The Embree reference sits beside the
 # voxelizer: both trace the mesh, and the method registry lists it.
-STAGE = {"constants": 0, "errors": 0, "checks": 0, "io": 0, "camera": 1, "geometry": 2, "scenes": 2, "embree": 3, "render": 3, "voxel": 4,
+STAGE = {"constants": 0, "errors": 0, "checks": 0, "arguments": 0, "io": 0, "camera": 1, "geometry": 2, "scenes": 2, "embree": 3, "render": 3, "voxel": 4,
          "reference": 4, "kernels": 4, "methods": 5, "metrics": 6, "testing": 7, "bench": 8, "dataset": 8, "cli": 9, "__main__": 10,
          "__init__": 10}
 

@@ -7,6 +7,7 @@ import os
 import sys
 import time
 
+from .arguments import DefaultsHelpFormatter, add_compute_arguments, apply_compute_arguments
 from .errors import ArgumentError, storage_error
 
 __all__ = ["main"]
@@ -24,11 +25,11 @@ def _progress_bar(desc):
     return bar, update
 
 
-def _timed(fn, repeats=1):
-    """(output, median ms over ``repeats`` runs after one warm-up run)."""
+def _timed(fn, repeats=1, device="cpu"):
+    """(output, median ms over ``repeats`` runs after one warm-up run, ``device`` synchronised)."""
     from .bench import measure
 
-    out, ms, _ = measure(fn, repeats=repeats, budget_s=None)
+    out, ms, _ = measure(fn, device, repeats=repeats, budget_s=None)
     return out, ms
 
 
@@ -43,13 +44,11 @@ def cmd_demo(args) -> int:
     from .render import render_gbuffer
     from .scenes import demo_scene
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
     mesh, cam = demo_scene(args.width, args.height)
     print(f"vsao demo: built-in room-corner scene, {cam.width}x{cam.height}, radius {args.radius}, "
-          f"reference {args.spp} spp, torch threads {torch.get_num_threads()}", file=sys.stderr)
+          f"reference {args.spp} spp, torch threads {torch.get_num_threads()}, device {args.device}", file=sys.stderr)
     gb, t_render = _timed(lambda: render_gbuffer(mesh, cam), repeats=3)
-    x = Inputs(gb.depth, gb.normals, gb.K, mesh, [cam])
+    x = Inputs(gb.depth, gb.normals, gb.K, mesh, [cam]).to(args.device)  # the reference stays on the CPU
     vsao, vsao_mesh, R = METHODS["vsao"], METHODS["vsao mesh"], args.radius
     runs = {"vsao poster": lambda: vsao(x, R, preset="poster")}
     for p in ("fast", "balanced", "accurate"):
@@ -57,7 +56,9 @@ def cmd_demo(args) -> int:
     runs["vsao accurate, mesh"] = lambda: vsao_mesh(x, R, preset="accurate")
     for name in PEERS:  # the screen-space peers at their defaults
         runs[name] = lambda name=name: METHODS[name](x, R)
-    results = {name: _timed(fn, repeats=3 if name == "vsao poster" else 1) for name, fn in runs.items()}
+    results = {name: _timed(fn, repeats=3 if name == "vsao poster" else 1, device=args.device)
+               for name, fn in runs.items()}
+    results = {name: (ao.cpu(), ms) for name, (ao, ms) in results.items()}
     bar, update = _progress_bar("reference")
     t0 = time.perf_counter()
     ref = reference_ao(mesh, cam, args.radius, spp=args.spp, seed=0, progress=update)
@@ -121,12 +122,12 @@ def cmd_render(args) -> int:
 
         gb = render_gbuffer(mesh, cam)
         x = Inputs(gb.depth, gb.normals, gb.K, mesh, [cam])
-    if name == "reference":
+    if name == "reference":  # Embree, on the CPU whatever --device
         bar, update = _progress_bar("reference")
         ao = method(x, args.radius, spp=args.spp, seed=args.seed, progress=update)
         bar.close()
     else:
-        ao = method(x, args.radius, **settings)
+        ao = method(x.to(args.device), args.radius, **settings).cpu()
     write_ao(args.out, ao)
     print(f"wrote {args.out} ({args.method}, {cam.width}x{cam.height})")
     return 0
@@ -162,7 +163,8 @@ def cmd_ao(args) -> int:
 
     spec = spec_from_args(args)
     _check_summary(args.summary)
-    summary = ao_depth_maps(args.depth, args.out, spec, shard=parse_shard(args.shard), progress=not args.quiet)
+    summary = ao_depth_maps(args.depth, args.out, spec, shard=parse_shard(args.shard), pattern=args.pattern,
+                            progress=not args.quiet)
     return _finish_run(args, summary)
 
 
@@ -210,41 +212,50 @@ def _positive_int(s):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     from .methods.presets import PRESETS
     from .methods.registry import PEERS
 
-    p = argparse.ArgumentParser(prog="vsao", description="Voxel-space ambient occlusion (PyTorch).")
+    p = argparse.ArgumentParser(prog="vsao", description="Voxel-space ambient occlusion (PyTorch).",
+                                formatter_class=DefaultsHelpFormatter)
+    p.add_argument("--version", action="version", version=f"vsao {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="render the built-in scene, run VSAO and the Embree reference, "
-                                    "write a figure and print a table")
-    d.add_argument("--out", default="vsao_demo", help="output folder (default: ./vsao_demo)")
-    d.add_argument("--width", type=_positive_int, default=320)
-    d.add_argument("--height", type=_positive_int, default=240)
-    d.add_argument("--radius", type=_positive_float, default=1.0, help="AO radius R, scene units (default 1)")
-    d.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel (default 256)")
-    d.add_argument("--threads", type=_positive_int, default=None, help="torch threads (default: torch's)")
+                                    "write a figure and print a table", formatter_class=DefaultsHelpFormatter)
+    d.add_argument("--out", default="vsao_demo", help="output folder")
+    d.add_argument("--width", type=_positive_int, default=320, help="image width, pixels")
+    d.add_argument("--height", type=_positive_int, default=240, help="image height, pixels")
+    d.add_argument("--radius", type=_positive_float, default=1.0,
+                   help="AO radius R, scene units, set for the built-in scene, whose scale is known")
+    d.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
+    add_compute_arguments(d, device_note=" (VSAO and the peers; the reference is Embree, on the CPU)")
     d.set_defaults(func=cmd_demo)
-    r = sub.add_parser("render", help="one view of a mesh to one AO file")
+    r = sub.add_parser("render", help="one view of a mesh to one AO file",
+                       formatter_class=DefaultsHelpFormatter)
     r.add_argument("mesh", help="mesh or scene file (any format trimesh reads)")
-    r.add_argument("--camera", required=True, help="camera.json (see CONVENTIONS)")
+    r.add_argument("--camera", required=True, help="camera.json: width, height, fx, fy, cx, cy, znear, zfar, cam_to_world "
+                        "(as vsao_torch.save_camera writes)")
     r.add_argument("--method", choices=["vsao", "reference", *PEERS], default="vsao",
-                   help="vsao (default), the Embree reference, or a screen-space peer")
-    r.add_argument("--radius", type=_positive_float, default=1.0,
+                   help="vsao, the Embree reference, or a screen-space peer")
+    r.add_argument("--radius", type=_positive_float, required=True,
                    help="AO radius R, scene units (all but the poster preset, whose box is fixed in bins)")
     r.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--preset", choices=list(PRESETS), default="balanced",
-                   help="VSAO preset (default balanced; see README)")
+    r.add_argument("--seed", type=int, default=0, help="the reference's random seed")
+    r.add_argument("--preset", choices=list(PRESETS), default="balanced", help="VSAO preset")
     r.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
-                   help="voxelize every surface layer of the mesh (default) or only the rendered depth")
+                   help="VSAO over every surface layer of the mesh or only the rendered depth")
     r.add_argument("--directions", type=_positive_int, default=None,
-                   help="directions (hbao) or slices (gtao, vbao) per pixel; rays for vsao --layers depth")
-    r.add_argument("--steps", type=_positive_int, default=None, help="samples per direction / slice side / ray")
-    r.add_argument("--samples", type=_positive_int, default=None, help="kernel points per pixel (ssao)")
+                   help="directions (hbao) or slices (gtao, vbao) per pixel; rays for vsao --layers depth "
+                        "(default: the method's, or the preset's)")
+    r.add_argument("--steps", type=_positive_int, default=None,
+                   help="samples per direction / slice side / ray (default: the method's, or the preset's)")
+    r.add_argument("--samples", type=_positive_int, default=None,
+                   help="kernel points per pixel, ssao (default: the method's)")
     r.add_argument("--out", required=True, help="output .png (16-bit), .npy or .exr")
+    add_compute_arguments(r, device_note=" (VSAO and the peers; the reference is Embree, on the CPU)")
     r.set_defaults(func=cmd_render)
     b = sub.add_parser("bench", help="the speed/accuracy trade of every method against ray tracing "
-                                     "(tables, JSON and Pareto plots)")
+                                     "(tables, JSON and Pareto plots)", formatter_class=DefaultsHelpFormatter)
     from .bench import add_arguments
 
     add_arguments(b)
@@ -257,12 +268,16 @@ def build_parser() -> argparse.ArgumentParser:
 _BAKE_HELPS = {
     "out": "output folder (manifest.jsonl, run.json, <mesh>/<view>_*.ext)",
     "radius": "AO radius: scene units (0.3) or a fraction of each mesh's bounding-box diagonal (0.05x)",
-    "batch": "views of one mesh per AO batch (default 16)"}
+    "batch": "views of one mesh per AO batch",
+    "method": "vsao, the Embree reference, or a screen-space peer",
+    "threads": "; the AO process's (render workers take one; with --engine ray each AO actor uses its "
+               "node's cores)"}
 _AO_HELPS = {
     "out": "output folder (manifest.jsonl, run.json, <path>_ao.<fmt>)",
     "radius": "AO radius in the depth's units (metres for millimetre PNGs); no fraction form here",
-    "batch": "maps of one size per AO batch (default 16)",
-    "method": "vsao over the depth map (default) or a screen-space peer"}
+    "batch": "maps of one size per AO batch",
+    "method": "vsao over the depth map or a screen-space peer",
+    "threads": ""}
 
 
 def _dataset_parent(presets, methods, item: str, items: str, helps: dict, out_metavar=None) -> argparse.ArgumentParser:
@@ -271,22 +286,21 @@ def _dataset_parent(presets, methods, item: str, items: str, helps: dict, out_me
     Args:
         presets: the ``--preset`` choices; methods: the ``--method`` choices.
         item, items: what one item of the run is ("view"), what the inputs are ("meshes"), in the help texts.
-        helps: the command's own help of ``out``, ``radius``, ``batch`` and (optionally) ``method``.
+        helps: the command's own help of ``out``, ``radius``, ``batch``, ``method`` and the note on ``threads``.
         out_metavar: ``--out``'s metavar (None: argparse's, OUT).
     """
     s = argparse.ArgumentParser(add_help=False)
     s.add_argument("--out", required=True, metavar=out_metavar, help=helps["out"])
     s.add_argument("--radius", required=True, help=helps["radius"])
-    s.add_argument("--method", choices=methods, default="vsao", help=helps.get("method"))
-    s.add_argument("--preset", choices=list(presets), default="balanced")
-    s.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr (default npy)")
+    s.add_argument("--method", choices=methods, default="vsao", help=helps["method"])
+    s.add_argument("--preset", choices=list(presets), default="balanced", help="VSAO preset")
+    s.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr")
     s.add_argument("--batch", type=_positive_int, default=16, help=helps["batch"])
-    s.add_argument("--shard", default="0/1",
-                   help=f"I/N: do {items} I, I+N, ... of the sorted inputs (default 0/1)")
-    s.add_argument("--device", default=None, help="where the AO runs: cpu (default) or cuda")
+    s.add_argument("--shard", default="0/1", help=f"I/N: do {items} I, I+N, ... of the sorted inputs")
+    add_compute_arguments(s, threads_note=helps["threads"])
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--summary", default=None, help=f"also write the run's summary (counts, {item}s/s, time per "
-                                                   f"stage) to this JSON file")
+                                                   f"stage) to this JSON file (default: none)")
     return s
 
 
@@ -298,50 +312,57 @@ def _add_bake_parser(sub, presets):
                                     "(resumable; see README)",
                        description="Bake the AO channel of a mesh dataset into --out, with a manifest.jsonl line "
                                    "per view. Run the same command again to resume.",
-                       parents=[_dataset_parent(presets, BAKE_METHODS, "view", "meshes", _BAKE_HELPS)])
+                       formatter_class=DefaultsHelpFormatter, parents=[_dataset_parent(presets, BAKE_METHODS, "view", "meshes", _BAKE_HELPS)])
     k.add_argument("inputs", nargs="+", metavar="INPUT", help="mesh files, folders (searched recursively) or globs")
-    k.add_argument("--views", type=_positive_int, default=16, help="views per mesh (default 16)")
+    k.add_argument("--views", type=_positive_int, default=16, help="views per mesh")
     k.add_argument("--view-mode", choices=VIEW_MODES, default="sphere",
-                   help="sphere: a seeded Fibonacci sphere (default); orbit: around --up at --elevation")
+                   help="sphere: a seeded Fibonacci sphere; orbit: around --up at --elevation")
     k.add_argument("--cameras", default=None, help="camera.json, a JSON list or JSONL of cameras for every mesh "
-                                                   "(instead of --views)")
-    k.add_argument("--width", type=_positive_int, default=512)
-    k.add_argument("--height", type=_positive_int, default=512)
-    k.add_argument("--fov", type=_positive_float, default=50.0, help="vertical field of view, degrees (default 50)")
+                                                   "(default: --views placed by --view-mode)")
+    k.add_argument("--width", type=_positive_int, default=512, help="view width, pixels")
+    k.add_argument("--height", type=_positive_int, default=512, help="view height, pixels")
+    k.add_argument("--fov", type=_positive_float, default=50.0, help="vertical field of view, degrees")
     k.add_argument("--up", choices=["x", "y", "z"], default="y", help="the meshes' up axis (pybullet_data: z)")
-    k.add_argument("--elevation", type=float, default=30.0, help="orbit elevation, degrees (default 30)")
+    k.add_argument("--elevation", type=float, default=30.0, help="orbit elevation, degrees")
     k.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
-                   help="vsao over every surface layer of the mesh (default) or the depth map only")
-    k.add_argument("--spp", type=_positive_int, default=64, help="reference rays per pixel (default 64)")
-    k.add_argument("--seed", type=int, default=0, help="view placement and reference seed (default 0)")
+                   help="vsao over every surface layer of the mesh or the depth map only")
+    k.add_argument("--spp", type=_positive_int, default=64, help="reference rays per pixel")
+    k.add_argument("--seed", type=int, default=0, help="view placement and reference seed")
     k.add_argument("--workers", type=int, default=None,
                    help="render processes (0: render in the AO process; default: 0 on 2 cores or fewer, else 1; "
                         "--engine ray: render tasks at once, default 1)")
     k.add_argument("--webdataset", action="store_true", help="also write WebDataset tar shards (DIR/webdataset)")
     k.add_argument("--engine", choices=["local", "ray"], default="local",
-                   help="local processes (default) or Ray Data (a local cluster, or RAY_ADDRESS)")
+                   help="local processes or Ray Data (a local cluster, or RAY_ADDRESS)")
     k.set_defaults(func=cmd_bake)
 
 
 def _add_ao_parser(sub):
-    from .dataset.depthmaps import AO_METHODS, CONVENTIONS
+    from .dataset.depthmaps import AO_METHODS, CONVENTIONS, NOT_DEPTH
     from .methods.presets import PRESETS
 
     a = sub.add_parser("ao", help="AO for depth maps that already exist (RGB-D datasets; resumable; see README)",
                        description="AO of every depth map into --out, mirroring the input tree "
                                    "(<path>_ao.<fmt>), with a manifest.jsonl line per map. Run the same command "
                                    "again to resume.",
-                       parents=[_dataset_parent(PRESETS, AO_METHODS, "map", "maps", _AO_HELPS, out_metavar="DIR")])
+                       formatter_class=DefaultsHelpFormatter, parents=[_dataset_parent(PRESETS, AO_METHODS, "map", "maps", _AO_HELPS, out_metavar="DIR")])
     a.add_argument("depth", nargs="+", metavar="DEPTH",
                    help="depth maps (.png 16-bit, .exr, .npy), folders (searched recursively) or globs; "
-                        "0 (a hole) is background")
+                        "0 (a hole) is background; a file named here is taken as given, of folders and globs "
+                        "the files --pattern takes")
+    a.add_argument("--pattern", default=None, metavar="GLOB",
+                   help="of the .png/.exr/.npy files in a folder or glob, take those whose file name matches "
+                        "GLOB (fnmatch, as '*_depth.*') (default: all but the AO and normals that bake and ao "
+                        f"write: {' '.join(NOT_DEPTH)})")
     a.add_argument("--intrinsics", default=None, metavar="FILE",
                    help="camera.json, a JSON with fx, fy, cx, cy (optionally width, height), or a text 3x3 K "
-                        "(or 4x4, as ScanNet's intrinsic_depth.txt); or give --fx --fy --cx --cy")
+                        "(or 4x4, as ScanNet's intrinsic_depth.txt) (default: --fx --fy --cx --cy)")
     for k in ("fx", "fy"):
-        a.add_argument(f"--{k}", type=_positive_float, default=None, help="focal length, pixels")
+        a.add_argument(f"--{k}", type=_positive_float, default=None,
+                       help="focal length, pixels (default: from --intrinsics)")
     for k in ("cx", "cy"):
-        a.add_argument(f"--{k}", type=float, default=None, help="principal point, pixels (see --convention)")
+        a.add_argument(f"--{k}", type=float, default=None,
+                       help="principal point, pixels, see --convention (default: from --intrinsics)")
     a.add_argument("--convention", choices=CONVENTIONS, default=None,
                    help="of the intrinsics and --normals: opencv (pixel centres at integers, +Y down, +Z "
                         "forward; what TUM, ScanNet and Replica give; the default) or opengl (the "
@@ -351,7 +372,7 @@ def _add_ao_parser(sub):
                         "TUM RGB-D PNGs: 5000)")
     a.add_argument("--normals", default=None, metavar="DIR",
                    help="folder of normals mirroring the depth tree (<path>.npy (H, W, 3) or 16-bit RGB "
-                        "<path>.png); default: estimated from the depth")
+                        "<path>.png) (default: estimated from the depth)")
     a.add_argument("--write-normals", action="store_true", help="also write the normals used (<path>_normals.*)")
     a.set_defaults(func=cmd_ao)
 
@@ -367,6 +388,7 @@ def _message(e: BaseException) -> str:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        apply_compute_arguments(args)  # every command computes: a bad --device stops it before any work
         return args.func(args)
     except (FileNotFoundError, ValueError, RuntimeError, ModuleNotFoundError) as e:
         print(f"vsao {args.command}: error: {_message(e)}", file=sys.stderr)

@@ -15,8 +15,7 @@ import os
 import sys
 import time
 
-import torch
-
+from ..arguments import DefaultsHelpFormatter, add_compute_arguments, apply_compute_arguments
 from ..io import atomic_write_text
 from .cost import run_cost
 from .folds import DEFAULT_FOLDS, FOLD_SEED, best_by, cross_validate, fixed, scene_folds
@@ -42,26 +41,28 @@ def _size(s):
 
 
 def add_arguments(p):
-    p.add_argument("--out", default="vsao_bench", help="output folder (default: ./vsao_bench)")
+    """``vsao bench``'s flags (and ``benchmarks/trade.py``'s), each help with its default
+    (:class:`~vsao_torch.arguments.DefaultsHelpFormatter` appends the ones not said in words)."""
+    p.add_argument("--out", default="vsao_bench", help="output folder")
     p.add_argument("--full", action="store_true",
                    help="the full sweep: 320x240 to 1920x1080, radius x0.5 x1 x2, more settings (many hours on 2 cores)")
     p.add_argument("--scenes", nargs="+", default=None, help="suite scenes (default: the whole suite)")
     p.add_argument("--quick", action="store_true", help=f"six scenes: {' '.join(LIGHT_SCENES)}")
     p.add_argument("--views", nargs="+", type=int, default=list(VIEWS), choices=VIEWS,
-                   help="views scored per scene (default: 0 1 2; each setting is timed on the first only)")
+                   help="views scored per scene (each setting is timed on the first only)")
     p.add_argument("--families", nargs="+", default=None, choices=FAMILIES,
                    help="only these method families (default: all)")
     p.add_argument("--folds", type=int, default=DEFAULT_FOLDS,
-                   help=f"folds of the hold-out by scene (default {DEFAULT_FOLDS}; at most the number of scenes)")
-    p.add_argument("--fold-seed", type=int, default=FOLD_SEED, help="seed of the fold assignment (default: %(default)s)")
+                   help="folds of the hold-out by scene (at most the number of scenes)")
+    p.add_argument("--fold-seed", type=int, default=FOLD_SEED, help="seed of the fold assignment")
     p.add_argument("--sizes", nargs="+", type=_size, default=None,
                    help="resolutions WxH (default: 320x240; with --full 320x240 640x480 1280x720 1920x1080)")
     p.add_argument("--radius-scales", nargs="+", type=float, default=None,
-                   help="multiply each scene's radius (default 1; with --full 0.5 1 2); each is its own case")
+                   help="multiply each scene's own radius, which suits its known scale (default: 1; with --full "
+                        "0.5 1 2); each is its own case")
     p.add_argument("--ref-spp", type=int, default=1024, help="reference rays per pixel (>= 1024 advised)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per point after the warm-up, at most")
-    p.add_argument("--device", default="cpu", help="torch device for VSAO and the peers (Embree is CPU)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    add_compute_arguments(p, device_note=" (VSAO and the peers; the reference is Embree, on the CPU)")
     p.add_argument("--replot", action="store_true",
                    help="measure nothing: rewrite the tables and plots from the JSON files in --out")
     p.add_argument("--skip-trade", action="store_true", help="only the cost study")
@@ -69,12 +70,9 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    apply_compute_arguments(args)  # --device checked, --threads set (again, under `vsao bench`: the same)
     if args.ref_spp < 1:
         raise ValueError(f"--ref-spp must be >= 1, got {args.ref_spp}")
-    if str(args.device).startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"--device {args.device}: CUDA is not available to this torch ({torch.__version__})")
     if args.replot:
         return _replot(args.out)
     os.makedirs(args.out, exist_ok=True)
@@ -136,6 +134,7 @@ def _replot(out):
 def main(argv=None) -> int:
     import argparse
 
-    p = argparse.ArgumentParser(prog="benchmarks/trade.py", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="benchmarks/trade.py", description=__doc__.split("\n\n")[0],
+                                formatter_class=DefaultsHelpFormatter)
     add_arguments(p)
     return run(p.parse_args(argv))

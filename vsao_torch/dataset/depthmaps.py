@@ -44,11 +44,15 @@ from .inputs import expand_inputs, select_shard
 from .manifest import Manifest, RunLog, check_run_settings, device_kind, file_checksums, sweep_temporaries
 
 __all__ = ["AoSpec", "Intrinsics", "ao_depth_maps", "depth_inputs", "load_intrinsics", "intrinsics_from_args",
-           "parse_ao_radius", "spec_from_args", "map_files", "read_map", "AO_METHODS", "CONVENTIONS"]
+           "parse_ao_radius", "spec_from_args", "map_files", "read_map", "AO_METHODS", "CONVENTIONS", "NOT_DEPTH"]
 
 #: Methods that need only depth (and normals): VSAO over the depth map (any preset) and the screen-space peers.
 AO_METHODS = ("vsao", "ssao", "hbao", "gtao", "vbao")
 CONVENTIONS = ("opencv", "opengl")
+#: What a folder or a glob of depth maps leaves out by default: the channels ``vsao bake`` writes
+#: beside its ``<view>_depth.*`` with a depth map's suffix, and ``vsao ao`` beside its input (AO,
+#: normals), so a run over a bake's folder takes its depth maps only (its cameras are .json).
+NOT_DEPTH = tuple(f"*_{channel}.*" for channel in ("ao", "normals"))
 #: OpenCV puts pixel centres at integers, the conventions at + 0.5.
 OPENCV_PIXEL_SHIFT = 0.5
 #: Normals of more than this share of a map's foreground facing away from the
@@ -446,14 +450,18 @@ def _inside(path, folder) -> bool:
     return os.path.commonpath([path, folder]) == folder
 
 
-def depth_inputs(inputs, out, spec: AoSpec, shard=(0, 1)) -> list[tuple[str, str]]:
+def depth_inputs(inputs, out, spec: AoSpec, shard=(0, 1), pattern: str | None = None) -> list[tuple[str, str]]:
     """(path, name) of the depth maps of ``inputs`` that shard (I, N) does.
 
-    Files under ``out`` (the AO this command wrote, when ``out`` lies inside
-    an input folder) and under ``--normals`` are no depth maps and are left out.
+    Of a folder or a glob, the files whose name matches ``pattern`` (fnmatch;
+    None: every depth suffix but :data:`NOT_DEPTH`); a file named in
+    ``inputs`` is taken as given. Files under ``out`` (the AO this command
+    wrote, when ``out`` lies inside an input folder) and under ``--normals``
+    are no depth maps and are left out.
     """
     skip = [out] + ([spec.normals] if spec.normals else [])
-    maps = [(p, n) for p, n in expand_inputs(inputs, set(DEPTH_FORMATS), "depth map")
+    exclude = NOT_DEPTH if pattern is None else ()
+    maps = [(p, n) for p, n in expand_inputs(inputs, set(DEPTH_FORMATS), "depth map", pattern, exclude)
             if not any(_inside(p, s) for s in skip)]
     if not maps:
         raise ValueError(f"no depth maps in {' '.join(map(str, inputs))} outside --out"
@@ -461,7 +469,8 @@ def depth_inputs(inputs, out, spec: AoSpec, shard=(0, 1)) -> list[tuple[str, str
     return select_shard(maps, shard)
 
 
-def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = True) -> dict:
+def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), pattern: str | None = None,
+                  progress: bool = True) -> dict:
     """AO for every depth map in ``inputs`` into ``out`` (see the module doc and the README).
 
     Args:
@@ -469,6 +478,9 @@ def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = T
         out: the output folder; the manifest and ``run.json`` live there.
         spec: what to compute (:class:`AoSpec`).
         shard: (I, N): this run does maps I, I + N, ... of the sorted list.
+        pattern: of folders and globs, only the files whose name matches it
+            (fnmatch); None: all but :data:`NOT_DEPTH`, the AO and normals a
+            bake or an earlier run wrote. Files named in ``inputs`` are taken as given.
         progress: a progress bar on stderr.
 
     Returns:
@@ -476,7 +488,7 @@ def ao_depth_maps(inputs, out, spec: AoSpec, *, shard=(0, 1), progress: bool = T
         ``views_per_s`` and ``stages_s`` (seconds reading, in AO, writing).
     """
     out = os.fspath(out)
-    maps = depth_inputs(inputs, out, spec, shard)  # bad arguments fail here, before anything is written
+    maps = depth_inputs(inputs, out, spec, shard, pattern)  # bad arguments fail here, before anything is written
     check_run_settings(out, spec.settings())
     sweep_temporaries(out)
     manifest = Manifest(out)

@@ -125,7 +125,26 @@ def _tell(what, path, name, why):
     print(f"{what} {path}: written as {name.replace(os.sep, '/')} ({why})", file=sys.stderr)
 
 
-def expand_inputs(inputs, extensions, what: str = "input") -> list[tuple[str, str]]:
+def _listed(name: str, extensions, pattern, exclude) -> bool:
+    """Whether a folder or a glob takes the file ``name``: its suffix, then ``pattern`` (None: any
+    name) and none of ``exclude`` (fnmatch on the file name)."""
+    return (os.path.splitext(name)[1].lower() in extensions
+            and (pattern is None or fnmatch.fnmatch(name, pattern))
+            and not any(fnmatch.fnmatch(name, x) for x in exclude))
+
+
+def _kinds(extensions, pattern, exclude) -> str:
+    """What a folder or a glob takes, for an error: "file ending in .npy, .png matching '*_depth.*'"."""
+    text = f"file ending in {', '.join(sorted(extensions))}"
+    if pattern is not None:
+        text += f" matching {pattern!r}"
+    if exclude:
+        text += f" but {' '.join(exclude)}"
+    return text
+
+
+def expand_inputs(inputs, extensions, what: str = "input", pattern: str | None = None,
+                  exclude=()) -> list[tuple[str, str]]:
     """(path, name) of every input file, sorted by path, without duplicates (one file reached by
     several paths is one input), with names that never collide nor leave the output folder.
 
@@ -134,6 +153,9 @@ def expand_inputs(inputs, extensions, what: str = "input") -> list[tuple[str, st
         extensions: suffixes (lower case, with the dot) a folder or a glob
             picks up; a file named explicitly is taken whatever its suffix.
         what: the word for an input in errors ("mesh", "depth map").
+        pattern, exclude: of those, a folder or a glob takes only files whose
+            name matches ``pattern`` (fnmatch; None: any) and none of the
+            ``exclude`` patterns; a file named explicitly is taken as given.
 
     Raises:
         FileNotFoundError: an input that is no file, no folder and matches nothing.
@@ -144,9 +166,9 @@ def expand_inputs(inputs, extensions, what: str = "input") -> list[tuple[str, st
         item = os.fspath(item)
         if _GLOB_CHARS & set(item):
             matches = [m for m in glob_once(item)
-                       if os.path.isfile(m) and os.path.splitext(m)[1].lower() in extensions]
+                       if os.path.isfile(m) and _listed(os.path.basename(m), extensions, pattern, exclude)]
             if not matches:
-                raise FileNotFoundError(f"{what} pattern {item!r} matches no file ending in {', '.join(sorted(extensions))}")
+                raise FileNotFoundError(f"{what} pattern {item!r} matches no {_kinds(extensions, pattern, exclude)}")
             for m in matches:
                 found.setdefault(os.path.normpath(m), _fixed_prefix(item))
         elif os.path.isdir(item):
@@ -154,11 +176,11 @@ def expand_inputs(inputs, extensions, what: str = "input") -> list[tuple[str, st
             for root, dirs, files in os.walk(item):
                 dirs.sort()
                 for f in files:
-                    if os.path.splitext(f)[1].lower() in extensions and not f.startswith("."):
+                    if not f.startswith(".") and _listed(f, extensions, pattern, exclude):
                         found.setdefault(os.path.normpath(os.path.join(root, f)), item)
                         n += 1
             if not n:
-                raise FileNotFoundError(f"{what} folder {item} holds no file ending in {', '.join(sorted(extensions))}")
+                raise FileNotFoundError(f"{what} folder {item} holds no {_kinds(extensions, pattern, exclude)}")
         elif os.path.isfile(item):
             found.setdefault(os.path.normpath(item), os.path.dirname(item) or ".")
         else:
