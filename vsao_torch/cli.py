@@ -233,7 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="one view of a mesh to one AO file",
                        formatter_class=DefaultsHelpFormatter)
     r.add_argument("mesh", help="mesh or scene file (any format trimesh reads)")
-    r.add_argument("--camera", required=True, help="camera.json: width, height, fx, fy, cx, cy, znear, zfar, cam_to_world "
+    r.add_argument("--camera", required=True,
+                   help="camera.json: width, height, fx, fy, cx, cy, znear, zfar, cam_to_world "
                         "(as vsao_torch.save_camera writes)")
     r.add_argument("--method", choices=["vsao", "reference", *PEERS], default="vsao",
                    help="vsao, the Embree reference, or a screen-space peer")
@@ -312,7 +313,8 @@ def _add_bake_parser(sub, presets):
                                     "(resumable; see README)",
                        description="Bake the AO channel of a mesh dataset into --out, with a manifest.jsonl line "
                                    "per view. Run the same command again to resume.",
-                       formatter_class=DefaultsHelpFormatter, parents=[_dataset_parent(presets, BAKE_METHODS, "view", "meshes", _BAKE_HELPS)])
+                       formatter_class=DefaultsHelpFormatter,
+                       parents=[_dataset_parent(presets, BAKE_METHODS, "view", "meshes", _BAKE_HELPS)])
     k.add_argument("inputs", nargs="+", metavar="INPUT", help="mesh files, folders (searched recursively) or globs")
     k.add_argument("--views", type=_positive_int, default=16, help="views per mesh")
     k.add_argument("--view-mode", choices=VIEW_MODES, default="sphere",
@@ -345,7 +347,8 @@ def _add_ao_parser(sub):
                        description="AO of every depth map into --out, mirroring the input tree "
                                    "(<path>_ao.<fmt>), with a manifest.jsonl line per map. Run the same command "
                                    "again to resume.",
-                       formatter_class=DefaultsHelpFormatter, parents=[_dataset_parent(PRESETS, AO_METHODS, "map", "maps", _AO_HELPS, out_metavar="DIR")])
+                       formatter_class=DefaultsHelpFormatter,
+                       parents=[_dataset_parent(PRESETS, AO_METHODS, "map", "maps", _AO_HELPS, out_metavar="DIR")])
     a.add_argument("depth", nargs="+", metavar="DEPTH",
                    help="depth maps (.png 16-bit, .exr, .npy), folders (searched recursively) or globs; "
                         "0 (a hole) is background; a file named here is taken as given, of folders and globs "
