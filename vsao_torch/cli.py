@@ -212,13 +212,13 @@ def _positive_int(s):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
     from .methods.presets import PRESETS
     from .methods.registry import PEERS
 
     p = argparse.ArgumentParser(prog="vsao", description="Voxel-space ambient occlusion (PyTorch).",
                                 formatter_class=DefaultsHelpFormatter)
-    p.add_argument("--version", action="version", version=f"vsao {__version__}")
+    version = sys.modules[__package__].__version__  # the package's, this file's (not the installed metadata's)
+    p.add_argument("--version", action="version", version=f"vsao {version}")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="render the built-in scene, run VSAO and the Embree reference, "
                                     "write a figure and print a table", formatter_class=DefaultsHelpFormatter)
