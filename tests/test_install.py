@@ -10,6 +10,7 @@ of it `vsao render` and `vsao demo`: numba compiles the kernels afresh into
 the new environment, as on a user's first run.
 """
 import os
+import re
 import shutil
 import site
 import subprocess
@@ -27,7 +28,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.realpath(__file__)))
 # What the build reads: the metadata, the readme it embeds, the package. A
 # copy, because setuptools builds in place and keeps build/lib between
 # builds, so a module deleted from the checkout would live on in its wheels.
-BUILD_INPUTS = ("pyproject.toml", "setup.py", "README.md", "vsao_torch")
+BUILD_INPUTS = ("pyproject.toml", "setup.py", "README.md", "LICENSE", "vsao_torch")
 SHADERS = ("vsao_torch/shaders/normals.vert", "vsao_torch/shaders/normals.frag")
 TIMEOUT_S = 300  # per command; a run takes a tenth of it
 
@@ -39,7 +40,8 @@ def _run(cmd, **kw):
 
 
 @pytest.fixture(scope="module")
-def wheel(tmp_path_factory):
+def built(tmp_path_factory):
+    """(the wheel's path, the build's output)."""
     src = tmp_path_factory.mktemp("src")
     for name in BUILD_INPUTS:
         path = os.path.join(REPO, name)
@@ -49,11 +51,17 @@ def wheel(tmp_path_factory):
             shutil.copy(path, src / name)
     out = tmp_path_factory.mktemp("wheel")
     # Without isolation pip builds with this environment's setuptools, which
-    # must meet [build-system] requires (the [test] extra brings it).
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
-          "-q", str(src), "-w", str(out)])
+    # must meet [build-system] requires (the [test] extra brings it). -v: the
+    # backend's own output, whose warnings test_wheel_metadata_says_what_it_is reads.
+    p = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
+              "-v", str(src), "-w", str(out)])
     (whl,) = out.glob("vsao_torch-*.whl")
-    return whl
+    return whl, p.stdout + p.stderr
+
+
+@pytest.fixture(scope="module")
+def wheel(built):
+    return built[0]
 
 
 @pytest.fixture(scope="module")
@@ -136,3 +144,26 @@ def test_vsao_demo_from_the_venv(env, outside):
     for f in ("demo.png", "vsao.png", "reference.png"):
         assert (outside / "demo" / f).stat().st_size > 0
     assert "SSIM" in p.stdout
+
+
+def test_wheel_metadata_says_what_it_is(built):
+    """The license (an SPDX expression, with its file in the wheel), the authors and the classifiers,
+    built without a warning about any of them (setuptools warns of a license table or classifier)."""
+    wheel, log = built
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+        info = next(n.split("/")[0] for n in names if n.endswith(".dist-info/METADATA"))
+        metadata = z.read(f"{info}/METADATA").decode()
+        license_text = z.read(f"{info}/licenses/LICENSE").decode()
+    fields = [line.split(": ", 1) for line in metadata.split("\n\n", 1)[0].splitlines() if ": " in line]
+    assert ["License-Expression", "MIT"] in fields and ["License-File", "LICENSE"] in fields
+    assert license_text.startswith("MIT License") and "Copyright (c) 2026 the vsao_torch authors" in license_text
+    assert ["Author", "the vsao_torch authors"] in fields
+    classifiers = {v for k, v in fields if k == "Classifier"}
+    assert {"Development Status :: 3 - Alpha", "Intended Audience :: Science/Research",
+            "Programming Language :: Python :: 3", "Topic :: Scientific/Engineering :: Image Processing",
+            "Topic :: Multimedia :: Graphics :: 3D Rendering", "Operating System :: POSIX :: Linux"} <= classifiers
+    assert not any(c.startswith("License ::") for c in classifiers)  # PEP 639: the expression alone
+    warnings = [line for line in log.splitlines() if re.search(r"(?i)warn|deprecat", line) and
+                re.search(r"(?i)licen|classifier|project\.urls|metadata", line)]
+    assert not warnings, warnings
