@@ -137,4 +137,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="benchmarks/trade.py", description=__doc__.split("\n\n")[0],
                                 formatter_class=DefaultsHelpFormatter)
     add_arguments(p)
-    return run(p.parse_args(argv))
+    args = p.parse_args(argv)
+    try:
+        apply_compute_arguments(args)  # a bad --device: the parser's error and exit 2, as `vsao bench`
+    except ValueError as e:
+        p.error(str(e))
+    return run(args)
