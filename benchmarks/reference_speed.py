@@ -5,58 +5,55 @@ float32 rays (what traversal alone allows). Rays = foreground pixels x spp +
 primary rays; medians of --repeats after a warm-up.
 
     python benchmarks/reference_speed.py [--out benchmarks/results] [--repeats 3]
+
+--smoke: room_corner at 32x24, spp 4, 1 thread.
 """
-import argparse
-import json
-import os
+import sys
 
 import numpy as np
 
 import vsao_torch as vs
-from vsao_torch.bench import machine_info, measure
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_write_text
 
 SCENES = ("samurai_monastery", "kiva_shelf", "city_block", "room_corner")
+SPP = (64, 256)
+THREADS = (1, 2)
+
+bench = Benchmark("reference_speed", __doc__, repeats=3)
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--repeats", type=int, default=3)
-    a = ap.parse_args()
-    suite = {s[0]: s for s in vs.scene_suite(320, 240)}
+def main(argv=None):
+    a = bench.parse(argv)
+    w, h = (32, 24) if a.smoke else (320, 240)
+    scenes, spps, threads_ = (("room_corner",), (4,), (1,)) if a.smoke else (SCENES, SPP, THREADS)
+    measure = bench.timing.measure
+    suite = {s[0]: s for s in vs.scene_suite(w, h)}
     rows = []
-    for name in SCENES:
+    for name in scenes:
         _, mesh, cams, radius = suite[name]
         cam, scene = cams[2], EmbreeScene(mesh)
-        for spp in (64, 256):
+        for spp in spps:
             r = vs.reference_ao(scene, cam, radius, spp=spp, seed=0)
             fg = int((r.depth > 0).sum())
             rays = fg * spp + cam.width * cam.height
             row = dict(scene=name, faces=len(scene.mesh.faces), spp=spp, rays=rays)
-            for threads in (1, 2):
-                _, ms, _ = measure(lambda: vs.reference_ao(scene, cam, radius, spp=spp, seed=0, threads=threads),
-                                   repeats=a.repeats, budget_s=None)
+            for threads in threads_:
+                _, ms, _ = measure(lambda: vs.reference_ao(scene, cam, radius, spp=spp, seed=0, threads=threads))
                 row[f"mrays_{threads}t"] = rays / ms / 1e3
             g = np.random.default_rng(0)
             d = g.normal(size=(fg * spp, 3)).astype(np.float32)
             o = np.zeros_like(d)
             tfar = np.full(len(d), radius, np.float32)
-            _, ms, _ = measure(lambda: scene.embree.run(o, d, dists=tfar, query="OCCLUDED"), repeats=a.repeats,
-                               budget_s=None)
+            _, ms, _ = measure(lambda: scene.embree.run(o, d, dists=tfar, query="OCCLUDED"))
             row["mrays_bare"] = fg * spp / ms / 1e3
             rows.append(row)
-            print(row)
-    machine = machine_info()
-    md = [f"Machine: {machine}.", "", "| scene | triangles | spp | reference, 1 thread | reference, 2 threads | "
-          "bare embreex (random rays from the origin, 1 call) |", "|---|---|---|---|---|---|"]
-    md += [f"| {r['scene']} | {r['faces']} | {r['spp']} | {r['mrays_1t']:.1f} | {r['mrays_2t']:.1f} | "
-           f"{r['mrays_bare']:.1f} |" for r in rows]
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "reference_speed.json"), json.dumps(dict(machine=machine, rows=rows), indent=1))
-    atomic_write_text(os.path.join(a.out, "reference_speed.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+            print(row, file=sys.stderr)
+    md = bench.table(["scene", "triangles", "spp"] + [f"reference, {t} thread{'s' if t > 1 else ''}" for t in threads_]
+                     + ["bare embreex (random rays from the origin, 1 call)"],
+                     [[r["scene"], r["faces"], r["spp"]] + [f"{r[f'mrays_{t}t']:.1f}" for t in threads_]
+                      + [f"{r['mrays_bare']:.1f}"] for r in rows])
+    bench.write(dict(rows=rows), f"Mrays/s, view 2 at {w}x{h}, median of {a.repeats} after a warm-up.\n\n{md}")
 
 
 if __name__ == "__main__":
