@@ -10,10 +10,9 @@ no view of a test scene is seen by the choice.
     python benchmarks/thickness.py [--size 320x240] [--cache benchmarks/results/trade/cache]
 
 Writes benchmarks/results/thickness.{json,md}. Accuracy only: nothing here is timed.
+--smoke: two scenes at 32x24, view 0, 16-spp references cached under --out, two candidates.
 """
-import argparse
 import dataclasses
-import json
 import os
 import sys
 
@@ -21,10 +20,10 @@ import numpy as np
 from tqdm import tqdm
 
 from vsao_torch import render_gbuffer, score
-from vsao_torch.bench import cached_reference, cross_validate, fixed, machine_info, scene_folds
+from vsao_torch.bench import DEFAULT_FOLDS, cached_reference, cross_validate, fixed, scene_folds
 from vsao_torch.bench.folds import best_by
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_write_text
 from vsao_torch.methods.presets import PRESETS
 from vsao_torch.methods.vsao import oriented_ao
 from vsao_torch.scenes import SCENE_KINDS, scene_suite
@@ -33,28 +32,41 @@ RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 #: (label, thickness_per_extent, cap in R): c None = the constant slab of that many R.
 CANDIDATES = [("slab 0.5 R", None, 0.5), ("slab 1 R", None, 1.0)] + [
     (f"extent c={c:g}, cap {cap:g} R", c, cap) for c in (0.75, 1.0, 1.5, 2.0) for cap in (1.0, 2.0)]
+#: --smoke: the smallest case that still cross-validates (two scenes, so two folds).
+SMOKE = dict(size="32x24", spp=16, scenes=["box_on_plane", "room_corner"], views=[0])
+SMOKE_CANDIDATES = [CANDIDATES[0], CANDIDATES[2]]
+
+bench = Benchmark("thickness", __doc__)
+bench.parser.add_argument("--size", default="320x240", help="WIDTHxHEIGHT of every view (default: %(default)s)")
+bench.parser.add_argument("--cache", default=None,
+                          help="reference cache (default: benchmarks/results/trade/cache, shared with vsao bench; "
+                               "with --smoke OUT/cache)")
+bench.parser.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
+bench.parser.add_argument("--scenes", nargs="*", default=None, help="suite scenes (default: all)")
+bench.parser.add_argument("--views", nargs="+", type=int, default=[0, 1, 2], help="views per scene (default: 0 1 2)")
+bench.parser.add_argument("--folds", type=int, default=DEFAULT_FOLDS,
+                          help="folds of the hold-out by scene (default: %(default)s; at most the scenes)")
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--size", default="320x240")
-    ap.add_argument("--cache", default=os.path.join(RESULTS, "trade", "cache"))
-    ap.add_argument("--spp", type=int, default=1024)
-    ap.add_argument("--scenes", nargs="*", default=None)
-    ap.add_argument("--out", default=RESULTS)
-    a = ap.parse_args()
+def main(argv=None):
+    a = bench.parse(argv)
+    if a.smoke:
+        vars(a).update(SMOKE)
+    candidates = SMOKE_CANDIDATES if a.smoke else CANDIDATES
     W, H = (int(v) for v in a.size.split("x"))
-    os.makedirs(a.cache, exist_ok=True)
+    cache = a.cache or (os.path.join(a.out, "cache") if a.smoke else os.path.join(RESULTS, "trade", "cache"))
+    os.makedirs(cache, exist_ok=True)
     suite = [s for s in scene_suite(W, H) if not a.scenes or s[0] in a.scenes]
     rows = []
-    bar = tqdm(total=len(suite) * 3, desc="views", file=sys.stderr)
+    bar = tqdm(total=len(suite) * len(a.views), desc="views", file=sys.stderr)
     for name, mesh, cams, radius in suite:
         escene = EmbreeScene(mesh)
-        for v, cam in enumerate(cams):
+        for v in a.views:
+            cam = cams[v]
             gb = render_gbuffer(mesh, cam)
-            ref, _ = cached_reference(a.cache, name, v, escene, cam, radius, a.spp)
+            ref, _ = cached_reference(cache, name, v, escene, cam, radius, a.spp)
             fg = gb.depth > 0
-            for label, c, cap in CANDIDATES:
+            for label, c, cap in candidates:
                 # the slab: thickness_per_radius; the extent model: capped at `thickness` (scene units)
                 cfg = dataclasses.replace(PRESETS["balanced"], thickness_per_extent=c, thickness_per_radius=cap) \
                     if c is None else dataclasses.replace(PRESETS["balanced"], thickness_per_extent=c,
@@ -64,16 +76,16 @@ def main():
                                  **score(ao, ref, fg)))
             bar.update(1)
     bar.close()
-    folds = scene_folds([s[0] for s in suite])
+    folds = scene_folds([s[0] for s in suite], min(a.folds, len(suite)))
     key = lambda r: r["setting"]  # noqa: E731
-    cv = {label: cross_validate(rows, fixed(label), folds, key=key) for label, _, _ in CANDIDATES}
+    cv = {label: cross_validate(rows, fixed(label), folds, key=key) for label, _, _ in candidates}
     chosen = cross_validate(rows, best_by(key, "ssim"), folds, key=key)
-    md = [f"Depth-only thickness candidates, {W}x{H}, every view of {len(suite)} scenes, {a.spp}-spp Embree "
-          f"references, `balanced` rays; {machine_info()}. Held out by scene: {len(folds)} folds "
-          "(vsao_torch.bench.scene_folds). Command: `python benchmarks/thickness.py`.", "",
+    md = [f"Depth-only thickness candidates, {W}x{H}, views {', '.join(map(str, a.views))} of {len(suite)} scenes, "
+          f"{a.spp}-spp Embree references, `balanced` rays. Held out by scene: {len(folds)} folds "
+          "(vsao_torch.bench.scene_folds).", "",
           "| candidate | SSIM | MAE | > 0.5 off | held-out SSIM (mean / worst fold) | held-out MAE (mean / worst) |",
           "|---|---|---|---|---|---|"]
-    for label, _, _ in CANDIDATES:
+    for label, _, _ in candidates:
         r = [x for x in rows if x["setting"] == label]
         m, w = cv[label]["mean"], cv[label]["worst"]
         md.append(f"| {label} | {np.mean([x['ssim'] for x in r]):.4f} | {np.mean([x['mae'] for x in r]):.4f} | "
@@ -86,19 +98,15 @@ def main():
     md += [f"| mean / worst | | {chosen['mean']['ssim']:.4f} / {chosen['worst']['ssim']:.4f} | "
            f"{chosen['mean']['mae']:.4f} / {chosen['worst']['mae']:.4f} | "
            f"{100 * chosen['mean']['gross']:.3f} / {100 * chosen['worst']['gross']:.3f} % |", "",
-           "Per scene kind (SSIM / MAE):", "", "| kind | " + " | ".join(l for l, _, _ in CANDIDATES) + " |",
-           "|---" * (len(CANDIDATES) + 1) + "|"]
+           "Per scene kind (SSIM / MAE):", "", "| kind | " + " | ".join(l for l, _, _ in candidates) + " |",
+           "|---" * (len(candidates) + 1) + "|"]
     for kind in sorted({r["kind"] for r in rows}):
         cells = []
-        for label, _, _ in CANDIDATES:
+        for label, _, _ in candidates:
             r = [x for x in rows if x["kind"] == kind and x["setting"] == label]
             cells.append(f"{np.mean([x['ssim'] for x in r]):.3f} / {np.mean([x['mae'] for x in r]):.4f}")
         md.append(f"| {kind} | " + " | ".join(cells) + " |")
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "thickness.json"), json.dumps(
-        dict(machine=machine_info(), size=[W, H], spp=a.spp, folds=folds, rows=rows, cv=cv, chosen=chosen), indent=1))
-    atomic_write_text(os.path.join(a.out, "thickness.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+    bench.write(dict(size=[W, H], spp=a.spp, folds=folds, rows=rows, cv=cv, chosen=chosen), "\n".join(md))
 
 
 if __name__ == "__main__":
