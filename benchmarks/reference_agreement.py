@@ -5,18 +5,16 @@ on real pybullet_data meshes it was never tuned on, and against analytic cases.
     python benchmarks/reference_agreement.py [--out benchmarks/results]
 
 Prints a table and writes reference_agreement.json and .md to --out.
+--smoke: the analytic cases and the bunny at 16x12, 4x4 brute-force strata.
 """
-import argparse
-import json
-import os
+import sys
 import time
 
 import numpy as np
 import trimesh
 
 from vsao_torch import Camera, as_mesh, look_at, mae, reference_ao
-from vsao_torch.bench import machine_info
-from vsao_torch.io import atomic_write_text
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.scenes import pybullet_data_path
 from vsao_torch.testing import bruteforce_ao
 
@@ -45,20 +43,25 @@ def analytic():
     return rows
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--width", type=int, default=48)
-    ap.add_argument("--height", type=int, default=36)
-    ap.add_argument("--strata", type=int, default=32, help="brute-force rays per pixel = strata^2")
-    ap.add_argument("--meshes", nargs="+", default=["bunny.obj", "teddy2_VHACD_CHs.obj"],
-                    help="pybullet_data meshes (also known: duck.obj); brute force costs minutes per mesh")
-    a = ap.parse_args()
-    results = {"machine": machine_info(), "scenes": [],
-               "analytic": []}
+bench = Benchmark("reference_agreement", __doc__)
+bench.parser.add_argument("--width", type=int, default=48, help="image width (default: %(default)s)")
+bench.parser.add_argument("--height", type=int, default=36, help="image height (default: %(default)s)")
+bench.parser.add_argument("--strata", type=int, default=32,
+                          help="brute-force rays per pixel = strata^2 (default: %(default)s)")
+bench.parser.add_argument("--meshes", nargs="+", default=["bunny.obj", "teddy2_VHACD_CHs.obj"],
+                          help="pybullet_data meshes (also known: duck.obj); brute force costs minutes per mesh")
+#: --smoke: one mesh, tiny, few brute-force rays.
+SMOKE = dict(width=16, height=12, strata=4, meshes=["bunny.obj"])
+
+
+def main(argv=None):
+    a = bench.parse(argv)
+    if a.smoke:
+        vars(a).update(SMOKE)
+    results = {"scenes": [], "analytic": []}
     for name, exact, got, se in analytic():
         print(f"analytic {name:<28} exact {exact:.3f}  reference {got:.5f}  |err| {abs(got - exact):.5f}  "
-              f"reported stderr {se:.5f}")
+              f"reported stderr {se:.5f}", file=sys.stderr)
         results["analytic"].append(dict(case=name, exact=exact, reference=got, abs_error=abs(got - exact), stderr=se))
     eyes = {"bunny.obj": (2.2, -2.6, 1.6), "teddy2_VHACD_CHs.obj": (-2.0, -2.4, 1.2), "duck.obj": (2.4, 2.0, 1.4)}
     radius = 0.5
@@ -78,17 +81,15 @@ def main():
                    embree_256spp_s=te, bruteforce_s=tb, bruteforce_spp=a.strata ** 2)
         results["scenes"].append(row)
         print(f"{name:<22} {row['triangles']:>6} tris {row['fg_pixels']:>5} px  MAE(Embree 256 spp, brute force "
-              f"{a.strata ** 2} spp) = {row['mae']:.4f}  mean AO {row['mean_ao']:.3f}  ({te:.2f} s vs {tb:.0f} s)")
-    os.makedirs(a.out, exist_ok=True)
-    atomic_write_text(os.path.join(a.out, "reference_agreement.json"), json.dumps(results, indent=1))
-    md = ["| mesh (pybullet_data, on a floor) | triangles | pixels | R | foreground MAE | mean AO |", "|---|---|---|---|---|---|"]
-    md += [f"| {r['mesh']} | {r['triangles']} | {r['fg_pixels']} | {r['radius']} | {r['mae']:.4f} | {r['mean_ao']:.3f} |"
-           for r in results["scenes"]]
-    md += ["", "| analytic case | exact | reference | abs error | reported stderr |", "|---|---|---|---|---|"]
-    md += [f"| {r['case']} | {r['exact']} | {r['reference']:.5f} | {r['abs_error']:.5f} | {r['stderr']:.5f} |"
-           for r in results["analytic"]]
-    atomic_write_text(os.path.join(a.out, "reference_agreement.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+              f"{a.strata ** 2} spp) = {row['mae']:.4f}  mean AO {row['mean_ao']:.3f}  ({te:.2f} s vs {tb:.0f} s)",
+              file=sys.stderr)
+    md = bench.table(["mesh (pybullet_data, on a floor)", "triangles", "pixels", "R", "foreground MAE", "mean AO"],
+                     [[r["mesh"], r["triangles"], r["fg_pixels"], r["radius"], f"{r['mae']:.4f}", f"{r['mean_ao']:.3f}"]
+                      for r in results["scenes"]])
+    md += "\n\n" + bench.table(["analytic case", "exact", "reference", "abs error", "reported stderr"],
+                               [[r["case"], f"{r['exact']}", f"{r['reference']:.5f}", f"{r['abs_error']:.5f}",
+                                 f"{r['stderr']:.5f}"] for r in results["analytic"]])
+    bench.write(results, md)
 
 
 if __name__ == "__main__":
