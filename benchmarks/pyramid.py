@@ -22,11 +22,11 @@ a row.
 
 Writes pyramid.json and pyramid.md under OUT; references are cached under
 OUT/cache (shared with the other benchmarks).
+
+--smoke: room_corner at 32x24, R = 1, depth only, 16-spp reference.
 """
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import os
 import statistics
@@ -36,10 +36,9 @@ import time
 import torch
 
 from vsao_torch import kernels, render_gbuffer, score, voxel_ao
-from vsao_torch.bench import cached_reference, machine_info
-from vsao_torch.bench.timing import measure
+from vsao_torch.bench import cached_reference
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_write_text
 from vsao_torch.methods.presets import PRESETS
 from vsao_torch.methods.pyramid import pyramid_rays
 from vsao_torch.methods.screen import edge_aware_blur, finish
@@ -51,6 +50,19 @@ SCENES = ("room_corner", "box_on_plane", "thin_chair", "kiva_shelf")
 RADII = (0.25, 0.5, 1.0, 2.0, 4.0)
 PRESET = PRESETS["balanced"]
 KERNEL_REPEATS = 5  # timed kernel runs per method (each 10-100 ms here): a median that a busy core moves less
+#: --smoke: one scene, one radius, tiny, a low-spp reference.
+SMOKE = dict(width=32, height=24, scenes=["room_corner"], radii=[1.0], modes=["depth"], spp=16)
+
+bench = Benchmark("pyramid", __doc__, repeats=KERNEL_REPEATS)
+bench.parser.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")
+bench.parser.add_argument("--height", type=int, default=120, help="image height (default: %(default)s)")
+bench.parser.add_argument("--scenes", nargs="*", default=list(SCENES), help="suite scenes (default: %(default)s)")
+bench.parser.add_argument("--radii", nargs="*", type=float, default=list(RADII), help="R (default: %(default)s)")
+bench.parser.add_argument("--modes", nargs="*", default=["depth", "mesh"], choices=["depth", "mesh"],
+                          help="depth-only voxels, mesh layers or both (default: both)")
+bench.parser.add_argument("--view", type=int, default=0,
+                          help="a tuning view: the study decides a preset (default: %(default)s)")
+bench.parser.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
 
 
 def make_voxels(mode, mesh, cam, gb, radius):
@@ -64,8 +76,8 @@ def make_voxels(mode, mesh, cam, gb, radius):
     return voxelize_mesh_embree(mesh, [cam], near, far, bins, solid=True, thickness_bins=t), near, far
 
 
-def run_case(mode, mesh, cam, gb, radius, ref):
-    """Rows (one per method) of one scene, mode and radius."""
+def run_case(mode, mesh, cam, gb, radius, ref, measure):
+    """Rows (one per method) of one scene, mode and radius; ``measure``: the kernels' timer (Timing.measure)."""
     vox, near, far = make_voxels(mode, mesh, cam, gb, radius)
     args = (vox, near, far, gb.depth, gb.normals, gb.K, radius, PRESET.directions)
     fg = gb.depth > 0
@@ -78,7 +90,7 @@ def run_case(mode, mesh, cam, gb, radius, ref):
                          raw_mean=float(raw[fg].mean()), **score(ao, ref, fg), **extra))
         return ao
 
-    steps_k, k_ms, _ = measure(lambda: kernels.march(*args, PRESET.steps), "cpu", KERNEL_REPEATS, None)
+    steps_k, k_ms, _ = measure(lambda: kernels.march(*args, PRESET.steps))
     t = time.perf_counter()
     steps_o = march_voxels_torch(*args, PRESET.steps)
     o_ms = (time.perf_counter() - t) * 1e3
@@ -89,7 +101,7 @@ def run_case(mode, mesh, cam, gb, radius, ref):
     t = time.perf_counter()
     dda = pyramid_rays(*args, max_level=0)
     o_ms = (time.perf_counter() - t) * 1e3
-    dda_k, k_ms, _ = measure(lambda: kernels.march(*args, 1, traversal="dda"), "cpu", KERNEL_REPEATS, None)
+    dda_k, k_ms, _ = measure(lambda: kernels.march(*args, 1, traversal="dda"))
     assert torch.equal(dda_k[fg], dda.ao[fg]), "dda kernel != the pyramid capped at level 0"
     dda_cells = float(dda.cells[fg_rays].double().mean())
     row("dda", dda.ao, dda_cells, o_ms, k_ms)
@@ -98,7 +110,7 @@ def run_case(mode, mesh, cam, gb, radius, ref):
     o_ms = (time.perf_counter() - t) * 1e3
     assert torch.equal(p.hit, dda.hit), "the pyramid's hits are not the dda's"
     # through the public dispatch: the time includes building the levels
-    pyr_k, k_ms, _ = measure(lambda: march_voxels(*args, 1, traversal="pyramid"), "cpu", KERNEL_REPEATS, None)
+    pyr_k, k_ms, _ = measure(lambda: march_voxels(*args, 1, traversal="pyramid"))
     assert torch.equal(pyr_k[fg], p.ao[fg]), "pyramid kernel != its oracle"
     row("pyramid", p.ao, float(p.cells[fg_rays].double().mean()), o_ms, k_ms)
     return rows
@@ -109,17 +121,18 @@ def mean(rows, key):
     return statistics.fmean(vals) if vals else float("nan")
 
 
-def write_md(path, rows, meta):
+def markdown(rows, meta):
+    """The study's report (the harness heads it with the machine, date and command)."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     lines = ["# Pyramid traversal study (issue 10, Build 2)", "",
-             f"`python benchmarks/pyramid.py` - {meta['machine']}; {meta['size']}, view {meta['view']} of "
+             f"{meta['size']}, view {meta['view']} of "
              f"{', '.join(meta['scenes'])}; reference Embree {meta['ref_spp']} spp; the `balanced` rays "
              f"({PRESET.directions} directions, bins R / {PRESET.bins_per_radius}) and blur for every method. "
              f"Run time {meta['run_s']:.0f} s.", "",
              "Means over the scenes. `cells/ray`: cells (or steps) a ray tests before it stops; the pyramid's "
              "hits are the DDA's, ray by ray (asserted), so its scores are the DDA's. Oracle ms: torch, one run, "
              "on a shared machine (noisy; the torch loops' cost is mostly per iteration, not per cell); kernel "
-             f"ms: numba ({meta.get('threads', '?')} threads), median of {KERNEL_REPEATS} after a warm-up, "
+             f"ms: numba ({meta.get('threads', '?')} threads), median of {meta['repeats']} after a warm-up, "
              "the three kernels one after the other (bitwise their oracles, asserted).", "",
              "An earlier design, measured with this script and dropped: a conservative pyramid that never "
              "descends (a cell at distance t at most t / cone across, capped by the clearance above the ray's "
@@ -151,7 +164,7 @@ def write_md(path, rows, meta):
     lines += ["## Per scene", "", "| mode | scene | R | method | SSIM | MAE | cells/ray |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['mode']} | {r['scene']} | {r['radius']:g} | {r['method']} | {r['ssim']:.4f} | {r['mae']:.4f} | "
               f"{r['cells_per_ray']:.1f} |" for r in rows]
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    return "\n".join(lines)
 
 
 def _threads():
@@ -163,22 +176,15 @@ def _threads():
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-    ap.add_argument("--width", type=int, default=160)
-    ap.add_argument("--height", type=int, default=120)
-    ap.add_argument("--scenes", nargs="*", default=list(SCENES))
-    ap.add_argument("--radii", nargs="*", type=float, default=list(RADII))
-    ap.add_argument("--modes", nargs="*", default=["depth", "mesh"], choices=["depth", "mesh"])
-    ap.add_argument("--view", type=int, default=0, help="a tuning view: the study decides a preset")
-    ap.add_argument("--spp", type=int, default=1024)
-    a = ap.parse_args(argv)
+    a = bench.parse(argv)
+    if a.smoke:
+        vars(a).update(SMOKE)
     start = time.perf_counter()
     suite = {s[0]: s for s in scene_suite(a.width, a.height)}
     cache = os.path.join(a.out, "cache")
     os.makedirs(cache, exist_ok=True)
-    meta = dict(machine=machine_info("cpu"), size=f"{a.width}x{a.height}", view=a.view, scenes=a.scenes,
-                radii=a.radii, ref_spp=a.spp, preset="balanced", backend=kernels.BACKEND, threads=_threads())
+    meta = dict(size=f"{a.width}x{a.height}", view=a.view, scenes=a.scenes, radii=a.radii, ref_spp=a.spp,
+                preset="balanced", backend=kernels.BACKEND, threads=_threads(), repeats=a.repeats)
     rows = []
     for name in a.scenes:
         _, mesh, cams, _ = suite[name]
@@ -188,13 +194,13 @@ def main(argv=None):
         for R in a.radii:
             ref, _ = cached_reference(cache, name, a.view, escene, cam, R, a.spp)
             for mode in a.modes:
-                for r in run_case(mode, mesh, cam, gb, R, ref):
+                for r in run_case(mode, mesh, cam, gb, R, ref, bench.timing.measure):
                     rows.append(dict(scene=name, mode=mode, radius=R, **r))
                     print(f"{name} {mode} R={R:g} {r['method']}: ssim {r['ssim']:.4f} mae {r['mae']:.4f} "
                           f"cells {r['cells_per_ray']:.1f} oracle {r['oracle_ms']:.0f} ms", file=sys.stderr, flush=True)
-                meta["run_s"] = time.perf_counter() - start
-                atomic_write_text(os.path.join(a.out, "pyramid.json"), json.dumps(dict(meta, rows=rows), indent=1))
-                write_md(os.path.join(a.out, "pyramid.md"), rows, meta)
+        # after every scene: an interrupted run keeps what it finished
+        meta["run_s"] = time.perf_counter() - start
+        bench.write(dict(meta, rows=rows), markdown(rows, meta))
     return 0
 
 
