@@ -27,8 +27,9 @@ erase contact shadows); and the candidate's change on CLEAN depth (max |dAO|,
 the same pixels on clean depth (a hole must not darken its neighbours).
 References are cached under OUT/cache/sensor_depth. Accuracy only: no timing
 is taken but the default's extra cost per map (under whatever load).
+
+--smoke: room_corner at 32x24, view 0, 16-spp reference, the Kinect model only.
 """
-import argparse
 import math
 import os
 import sys
@@ -39,9 +40,8 @@ import torch
 import torch.nn.functional as F
 
 from vsao_torch import normals_from_depth, render_gbuffer, voxel_ao
-from vsao_torch.bench import machine_info
-from vsao_torch.bench.trade import cached_reference, write_json
-from vsao_torch.io import atomic_write_text
+from vsao_torch.bench.harness import Benchmark
+from vsao_torch.bench.trade import cached_reference
 from vsao_torch.methods.screen import depth_noise
 from vsao_torch.metrics import mae, ssim
 from vsao_torch.scenes import scene_suite
@@ -109,17 +109,21 @@ def candidates(depth, K, R):
     return out
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--width", type=int, default=160)
-    ap.add_argument("--height", type=int, default=120)
-    ap.add_argument("--scenes", default=",".join(SCENES))
-    ap.add_argument("--views", default="0,1,2")
-    ap.add_argument("--spp", type=int, default=1024)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
+bench = Benchmark("sensor_depth", __doc__, threads=1)
+bench.parser.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")
+bench.parser.add_argument("--height", type=int, default=120, help="image height (default: %(default)s)")
+bench.parser.add_argument("--scenes", default=",".join(SCENES), help="suite scenes, comma-separated (default: %(default)s)")
+bench.parser.add_argument("--views", default="0,1,2", help="views per scene, comma-separated (default: %(default)s)")
+bench.parser.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
+#: --smoke: one scene, one view, tiny.
+SMOKE = dict(width=32, height=24, scenes="room_corner", views="0", spp=16)
+
+
+def main(argv=None):
+    a = bench.parse(argv)
+    if a.smoke:
+        vars(a).update(SMOKE)
+    models = MODELS[:1] if a.smoke else MODELS
     cache = os.path.join(a.out, "cache", "sensor_depth")
     os.makedirs(cache, exist_ok=True)
     suite = {n: (m, c, r) for n, m, c, r in scene_suite(a.width, a.height)}
@@ -135,7 +139,7 @@ def main():
             for c, ao in clean.items():  # what each candidate does to clean depth
                 clean_change[c] = max(clean_change.get(c, 0.0), float((ao - clean["off"]).abs().max()))
             base = clean["off"]
-            for model in MODELS:
+            for model in models:
                 nd = sensor_depth(d, model, seed=100 * v + len(name))
                 has = nd > 0
                 flat, occ = has & (ref > FLAT), has & (ref < OCCLUDED)
@@ -166,20 +170,18 @@ def main():
                 extra_ms.append(((t1 - t0) - (time.perf_counter() - t1)) * 1e3)
             print(f"{name} view {v} done", file=sys.stderr, flush=True)
     rows = []
-    for model in MODELS:
+    for model in models:
         for c in clean_change:
             sel = [r for r in per_view if r["model"] == model and r["candidate"] == c]
             mean = {k: float(np.nanmean([r[k] for r in sel])) for k in sel[0] if isinstance(sel[0][k], float)}
             rows.append(dict(model=model, candidate=c, views=len(sel), clean_change_max=clean_change[c], **mean))
-    meta = dict(machine=machine_info(), width=a.width, height=a.height, scenes=a.scenes.split(","), views=views,
+    meta = dict(width=a.width, height=a.height, scenes=a.scenes.split(","), views=views,
                 spp=a.spp, preset="balanced", flat=FLAT, occluded=OCCLUDED,
                 extra_ms_median=float(np.median(extra_ms)))
-    write_json(os.path.join(a.out, "sensor_depth.json"), dict(meta=meta, rows=rows, per_view=per_view, holes=holes))
     md = [f"# Sensor depth: depth-only `balanced` on RGB-D-like depth\n",
-          f"{a.width}x{a.height}, scenes {', '.join(meta['scenes'])}, views {a.views}, 1024-spp Embree reference; "
+          f"{a.width}x{a.height}, scenes {', '.join(meta['scenes'])}, views {a.views}, {a.spp}-spp Embree reference; "
           f"normals estimated from the (noisy) depth. Flat: reference AO > {FLAT}; occluded: < {OCCLUDED}. "
-          f"`clean dAO max`: the candidate's largest change on clean depth (0: bit for bit). "
-          f"Reproduce: `python benchmarks/sensor_depth.py`.\n",
+          f"`clean dAO max`: the candidate's largest change on clean depth (0: bit for bit).\n",
           "| noise | candidate | flat AO noisy | flat AO clean | SSIM | MAE | SSIM clean | MAE clean | "
           "mean abs(AO - clean AO) | occluded AO noisy / clean / reference | clean dAO max |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -190,15 +192,14 @@ def main():
                   f"{r['clean_change_max']:.2g} |")
     md += ["", "Holes (no noise; depth 0 at edges and dropouts), mean AO of the pixels next to a hole:", "",
            "| noise model's holes | pixels | AO with holes | AO clean | reference |", "|---|---|---|---|---|"]
-    for model in MODELS:
+    for model in models:
         sel = [h for h in holes if h["model"] == model]
         md.append(f"| {model} | {sum(h['pixels'] for h in sel)} | "
                   f"{np.mean([h['holes_ao'] for h in sel]):.4f} | {np.mean([h['clean_ao'] for h in sel]):.4f} | "
                   f"{np.mean([h['ref_ao'] for h in sel]):.4f} |")
     md += ["", f"Default's extra time per map (noise estimate, normal averaging; median, under load): "
-           f"{meta['extra_ms_median']:.1f} ms. Machine: {meta['machine']}."]
-    atomic_write_text(os.path.join(a.out, "sensor_depth.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+           f"{meta['extra_ms_median']:.1f} ms."]
+    bench.write(dict(meta=meta, rows=rows, per_view=per_view, holes=holes), "\n".join(md))
 
 
 if __name__ == "__main__":
