@@ -23,10 +23,11 @@ depth only; the mesh layers' voxelization (once per bins setting; it does
 not depend on the rays) + march + blur with mesh layers. References (1024
 spp) are cached under OUT/../cache, shared with benchmarks/accuracy_suite.py.
 Writes tune.json and tune.md to OUT.
+
+--smoke: box_on_plane and room_corner at 32x24, view 0, 16 spp, today's presets' values only
+(references cached under --out).
 """
-import argparse
 import itertools
-import json
 import os
 import sys
 
@@ -34,10 +35,9 @@ import numpy as np
 from tqdm import tqdm
 
 from vsao_torch import render_gbuffer, score
-from vsao_torch.bench import best_by, cached_reference, cross_validate, fixed, machine_info, scene_folds
-from vsao_torch.bench.timing import measure
+from vsao_torch.bench import best_by, cached_reference, cross_validate, fixed, scene_folds
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_write_text
 from vsao_torch.methods.presets import PRESETS, OrientedPreset
 from vsao_torch.methods.vsao import oriented_ao
 from vsao_torch.scenes import scene_suite
@@ -51,6 +51,32 @@ BUDGET_SLACK = 0.10
 DIRECTIONS = (4, 6, 8, 12, 16, 24)
 STEPS = (4, 6, 8, 10, 16)  # 6, 10 and 16: today's presets
 BINS_PER_RADIUS = (12, 24, 48)
+#: --smoke: two scenes (two folds), one view, tiny; the grid is then today's presets' own values.
+SMOKE = dict(width=32, height=24, spp=16, scenes=["box_on_plane", "room_corner"], time_scenes=["box_on_plane"],
+             directions=[], steps=[], bins_per_radius=[])
+
+#: The results' file stem (results/tune/tune.{json,md}, which the docs read), not the script's.
+STEM = "tune"
+
+bench = Benchmark("tune_presets", __doc__, repeats=3, budget_s=3.0,
+                  out=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "tune"))
+ap = bench.parser
+ap.add_argument("--width", type=int, default=240, help="image width (default: %(default)s)")
+ap.add_argument("--height", type=int, default=180, help="image height (default: %(default)s)")
+ap.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
+ap.add_argument("--scenes", nargs="*", default=None, help="suite scenes (default: all)")
+ap.add_argument("--time-scenes", nargs="*", default=["kiva_shelf", "city_block", "thin_chair"],
+                help="scenes whose view 0 is timed (time depends on the setting, not the scene)")
+ap.add_argument("--thickness", type=float, default=0.5, help="depth-only thickness, fraction of R")
+ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene")
+ap.add_argument("--directions", type=int, nargs="*", default=list(DIRECTIONS), help="grid (default: DIRECTIONS)")
+ap.add_argument("--steps", type=int, nargs="*", default=list(STEPS), help="grid (default: STEPS)")
+ap.add_argument("--bins-per-radius", type=int, nargs="*", default=list(BINS_PER_RADIUS),
+                help="grid (default: BINS_PER_RADIUS)")
+ap.add_argument("--modes", nargs="+", default=["depth", "mesh"], choices=["depth", "mesh"],
+                help="depth-only voxels, mesh layers or both (default: both)")
+ap.add_argument("--cache", default=None,
+                help="reference cache (default: OUT/../cache, shared with accuracy_suite; with --smoke OUT/cache)")
 
 
 def pareto(points):
@@ -63,26 +89,15 @@ def pareto(points):
     return front
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "tune"))
-    ap.add_argument("--width", type=int, default=240)
-    ap.add_argument("--height", type=int, default=180)
-    ap.add_argument("--spp", type=int, default=1024)
-    ap.add_argument("--scenes", nargs="*", default=None)
-    ap.add_argument("--time-scenes", nargs="*", default=["kiva_shelf", "city_block", "thin_chair"],
-                    help="scenes whose view 0 is timed (time depends on the setting, not the scene)")
-    ap.add_argument("--thickness", type=float, default=0.5, help="depth-only thickness, fraction of R")
-    ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene")
-    ap.add_argument("--directions", type=int, nargs="+", default=list(DIRECTIONS), help="grid (default: DIRECTIONS)")
-    ap.add_argument("--steps", type=int, nargs="+", default=list(STEPS), help="grid (default: STEPS)")
-    ap.add_argument("--bins-per-radius", type=int, nargs="+", default=list(BINS_PER_RADIUS),
-                    help="grid (default: BINS_PER_RADIUS)")
-    ap.add_argument("--modes", nargs="+", default=["depth", "mesh"], choices=["depth", "mesh"])
-    a = ap.parse_args()
-    cache = os.path.join(os.path.dirname(a.out), "cache")
+def main(argv=None):
+    a = bench.parse(argv)
+    views = VIEWS
+    if a.smoke:
+        vars(a).update(SMOKE)
+        views = VIEWS[:1]
+    cache = a.cache or os.path.join(a.out if a.smoke else os.path.dirname(a.out), "cache")
     os.makedirs(cache, exist_ok=True)
-    os.makedirs(a.out, exist_ok=True)
+    measure = bench.timing.measure
     suite = [s for s in scene_suite(a.width, a.height) if not a.scenes or s[0] in a.scenes]
     # Today's presets are always on the grid: each is the baseline of its choice.
     directions = sorted(set(a.directions) | {PRESETS[p].directions for p in ("fast", "balanced", "accurate")})
@@ -92,10 +107,10 @@ def main():
     names = [s[0] for s in suite]
     time_scenes = [n for n in a.time_scenes if n in names] or names[:1]
     rows = []
-    bar = tqdm(total=len(suite) * len(VIEWS), desc="views", file=sys.stderr)
+    bar = tqdm(total=len(suite) * len(views), desc="views", file=sys.stderr)
     for name, mesh, cams, radius in suite:
         escene = EmbreeScene(mesh)
-        for v in VIEWS:
+        for v in views:
             cam = cams[v]
             gb = render_gbuffer(mesh, cam)
             ref, _ = cached_reference(cache, name, v, escene, cam, radius, a.spp)
@@ -109,7 +124,7 @@ def main():
                 vox, vox_ms = None, 0.0
                 if "mesh" in a.modes:
                     vox, vox_ms, _ = measure(lambda: kernels.voxelize_mesh(mesh, [cam], near, far, bins, solid=True,
-                                                                           thickness_bins=t_bins), repeats=3)
+                                                                           thickness_bins=t_bins))
                 for dirs, steps in itertools.product(directions, steps_grid):
                     # depth only: the presets' thickness model (the extent, c of `balanced`); mesh layers:
                     # --thickness behind open surfaces, as mesh_voxel_ao packs them
@@ -122,7 +137,7 @@ def main():
                     for mode, run, extra in [m for m in (("depth", run_d, 0.0), ("mesh", run_m, vox_ms))
                                              if m[0] in a.modes]:
                         if timed:
-                            ao, ms, _ = measure(run, repeats=3)
+                            ao, ms, _ = measure(run)
                             ms += extra
                         else:
                             ao, ms = run(), float("nan")
@@ -161,18 +176,14 @@ def main():
             choices.append(dict(mode=mode, preset=name, budget_ms=budget, today=list(today), today_cv=base,
                                 chosen_per_fold=[list(f["setting"]) for f in cv["folds"]], cv=cv,
                                 chosen_on_all=list(rule(rows))))
-    machine = machine_info()
-    atomic_write_text(os.path.join(a.out, "tune.json"), json.dumps(
-        dict(machine=machine, size=[a.width, a.height], spp=a.spp, views=list(VIEWS), folds=folds,
-             budget_slack=BUDGET_SLACK, scenes=names, rows=rows, table=table, choices=choices), indent=1))
 
     def cv_cells(cv):
         m, w = cv["mean"], cv["worst"]
         return (f"{m['ssim']:.4f} / {w['ssim']:.4f} | {m['mae']:.4f} / {w['mae']:.4f} | "
                 f"{100 * m['gross']:.2f} / {100 * w['gross']:.2f} %")
 
-    md = [f"Preset tuning on every view ({', '.join(map(str, VIEWS))}) of {len(suite)} suite scenes, held out by "
-          f"scene ({len(folds)} folds stratified by kind), {a.width}x{a.height}, {a.spp}-spp references; {machine}. "
+    md = [f"Preset tuning on views {', '.join(map(str, views))} of {len(suite)} suite scenes, held out by "
+          f"scene ({len(folds)} folds stratified by kind), {a.width}x{a.height}, {a.spp}-spp references. "
           "SSIM / MAE / > 0.5 off: mean over every scene and view (all), and cross-validated by scene: mean over "
           "folds / worst fold (held out). ms: view 0 of the time scenes.", ""]
     md += [f"- fold {i}: {', '.join(f)}" for i, f in enumerate(folds)] + [""]
@@ -194,8 +205,8 @@ def main():
                       f"{cv_cells(ch['today_cv']).replace(' | ', ', ')} | {cv_cells(ch['cv']).replace(' | ', ', ')} | "
                       f"{'; '.join(fmt(k) for k in ch['chosen_per_fold'])} | {fmt(ch['chosen_on_all'])} |")
         md.append("")
-    atomic_write_text(os.path.join(a.out, "tune.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
+    bench.write(dict(size=[a.width, a.height], spp=a.spp, views=list(views), folds=folds, budget_slack=BUDGET_SLACK,
+                     scenes=names, rows=rows, table=table, choices=choices), "\n".join(md), stem=STEM)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,8 @@ SMOKE_TIMEOUT_S = 300
 #: Scripts whose smallest run still takes more than ~10 s on 2 busy cores: each starts fresh
 #: processes that import torch and compile numba kernels with an empty cache, which is what they measure.
 SLOW = {"first_call", "dataset_speed", "kernels_speed", "kernel_strategies"}
+#: Results' file stems that are not the script's name (the docs read results/tune/tune.md).
+STEMS = {"tune_presets": "tune"}
 
 
 def _snapshot(folder):
@@ -47,10 +49,11 @@ def test_smoke(name, tmp_path):
     r = subprocess.run([sys.executable, os.path.join("benchmarks", f"{name}.py"), "--smoke", "--out", str(out)],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=SMOKE_TIMEOUT_S)
     assert r.returncode == 0, f"{name} --smoke exited {r.returncode}:\n{r.stdout[-2000:]}\n{r.stderr[-4000:]}"
-    data = json.loads((out / f"{name}.json").read_text())
+    stem = STEMS.get(name, name)
+    data = json.loads((out / f"{stem}.json").read_text())
     assert data["machine"] and f"benchmarks/{name}.py" in data["command"] and "--smoke" in data["command"]
     assert data["smoke"] is True
-    md = (out / f"{name}.md").read_text()
+    md = (out / f"{stem}.md").read_text()
     assert md.startswith("Machine: ") and md.strip().count("\n") >= 2, md
     assert _snapshot(BENCH) == before, "a smoke run wrote into benchmarks/"
 
