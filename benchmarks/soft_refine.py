@@ -43,11 +43,9 @@ the hard AO's MAE against the target and the depth MAE over the hole pixels.
     python benchmarks/soft_refine.py [--iters 60] [--spp 512] [--threads 1] [--out benchmarks/results]
 
 Writes soft_refine.json, soft_refine.md and soft_refine.png to OUT.
+--smoke: the demo scene only at 24x18, 1 iteration, 16-spp reference.
 """
-import argparse
-import json
 import math
-import os
 import statistics
 import sys
 import time
@@ -56,9 +54,9 @@ import torch
 import torch.nn.functional as F
 
 import vsao_torch as vs
-from vsao_torch.bench import machine_info
+from vsao_torch.bench.harness import Benchmark
 from vsao_torch.checks import foreground
-from vsao_torch.io import atomic_path, atomic_write_text
+from vsao_torch.io import atomic_path
 
 #: Depth-proportional noise std (0.4 %: a structured-light sensor at a few
 #: metres has about 1 cm at 2.5 m). At the demo's depths (3.5-9.6) this is
@@ -197,12 +195,14 @@ def refine(objective, obs, z0, truth, fg, holes, K, targets, fit, ao_kw, iters):
     return curve, end
 
 
-def scenes(width, height):
-    """(name, mesh, camera, R): the demo scene and view 0 of the suite's hard cases."""
+def scenes(width, height, suite=SUITE):
+    """(name, mesh, camera, R): the demo scene and view 0 of the ``suite`` scenes (default the hard cases)."""
     mesh, cam = vs.demo_scene(width, height)
     out = [("demo", mesh, cam, 1.0)]
+    if not suite:
+        return out
     out += [(name, mesh, cams[0], radius) for name, mesh, cams, radius in vs.scene_suite(width, height)
-            if name in SUITE]
+            if name in suite]
     return out
 
 
@@ -233,19 +233,22 @@ def plot(path, results):
     plt.close(fig)
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
-    ap.add_argument("--iters", type=int, default=60)
-    ap.add_argument("--spp", type=int, default=512, help="Embree reference rays per pixel")
-    ap.add_argument("--width", type=int, default=160)
-    ap.add_argument("--height", type=int, default=120)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (1: on a shared 2-core machine 2 threads ran 5x slower per step)")
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
+# --threads 1: on a shared 2-core machine 2 threads ran 5x slower per step
+bench = Benchmark("soft_refine", __doc__, threads=1)
+bench.parser.add_argument("--iters", type=int, default=60, help="Adam steps per objective (default: %(default)s)")
+bench.parser.add_argument("--spp", type=int, default=512, help="Embree reference rays per pixel (default: %(default)s)")
+bench.parser.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")
+bench.parser.add_argument("--height", type=int, default=120, help="image height (default: %(default)s)")
+#: --smoke: the demo scene only, tiny, one step.
+SMOKE = dict(iters=1, spp=16, width=24, height=18)
+
+
+def main(argv=None):
+    a = bench.parse(argv)
+    if a.smoke:
+        vars(a).update(SMOKE)
     results = []
-    for seed, (name, mesh, cam, radius) in enumerate(scenes(a.width, a.height)):
+    for seed, (name, mesh, cam, radius) in enumerate(scenes(a.width, a.height, () if a.smoke else SUITE)):
         gb = vs.render_gbuffer(mesh, cam)
         truth, K = gb.depth.double(), gb.K.double()
         fg = foreground(truth)  # the target's G-buffer decides what is foreground
@@ -276,14 +279,10 @@ def main():
                       f"depth MAE {c['depth_mae'][0]:.5f} -> {c['depth_mae'][-1]:.5f}  "
                       f"({sum(c['seconds']):.0f} s)", file=sys.stderr, flush=True)
             results.append(res)
-    machine = machine_info()
-    os.makedirs(a.out, exist_ok=True)
     meta = dict(noise_rel=NOISE_REL, quant_rel=QUANT_REL, blobs=BLOBS, blob_radius=BLOB_RADIUS, band=BAND,
                 edge_rel=EDGE_REL, softness=SOFTNESS, lr=LR, huber_delta=HUBER_DELTA, w_data=W_DATA, w_reg=W_REG,
                 iters=a.iters, spp=a.spp)
-    atomic_write_text(os.path.join(a.out, "soft_refine.json"),
-                      json.dumps(dict(machine=machine, settings=meta, results=results), indent=1))
-    md = [f"Machine: {machine}. {a.width}x{a.height}, `balanced`, softness {SOFTNESS} R, Adam lr {LR} noise stds, "
+    md = [f"{a.width}x{a.height}, `balanced`, softness {SOFTNESS} R, Adam lr {LR} noise stds, "
           f"{a.iters} iterations; noise {NOISE_REL:.1%} of depth, quantised to {QUANT_REL:.2%} of the median depth, "
           f"holes filled by neighbour mean; foreground from the target's G-buffer. Depth errors in scene units "
           f"over the foreground (holes: over the filled hole pixels). AO loss: mean (soft AO - target)^2.", "",
@@ -297,9 +296,8 @@ def main():
                       f"{c['depth_mae'][-1]:.4f} | {c['depth_rmse'][0]:.4f} | {c['depth_rmse'][-1]:.4f} | "
                       f"{res['hole_depth_mae_start']:.4f} | {e['hole_depth_mae']:.4f} | {e['hard_ao_mae']:.4f} | "
                       f"{statistics.median(c['seconds'] or [math.nan]):.2f} |")
-    atomic_write_text(os.path.join(a.out, "soft_refine.md"), "\n".join(md) + "\n")
-    plot(os.path.join(a.out, "soft_refine.png"), results)
-    print("\n".join(md))
+    bench.write(dict(settings=meta, results=results), "\n".join(md))
+    plot(bench.path("soft_refine.png"), results)
 
 
 if __name__ == "__main__":
