@@ -46,10 +46,10 @@ References (1024 spp) are read from OUT/cache, shared with the accuracy
 suite (computed there if missing). Writes soft_fit.json, soft_fit.md and
 soft_fit.png (loss curves and the grid) to OUT. k fits over three quarters of
 99 views each: hours on 2 cores (--scenes and --folds make it smaller).
+--smoke: box_on_plane and room_corner (two folds) at 24x18, view 0, 16 spp, one
+descent step, no accurate fit, two grid points.
 """
-import argparse
 import dataclasses
-import json
 import math
 import os
 import sys
@@ -63,8 +63,9 @@ from tqdm import tqdm
 
 import vsao_torch as vs
 from vsao_torch import kernels
-from vsao_torch.bench import cached_reference, machine_info, scene_folds
-from vsao_torch.io import atomic_path, atomic_write_text
+from vsao_torch.bench import cached_reference, scene_folds
+from vsao_torch.bench.harness import Benchmark
+from vsao_torch.io import atomic_path
 from vsao_torch.methods.presets import get_preset
 from vsao_torch.methods.soft import soft_oriented_ao, straight_through
 from vsao_torch.scenes import scene_suite
@@ -181,8 +182,8 @@ class Views:
         self.ref_stats = ssim_stats(self.ref, self.fg)
 
 
-def load(cache, width, height, spp, scenes=None):
-    """scene -> (items, references) of every view of every suite scene (or of ``scenes``)."""
+def load(cache, width, height, spp, scenes=None, views=None):
+    """scene -> (items, references) of every view (or of ``views``) of every suite scene (or of ``scenes``)."""
     per = {}
     for name, mesh, cams, radius in scene_suite(width, height):
         if scenes and name not in scenes:
@@ -190,6 +191,8 @@ def load(cache, width, height, spp, scenes=None):
         gb = vs.render_gbuffer(mesh, cams)
         items, refs = per.setdefault(name, ([], []))
         for v, cam in enumerate(cams):
+            if views is not None and v not in views:
+                continue
             ref, _ = cached_reference(cache, name, v, mesh, cam, radius, spp)
             items.append((name, v, radius, mesh, cam, gb.depth[v:v + 1], gb.normals[v:v + 1], gb.K[v:v + 1]))
             refs.append(ref)
@@ -315,7 +318,7 @@ def fit_fold(tuning, held, a):
 
     # The grid check: hard march at each tau, (p, k) fitted there.
     grid = []
-    for tau in GRID:
+    for tau in a.grid:
         ao = hard_ao(tuning, "balanced", tau)
         tm = Tone()
         grid.append(dict(tau=tau, loss=fit_tone(tm, ao, tuning), loss_raw=float(loss_fn(ao, tuning)),
@@ -382,25 +385,31 @@ def merge_folds(variants):
     return list(out.values())
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"))
-    ap.add_argument("--iters", type=int, default=8, help="descent steps per balanced fit")
-    ap.add_argument("--accurate-iters", type=int, default=3, help="descent steps of accurate (0: skip it)")
-    ap.add_argument("--width", type=int, default=240)
-    ap.add_argument("--height", type=int, default=180)
-    ap.add_argument("--spp", type=int, default=1024)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (default 1: on 2 shared cores, 2 threads made a view's march swing from "
-                         "0.2 s to 17 s as other work took a core; 1 thread held 0.25 s)")
-    ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene")
-    ap.add_argument("--scenes", nargs="*", default=None, help="suite scenes (default: all)")
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
+bench = Benchmark("soft_fit", __doc__, threads=1)
+ap = bench.parser
+ap.add_argument("--iters", type=int, default=8, help="descent steps per balanced fit (default: %(default)s)")
+ap.add_argument("--accurate-iters", type=int, default=3, help="descent steps of accurate (0: skip it; default: %(default)s)")
+ap.add_argument("--width", type=int, default=240, help="image width (default: %(default)s)")
+ap.add_argument("--height", type=int, default=180, help="image height (default: %(default)s)")
+ap.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
+ap.add_argument("--folds", type=int, default=4, help="folds of the hold-out by scene (default: %(default)s)")
+ap.add_argument("--scenes", nargs="*", default=None, help="suite scenes (default: all)")
+# --threads defaults to 1: on 2 shared cores, 2 threads made a view's march swing from 0.2 s to 17 s as other
+# work took a core; 1 thread held 0.25 s.
+#: --smoke: two scenes (two folds), one view, tiny, one step, two grid points.
+SMOKE = dict(iters=1, accurate_iters=0, width=24, height=18, spp=16, folds=2, scenes=["box_on_plane", "room_corner"],
+             views=[0], grid=GRID[2:4])
+
+
+def main(argv=None):
+    a = bench.parse(argv)
+    a.views, a.grid = None, GRID
+    if a.smoke:
+        vars(a).update(SMOKE)
     t_start = time.perf_counter()
     cache = os.path.join(a.out, "cache")
     os.makedirs(cache, exist_ok=True)
-    per = load(cache, a.width, a.height, a.spp, a.scenes)
+    per = load(cache, a.width, a.height, a.spp, a.scenes, a.views)
     names = list(per)
     folds = scene_folds(names, min(a.folds, len(names)))
     fits, grid, variants = [], [], []
@@ -414,21 +423,17 @@ def main():
         variants += [dict(x, fold=i) for x in v]
     variants = merge_folds(variants)
 
-    machine = machine_info()
     total_s = time.perf_counter() - t_start
-    atomic_write_text(os.path.join(a.out, "soft_fit.json"), json.dumps(
-        dict(machine=machine, size=[a.width, a.height], spp=a.spp, folds=folds, loss="(1 - SSIM) + MAE, means over views", fits=fits, grid=grid,
-             variants=variants, total_s=total_s), indent=1))
-    md = report(fits, grid, variants, machine, a, total_s, folds)
-    atomic_write_text(os.path.join(a.out, "soft_fit.md"), "\n".join(md) + "\n")
-    print("\n".join(md))
-    figure(fits, grid, os.path.join(a.out, "soft_fit.png"))
+    md = report(fits, grid, variants, a, total_s, folds)
+    bench.write(dict(size=[a.width, a.height], spp=a.spp, folds=folds, loss="(1 - SSIM) + MAE, means over views",
+                     fits=fits, grid=grid, variants=variants, total_s=total_s), "\n".join(md))
+    figure(fits, grid, bench.path("soft_fit.png"), a.grid)
 
 
-def report(fits, grid, variants, machine, a, total_s, folds):
+def report(fits, grid, variants, a, total_s, folds):
     md = [f"Held out by scene: {len(folds)} folds (stratified by kind); each fold fitted on every view of the other "
           f"folds' scenes and scored on every view of its own; {a.width}x{a.height}, "
-          f"{a.spp}-spp Embree references; {machine}; {total_s / 60:.1f} min in all. Loss (1 - SSIM) + MAE. "
+          f"{a.spp}-spp Embree references; {total_s / 60:.1f} min in all. Loss (1 - SSIM) + MAE. "
           "Every score below is of the hard estimator, `ao = (1 - k (1 - VSAO(T = tau R))).clamp(0, 1) ** p`.", "",
           ""] + [f"- fold {i}: {', '.join(f)}" for i, f in enumerate(folds)] + ["", "Fits (tau = T / R):", "",
           "| fold | preset | gradient | steps | tau | p | k | hard loss start -> end | minutes |",
@@ -488,7 +493,7 @@ def verdicts(variants):
     return out
 
 
-def figure(fits, grid, path):
+def figure(fits, grid, path, ticks=GRID):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -513,7 +518,7 @@ def figure(fits, grid, path):
         ax1.plot([g["tau"] for g in pts], [g["loss"] for g in pts], "k.-", label=f"grid: hard, tone fitted, fold {fold}")
         ax1.plot([g["tau"] for g in pts], [g["loss_raw"] for g in pts], "k:", label=f"grid: hard, no tone, fold {fold}")
     ax1.set_xscale("log")
-    ax1.set_xticks(GRID, [f"{g:g}" for g in GRID], fontsize=7)
+    ax1.set_xticks(ticks, [f"{g:g}" for g in ticks], fontsize=7)
     ax1.minorticks_off()
     ax1.set_xlabel("tau = T / R (balanced)")
     ax1.legend(fontsize=7)
