@@ -2,9 +2,10 @@
 
     python benchmarks/trade.py [--out benchmarks/results/trade] [--full] [--scenes ...] [--sizes 320x240 ...]
 
-Default (a light subset, about 12 minutes on 2 cores): three suite scenes at
-320x240 and the cost study up to 1280x720. ``--full``: every scene, 320x240 to
-1920x1080, more settings. See vsao_torch/bench/ for what is timed and how.
+Default: every scene of the suite at 320x240 and the cost study up to 1280x720 (hours on 2 cores);
+``--quick``: six scenes; ``--full``: 320x240 to 1920x1080, more settings. ``--smoke``: box_on_plane
+at 32x24, view 0, a 16-spp reference, each family's default setting, no cost study (seconds).
+See vsao_torch/bench/ for what is timed and how.
 """
 import os
 import sys
@@ -12,7 +13,4 @@ import sys
 from vsao_torch.bench import main
 
 if __name__ == "__main__":
-    argv = sys.argv[1:]
-    if not any(a == "--out" or a.startswith("--out=") for a in argv):
-        argv = ["--out", os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "trade")] + argv
-    sys.exit(main(argv))
+    sys.exit(main(out=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "trade"), description=__doc__))

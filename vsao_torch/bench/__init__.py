@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import sys
 import time
 
@@ -24,11 +25,16 @@ from .harness import Benchmark
 from .folds import DEFAULT_FOLDS, FOLD_SEED, best_by, cross_validate, fixed, scene_folds
 from .report import cost_figure, cost_tables, fastest_reaching, pareto_figure, trade_tables
 from .timing import Timing, machine_info, measure, peak_memory
-from .trade import FAMILIES, LIGHT_SCENES, SIZES, VIEWS, cached_reference, run_trade, trade_settings
+from .trade import FAMILIES, LIGHT_SCENES, SIZES, VIEWS, cached_reference, default_settings, run_trade, trade_settings
 
 __all__ = ["trade_settings", "run_trade", "run_cost", "cached_reference", "measure", "peak_memory", "machine_info",
            "fastest_reaching", "trade_tables", "cost_tables", "pareto_figure", "cost_figure", "add_arguments",
            "run", "main", "Benchmark", "scene_folds", "cross_validate", "fixed", "best_by"]
+
+#: ``--smoke``: the smallest trade, in a few seconds (one tiny scene, one view, a low-spp
+#: reference, each family's default setting, no cost study).
+SMOKE = dict(scenes=["box_on_plane"], sizes=[(32, 24)], views=[0], ref_spp=16, radius_scales=[1.0],
+             skip_cost=True, full=False, quick=False)
 
 
 def _size(s):
@@ -43,8 +49,20 @@ def _size(s):
     return w, h
 
 
-def add_arguments(p):
-    p.add_argument("--out", default="vsao_bench", help="output folder (default: ./vsao_bench)")
+def add_arguments(p, common: bool = True):
+    """The trade's flags on ``p`` (``vsao bench``); ``common=False``: without the ones the
+    harness's parser already has (--out, --threads, --device, --repeats, --smoke:
+    ``benchmarks/trade.py``)."""
+    if common:
+        p.add_argument("--out", default="vsao_bench", help="output folder (default: ./vsao_bench)")
+        p.add_argument("--repeats", type=int, default=3, help="timed runs per point after the warm-up, at most "
+                                                              "(default: %(default)s)")
+        p.add_argument("--device", default="cpu",
+                       help="torch device for VSAO and the peers (Embree is CPU; default: %(default)s)")
+        p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+        p.add_argument("--smoke", action="store_true",
+                       help="the smallest trade in a few seconds (box_on_plane at 32x24, view 0, 16-spp reference, "
+                            "each family's default setting, no cost study): a check that it runs, not a measurement")
     p.add_argument("--full", action="store_true",
                    help="the full sweep: 320x240 to 1920x1080, radius x0.5 x1 x2, more settings (many hours on 2 cores)")
     p.add_argument("--scenes", nargs="+", default=None, help="suite scenes (default: the whole suite)")
@@ -61,16 +79,37 @@ def add_arguments(p):
     p.add_argument("--radius-scales", nargs="+", type=float, default=None,
                    help="multiply each scene's radius (default 1; with --full 0.5 1 2); each is its own case")
     p.add_argument("--ref-spp", type=int, default=1024, help="reference rays per pixel (>= 1024 advised)")
-    p.add_argument("--repeats", type=int, default=3, help="timed runs per point after the warm-up, at most")
-    p.add_argument("--device", default="cpu", help="torch device for VSAO and the peers (Embree is CPU)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--replot", action="store_true",
                    help="measure nothing: rewrite the tables and plots from the JSON files in --out")
     p.add_argument("--skip-trade", action="store_true", help="only the cost study")
     p.add_argument("--skip-cost", action="store_true", help="only the trade study")
 
 
-def run(args) -> int:
+class _VsaoBench(Benchmark):
+    """``vsao bench``'s harness: its flags parsed by the CLI (add_arguments), its command ``vsao bench ...``."""
+
+    def __init__(self, args, argv):
+        super().__init__("trade", out=args.out)
+        self.args, self.argv = args, list(argv)
+
+    @property
+    def command(self) -> str:
+        return shlex.join(["vsao", "bench", *self.argv])
+
+
+def _cli_argv():
+    """``vsao bench``'s own arguments, as typed (for the command that reproduces the run)."""
+    argv = sys.argv[1:]
+    return argv[argv.index("bench") + 1:] if "bench" in argv else argv
+
+
+def run(args, bench: Benchmark | None = None) -> int:
+    """Run ``vsao bench`` (``benchmarks/trade.py`` passes its harness ``bench``): the trade and
+    the cost study, each written through the harness (<out>/trade.{json,md}, cost.{json,md})."""
+    if bench is None:
+        bench = _VsaoBench(args, _cli_argv())
+    if args.smoke:
+        vars(args).update(SMOKE, repeats=1)
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.ref_spp < 1:
@@ -81,6 +120,7 @@ def run(args) -> int:
         return _replot(args.out)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
+    timing = Timing(args.device, args.repeats)
     if not args.skip_trade:
         if args.scenes and args.quick:
             raise ValueError("--quick names its own scenes: give --scenes or --quick, not both")
@@ -91,26 +131,29 @@ def run(args) -> int:
         scales = args.radius_scales or ([0.5, 1.0, 2.0] if args.full else [1.0])
         if any(not v > 0 for v in scales):
             raise ValueError(f"--radius-scales must be positive, got {scales}")
-        rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp, views=args.views,
-                               timing=Timing(args.device, args.repeats), radius_scales=scales,
-                               families=args.families)
+        rows, meta = run_trade(args.out, scenes, sizes, args.full, args.ref_spp, views=args.views, timing=timing,
+                               radius_scales=scales, families=args.families,
+                               settings=default_settings() if args.smoke else None)
         meta.update(folds=args.folds, fold_seed=args.fold_seed)
-        from .trade import write_json
-
-        write_json(os.path.join(args.out, "trade.json"), dict(meta, rows=rows))  # the folds, for --replot
-        md = trade_tables(rows, meta)
-        atomic_write_text(os.path.join(args.out, "trade.md"), md)
+        bench.write(dict(meta, rows=rows), trade_tables(rows, meta))  # the rows and folds, for --replot
         pareto_figure(rows, os.path.join(args.out, "trade_pareto.png"),
                       os.path.join(args.out, "trade_pareto_mean.png"))
-        print(md)
     if not args.skip_cost:
-        rows, meta = run_cost(args.out, SIZES if args.full else SIZES[:3], timing=Timing(args.device, args.repeats))
-        md = cost_tables(rows, meta)
-        atomic_write_text(os.path.join(args.out, "cost.md"), md)
+        rows, meta = run_cost(args.out, SIZES if args.full else SIZES[:3], timing=timing)
+        bench.write(dict(meta, rows=rows), cost_tables(rows, meta), stem="cost")
         cost_figure(rows, os.path.join(args.out, "cost.png"))
-        print(md)
     print(f"vsao bench: {time.perf_counter() - t0:.0f} s; wrote {args.out}/", file=sys.stderr)
     return 0
+
+
+def _header(data):
+    """The harness's first markdown line, from a written JSON (machine; date and command where recorded)."""
+    line = f"Machine: {data.get('machine', 'not recorded')}."
+    if data.get("date"):
+        line += f" Date: {data['date']}."
+    if data.get("command"):
+        line += f" Command: `{data['command']}`."
+    return line
 
 
 def _replot(out):
@@ -126,7 +169,7 @@ def _replot(out):
             rows = data.pop("rows")
         except (ValueError, KeyError) as e:
             raise ValueError(f"{path}: not a vsao bench result ({e})") from None
-        atomic_write_text(os.path.join(out, f"{name}.md"), tables(rows, data))
+        atomic_write_text(os.path.join(out, f"{name}.md"), _header(data) + "\n\n" + tables(rows, data).strip() + "\n")
         figures(rows)
         found = True
     if not found:
@@ -135,9 +178,8 @@ def _replot(out):
     return 0
 
 
-def main(argv=None) -> int:
-    import argparse
-
-    p = argparse.ArgumentParser(prog="benchmarks/trade.py", description=__doc__.split("\n\n")[0])
-    add_arguments(p)
-    return run(p.parse_args(argv))
+def main(argv=None, out: str = "vsao_bench", description: str | None = None) -> int:
+    """``benchmarks/trade.py``: the trade's flags on the harness's parser; ``out``: the default --out."""
+    bench = Benchmark("trade", description or __doc__.split("\n\n")[0], out=out)
+    add_arguments(bench.parser, common=False)
+    return run(bench.parse(argv), bench)

@@ -224,7 +224,8 @@ def trade_tables(rows, meta) -> str:
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     views = meta.get("views", [meta.get("view")])
     timed = meta.get("timed_view", views[0])
-    md = [f"Machine: {meta['machine']}.", f"Scenes: {', '.join(scenes)} (views {', '.join(map(str, views))}); "
+    # the machine, date and command head the file (the harness's header)
+    md = [f"Scenes: {', '.join(scenes)} (views {', '.join(map(str, views))}); "
           f"reference {meta['ref_spp']} spp Embree. Scores: mean over each scene's views, then over scenes. "
           f"ms = median after a warm-up, timed on view {timed} of each scene only (time depends on the setting, "
           "not the view), mean over scenes. SSIM: scikit-image's uniform 7x7 window (the targets); SSIM (G): "
@@ -352,7 +353,7 @@ def _bytes_per_px(row) -> float:
 
 
 def cost_tables(rows, meta) -> str:
-    md = [f"Machine: {meta['machine']}. Scene: {meta['scene']}. ms = median after a warm-up; peak = extra "
+    md = [f"Scene: {meta['scene']}. ms = median after a warm-up; peak = extra "
           "memory during one run (CPU: resident set above its level before the run, sampled every ms, "
           "after returning freed heap pages to the OS).", ""]
     base = next((r["size"] for r in rows if r["axis"] != "resolution"), "")

@@ -28,8 +28,8 @@ from ..io import atomic_path, atomic_write_text
 from ..methods.registry import METHODS, Inputs
 from .timing import Timing, machine_info
 
-__all__ = ["TARGETS", "SIZES", "LIGHT_SCENES", "VIEWS", "DEFAULTS", "FAMILIES", "trade_settings", "runner", "cached_reference",
-           "run_trade", "write_json"]
+__all__ = ["TARGETS", "SIZES", "LIGHT_SCENES", "VIEWS", "DEFAULTS", "FAMILIES", "trade_settings", "default_settings",
+           "runner", "cached_reference", "run_trade", "write_json"]
 
 TARGETS = (0.90, 0.95, 0.97)
 SIZES = ((320, 240), (640, 480), (1280, 720), (1920, 1080))
@@ -92,14 +92,20 @@ def write_json(path, obj):
     atomic_write_text(path, json.dumps(obj, indent=1))
 
 
+def default_settings():
+    """(family, label, params): one setting per family, its default (:data:`DEFAULTS`): the smallest trade."""
+    return [t for t in trade_settings() if DEFAULTS.get(t[0]) == t[1]]
+
+
 def run_trade(out_dir, scenes=None, sizes=((320, 240),), full=False, ref_spp=1024, views=VIEWS,
-              timing: Timing = Timing(), progress=True, radius_scales=(1.0,), families=None):
+              timing: Timing = Timing(), progress=True, radius_scales=(1.0,), families=None, settings=None):
     """Run the trade study (``scenes=None``: the whole suite) on ``views`` of
     each scene; writes ``trade.json`` after every scene and size. Each
     setting is timed on the first of ``views`` only (its other rows have
     ``ms`` None). ``radius_scales`` multiply each scene's radius (each scale
     is its own case, with its own references). ``families``: only these
-    method families (default all). Returns (rows, meta)."""
+    method families (default all). ``settings``: (family, label, params)
+    points (default :func:`trade_settings` of ``full``). Returns (rows, meta)."""
     from tqdm import tqdm
 
     from ..embree import EmbreeScene
@@ -112,7 +118,8 @@ def run_trade(out_dir, scenes=None, sizes=((320, 240),), full=False, ref_spp=102
         raise ValueError(f"views must be among {list(VIEWS)}, got {views}")
     cache = os.path.join(out_dir, "cache")
     os.makedirs(cache, exist_ok=True)
-    settings = [t for t in trade_settings(full) if families is None or t[0] in families]
+    settings = [t for t in (trade_settings(full) if settings is None else settings)
+                if families is None or t[0] in families]
     device = timing.device
     rows, meta = [], dict(machine=machine_info(device), ref_spp=ref_spp, views=views, timed_view=views[0],
                           device=str(device), repeats=timing.repeats, budget_s=timing.budget_s, full=full)
