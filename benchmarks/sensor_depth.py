@@ -112,7 +112,8 @@ def candidates(depth, K, R):
 bench = Benchmark("sensor_depth", __doc__, threads=1)
 bench.parser.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")
 bench.parser.add_argument("--height", type=int, default=120, help="image height (default: %(default)s)")
-bench.parser.add_argument("--scenes", default=",".join(SCENES), help="suite scenes, comma-separated (default: %(default)s)")
+bench.parser.add_argument("--scenes", default=",".join(SCENES),
+                          help="suite scenes, comma-separated (default: %(default)s)")
 bench.parser.add_argument("--views", default="0,1,2", help="views per scene, comma-separated (default: %(default)s)")
 bench.parser.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")
 #: --smoke: one scene, one view, tiny.

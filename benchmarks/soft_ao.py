@@ -72,8 +72,8 @@ def main(argv=None):
           f"times: median of {a.repeats} after a warm-up.", "",
           bench.table(["voxels", "softness (R)", "mean abs(soft - hard)", "max abs", "mean soft - hard",
                        "pixels with gradient"],
-                      [[c["mode"], str(c["softness"]), f"{c['mean_abs']:.4f}", f"{c['max_abs']:.3f}", f"{c['mean']:+.4f}",
-                        f"{c['with_gradient']:.0%}"] for c in closeness])]
+                      [[c["mode"], str(c["softness"]), f"{c['mean_abs']:.4f}", f"{c['max_abs']:.3f}",
+                        f"{c['mean']:+.4f}", f"{c['with_gradient']:.0%}"] for c in closeness])]
     keys = [k for k in timing[0] if k not in ("mode", "threads")]
     md += ["", bench.table(["voxels", "threads"] + [f"{k} (ms)" for k in keys] + ["backward / soft forward"],
                            [[t["mode"], t["threads"]] + [f"{t[k]:.0f}" for k in keys]

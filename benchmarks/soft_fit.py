@@ -388,7 +388,8 @@ def merge_folds(variants):
 bench = Benchmark("soft_fit", __doc__, threads=1)
 ap = bench.parser
 ap.add_argument("--iters", type=int, default=8, help="descent steps per balanced fit (default: %(default)s)")
-ap.add_argument("--accurate-iters", type=int, default=3, help="descent steps of accurate (0: skip it; default: %(default)s)")
+ap.add_argument("--accurate-iters", type=int, default=3,
+                help="descent steps of accurate (0: skip it; default: %(default)s)")
 ap.add_argument("--width", type=int, default=240, help="image width (default: %(default)s)")
 ap.add_argument("--height", type=int, default=180, help="image height (default: %(default)s)")
 ap.add_argument("--spp", type=int, default=1024, help="reference rays per pixel (default: %(default)s)")

@@ -13,4 +13,5 @@ import sys
 from vsao_torch.bench import main
 
 if __name__ == "__main__":
-    sys.exit(main(out=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "trade"), description=__doc__))
+    results = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "trade")
+    sys.exit(main(out=results, description=__doc__))
