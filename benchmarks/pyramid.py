@@ -53,7 +53,7 @@ KERNEL_REPEATS = 5  # timed kernel runs per method (each 10-100 ms here): a medi
 #: --smoke: one scene, one radius, tiny, a low-spp reference.
 SMOKE = dict(width=32, height=24, scenes=["room_corner"], radii=[1.0], modes=["depth"], spp=16)
 
-bench = Benchmark("pyramid", __doc__, repeats=KERNEL_REPEATS)
+bench = Benchmark("pyramid", __doc__, repeats=KERNEL_REPEATS, devices=("cpu",))
 bench.parser.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")
 bench.parser.add_argument("--height", type=int, default=120, help="image height (default: %(default)s)")
 bench.parser.add_argument("--scenes", nargs="*", default=list(SCENES), help="suite scenes (default: %(default)s)")

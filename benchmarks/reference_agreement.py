@@ -43,7 +43,7 @@ def analytic():
     return rows
 
 
-bench = Benchmark("reference_agreement", __doc__)
+bench = Benchmark("reference_agreement", __doc__, devices=("cpu",))
 bench.parser.add_argument("--width", type=int, default=48, help="image width (default: %(default)s)")
 bench.parser.add_argument("--height", type=int, default=36, help="image height (default: %(default)s)")
 bench.parser.add_argument("--strata", type=int, default=32,

@@ -20,7 +20,7 @@ SCENES = ("samurai_monastery", "kiva_shelf", "city_block", "room_corner")
 SPP = (64, 256)
 THREADS = (1, 2)
 
-bench = Benchmark("reference_speed", __doc__, repeats=3)
+bench = Benchmark("reference_speed", __doc__, repeats=3, devices=("cpu",))
 
 
 def main(argv=None):

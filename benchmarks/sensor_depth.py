@@ -109,7 +109,7 @@ def candidates(depth, K, R):
     return out
 
 
-bench = Benchmark("sensor_depth", __doc__, threads=1)
+bench = Benchmark("sensor_depth", __doc__, threads=1, devices=("cpu",))
 bench.parser.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")
 bench.parser.add_argument("--height", type=int, default=120, help="image height (default: %(default)s)")
 bench.parser.add_argument("--scenes", default=",".join(SCENES),

@@ -25,7 +25,7 @@ from vsao_torch.voxel import thickness_bins
 SOFTNESS = (0.1, 0.05, 0.02, 0.01, 0.005, 0.001)
 THREADS = (1, 2)
 
-bench = Benchmark("soft_ao", __doc__, repeats=7)
+bench = Benchmark("soft_ao", __doc__, repeats=7, devices=("cpu",))
 
 
 def main(argv=None):

@@ -385,7 +385,7 @@ def merge_folds(variants):
     return list(out.values())
 
 
-bench = Benchmark("soft_fit", __doc__, threads=1)
+bench = Benchmark("soft_fit", __doc__, threads=1, devices=("cpu",))
 ap = bench.parser
 ap.add_argument("--iters", type=int, default=8, help="descent steps per balanced fit (default: %(default)s)")
 ap.add_argument("--accurate-iters", type=int, default=3,

@@ -234,7 +234,7 @@ def plot(path, results):
 
 
 # --threads 1: on a shared 2-core machine 2 threads ran 5x slower per step
-bench = Benchmark("soft_refine", __doc__, threads=1)
+bench = Benchmark("soft_refine", __doc__, threads=1, devices=("cpu",))
 bench.parser.add_argument("--iters", type=int, default=60, help="Adam steps per objective (default: %(default)s)")
 bench.parser.add_argument("--spp", type=int, default=512, help="Embree reference rays per pixel (default: %(default)s)")
 bench.parser.add_argument("--width", type=int, default=160, help="image width (default: %(default)s)")

@@ -36,7 +36,7 @@ CANDIDATES = [("slab 0.5 R", None, 0.5), ("slab 1 R", None, 1.0)] + [
 SMOKE = dict(size="32x24", spp=16, scenes=["box_on_plane", "room_corner"], views=[0])
 SMOKE_CANDIDATES = [CANDIDATES[0], CANDIDATES[2]]
 
-bench = Benchmark("thickness", __doc__)
+bench = Benchmark("thickness", __doc__, devices=("cpu",))
 bench.parser.add_argument("--size", default="320x240", help="WIDTHxHEIGHT of every view (default: %(default)s)")
 bench.parser.add_argument("--cache", default=None,
                           help="reference cache (default: benchmarks/results/trade/cache, shared with vsao bench; "

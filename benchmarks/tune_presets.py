@@ -58,7 +58,7 @@ SMOKE = dict(width=32, height=24, spp=16, scenes=["box_on_plane", "room_corner"]
 #: The results' file stem (results/tune/tune.{json,md}, which the docs read), not the script's.
 STEM = "tune"
 
-bench = Benchmark("tune_presets", __doc__, repeats=3, budget_s=3.0,
+bench = Benchmark("tune_presets", __doc__, repeats=3, budget_s=3.0, devices=("cpu",),
                   out=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "tune"))
 ap = bench.parser
 ap.add_argument("--width", type=int, default=240, help="image width (default: %(default)s)")

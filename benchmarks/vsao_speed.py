@@ -15,7 +15,7 @@ from vsao_torch.bench.harness import Benchmark
 SIZES = ((320, 240), (640, 480), (1280, 720), (1920, 1080))
 PRESETS = ("poster", "fast", "balanced", "accurate")
 
-bench = Benchmark("vsao_speed", __doc__, repeats=3)
+bench = Benchmark("vsao_speed", __doc__, repeats=3, devices=("cpu",))
 bench.parser.add_argument("--all-sizes", action="store_true",
                           help="the oriented presets above 640x480 too (default: poster only there)")
 
