@@ -17,7 +17,7 @@ import shlex
 import sys
 import time
 
-from ..arguments import DefaultsHelpFormatter, add_compute_arguments, apply_compute_arguments
+from ..arguments import add_compute_arguments, apply_compute_arguments
 from ..io import atomic_write_text
 from .cost import run_cost
 from .harness import Benchmark
