@@ -1,9 +1,25 @@
+import os
+
 import numpy as np
 import pytest
 import trimesh
 
 from vsao_torch import Camera, as_mesh, look_at
 from vsao_torch.scenes import pybullet_data_path
+
+
+def pytest_configure(config):
+    """Under pytest-xdist (scripts/test.sh runs a worker per core) each worker gets its share of the
+    cores: torch's threads (which the numba kernels follow) and, through OMP_NUM_THREADS, those of the
+    processes the tests start. Two workers each running a team of two OpenMP threads on two cores would
+    spin-wait for each other's descheduled threads (the load the issue-22 timings measured)."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1 and "PYTEST_XDIST_WORKER" in os.environ:
+        import torch
+
+        share = max(1, (os.cpu_count() or 1) // workers)
+        torch.set_num_threads(share)
+        os.environ.setdefault("OMP_NUM_THREADS", str(share))
 
 
 @pytest.fixture(scope="session")

@@ -31,7 +31,7 @@ __all__ = ["trade_settings", "run_trade", "run_cost", "cached_reference", "measu
            "run", "main", "Benchmark", "scene_folds", "cross_validate", "fixed", "best_by"]
 
 #: ``--smoke``: the smallest trade, in a few seconds (one tiny scene, one view, a low-spp
-#: reference, each family's default setting, no cost study).
+#: reference, each family's standard setting, no cost study).
 SMOKE = dict(scenes=["box_on_plane"], sizes=[(32, 24)], views=[0], ref_spp=16, radius_scales=[1.0],
              skip_cost=True, full=False, quick=False)
 
@@ -58,7 +58,7 @@ def add_arguments(p, common: bool = True):
         add_compute_arguments(p, device_note=" (VSAO and the peers; the reference is Embree, on the CPU)")
         p.add_argument("--smoke", action="store_true",
                        help="the smallest trade in a few seconds (box_on_plane at 32x24, view 0, 16-spp reference, "
-                            "each family's default setting, no cost study): a check that it runs, not a measurement")
+                            "each family's standard setting, no cost study): a check that it runs, not a measurement")
     p.add_argument("--full", action="store_true",
                    help="the full sweep: 320x240 to 1920x1080, radius x0.5 x1 x2, more settings (many hours on 2 cores)")
     p.add_argument("--scenes", nargs="+", default=None, help="suite scenes (default: the whole suite)")
