@@ -22,6 +22,22 @@ def pytest_configure(config):
         os.environ.setdefault("OMP_NUM_THREADS", str(share))
 
 
+# The quick tier (`pytest -m "not slow"`, the edit loop) leaves out whole modules whose every test
+# starts processes: the commands, Ray, a fresh venv, sphinx, the benchmark scripts, the docs' examples.
+# One place for that choice; single long cases elsewhere carry @pytest.mark.slow themselves.
+SLOW_MODULES = {"test_install", "test_ray_engine", "test_benchmarks", "test_api_docs", "test_cli",
+                "test_cli_filesystem", "test_bake", "test_bounds", "test_manifest_trust", "test_dataset_names",
+                "test_ao_command", "test_setup_gl"}
+
+
+def pytest_collection_modifyitems(config, items):
+    slow = pytest.mark.slow
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
+        if module in SLOW_MODULES or (module == "test_docs" and "verbatim" in item.name):
+            item.add_marker(slow)
+
+
 @pytest.fixture(scope="session")
 def bunny_on_floor():
     """A real mesh (pybullet_data's bunny) on a floor slab, and a camera that sees both."""

@@ -235,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("mesh", help="mesh or scene file (any format trimesh reads)")
     r.add_argument("--camera", required=True,
                    help="camera.json: width, height, fx, fy, cx, cy, znear, zfar, cam_to_world "
-                        "(as vsao_torch.save_camera writes)")
+                        "(as vsao_torch.save_camera writes; docs/conventions.md)")
     r.add_argument("--method", choices=["vsao", "reference", *PEERS], default="vsao",
                    help="vsao, the Embree reference, or a screen-space peer")
     r.add_argument("--radius", type=_positive_float, required=True,
@@ -310,7 +310,7 @@ def _add_bake_parser(sub, presets):
     from .dataset.views import VIEW_MODES
 
     k = sub.add_parser("bake", help="AO, depth, normals and cameras for N views of every mesh of a dataset "
-                                    "(resumable; see README)",
+                                    "(resumable; see docs/datasets.md)",
                        description="Bake the AO channel of a mesh dataset into --out, with a manifest.jsonl line "
                                    "per view. Run the same command again to resume.",
                        formatter_class=DefaultsHelpFormatter,
@@ -343,7 +343,7 @@ def _add_ao_parser(sub):
     from .dataset.depthmaps import AO_METHODS, CONVENTIONS, NOT_DEPTH
     from .methods.presets import PRESETS
 
-    a = sub.add_parser("ao", help="AO for depth maps that already exist (RGB-D datasets; resumable; see README)",
+    a = sub.add_parser("ao", help="AO for depth maps that already exist (RGB-D datasets; resumable; see docs/datasets.md)",
                        description="AO of every depth map into --out, mirroring the input tree "
                                    "(<path>_ao.<fmt>), with a manifest.jsonl line per map. Run the same command "
                                    "again to resume.",

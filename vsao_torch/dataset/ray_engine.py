@@ -17,7 +17,7 @@ Ray's tensor columns: it is a dict of arrays whose shapes differ from mesh to
 mesh (vertices, faces), with camera dicts, and a failed render has none of
 them; as bytes it needs no schema and comes back exactly as it left. Tensor
 columns moved a 16-view 512x512 chunk about 0.1 s faster (a few ms a view,
-1-3 % of a view's render and AO on 2 cores; README), not worth the
+1-3 % of a view's render and AO on 2 cores; docs/measurements.md), not worth the
 conversions both ways.
 
 On a cluster (``RAY_ADDRESS``): the package must be installed on every node,
