@@ -14,7 +14,6 @@ NAME is one of
   the file, its machine and date (from the JSON beside it) and the command that regenerates it.
 - ``held-out``: benchmarks/results/trade/trade.md, the section "320x240: held out by scene";
 - ``choosing``: a summary of the same run (trade.json): per family, its best held-out setting;
-- ``verdict``: issue 22's targets on the same run (:func:`vsao_torch.bench.report.targets_table`);
 - ``load``, ``peers``: benchmarks/results/load_speed.md, peers_speed.md.
 
 ``--root DIR`` rewrites the README.md and docs/*.md of another folder (the test runs it on a
@@ -166,21 +165,12 @@ def choosing():
     return "\n".join(lines) + f"\n\n*{len(scenes)} scenes, every view, {len(folds)} folds; from `benchmarks/results/trade/trade.json`.*"
 
 
-def verdict():
-    from vsao_torch.bench.report import _mean_by_setting, targets_table
-
-    data = json.loads(_read("trade", "trade.json"))
-    rows = [r for r in data["rows"] if r.get("case", r["size"]) == "320x240"]
-    scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    return "\n".join(targets_table(rows, _mean_by_setting(rows, "320x240"), scenes, data)).strip()
-
-
 def _table_file(name):
     """The README's first form of a copied table (``file=`` blocks add the machine, date and command)."""
     return _read(name).strip() + f"\n\n*Source: `benchmarks/results/{name}`.*"
 
 
-BLOCKS = {"held-out": held_out, "choosing": choosing, "verdict": verdict, "load": lambda: _table_file("load_speed.md"),
+BLOCKS = {"held-out": held_out, "choosing": choosing, "load": lambda: _table_file("load_speed.md"),
           "peers": lambda: _table_file("peers_speed.md")}
 
 #: One generated block: its opening comment, the body, and the end marker (``<!-- /generated -->``,

@@ -120,105 +120,6 @@ def _held_out_tables(case_rows, means, scenes, meta):
     return md
 
 
-PEER_FAMILIES = ("ssao", "hbao", "gtao", "vbao")
-
-
-def _embree_ms_at(pts, key, value, higher_is_better):
-    """Embree's time where its curve (setting -> ms, score) first reaches ``value`` of ``key``,
-    interpolated in log time between its settings; None where no setting reaches it."""
-    pts = sorted(pts, key=lambda m: m["ms"])
-    ok = (lambda v: v >= value) if higher_is_better else (lambda v: v <= value)
-    prev = None
-    for m in pts:
-        if ok(m[key]):
-            if prev is None or prev[key] == m[key]:
-                return m["ms"]
-            f = (value - prev[key]) / (m[key] - prev[key])
-            return float(np.exp(np.log(prev["ms"]) + f * (np.log(m["ms"]) - np.log(prev["ms"]))))
-        prev = m
-    return None
-
-
-def targets_table(case_rows, means, scenes, meta) -> list:
-    """Issue 22's targets, held out by scene, from the rows of one case: each a line saying what
-    was measured and whether it holds ("met" / "MISSED")."""
-    from .folds import DEFAULT_FOLDS, FOLD_SEED, cross_validate, fixed, scene_folds
-    from .trade import DEFAULTS
-
-    k = min(int(meta.get("folds", DEFAULT_FOLDS)), len(scenes))
-    if k < 2 or ("vsao", DEFAULTS["vsao"]) not in means:
-        return []
-    kinds = {r["scene"]: r.get("kind", "other") for r in case_rows}
-    folds = scene_folds(scenes, k, int(meta.get("fold_seed", FOLD_SEED)), kinds)
-    held = {key: cross_validate(case_rows, fixed(key), folds)["mean"] for key in means}
-
-    def verdict(ok):
-        return "met" if ok else "MISSED"
-
-    md = ["Targets (held out by scene: each setting's mean over the held-out folds):", ""]
-    peers = {key: v for key, v in held.items() if key[0] in PEER_FAMILIES}
-    vsao = {key: v for key, v in held.items() if key[0] == "vsao"}
-    if peers and vsao:
-        top_ssim = max(peers.items(), key=lambda kv: kv[1]["ssim"])
-        top_mae = min(peers.items(), key=lambda kv: kv[1]["mae"])
-        wins = [key for key, v in vsao.items() if v["ssim"] > top_ssim[1]["ssim"] and v["mae"] < top_mae[1]["mae"]]
-        best = max(vsao.items(), key=lambda kv: kv[1]["ssim"])
-        md.append(f"- Depth only, a VSAO preset above every peer at any setting in SSIM and MAE: "
-                  f"{verdict(bool(wins))} ({', '.join(k[1] for k in wins) or 'none'}; best VSAO {best[0][1]} "
-                  f"{best[1]['ssim']:.4f} / {best[1]['mae']:.4f}; best peer SSIM {' '.join(top_ssim[0])} "
-                  f"{top_ssim[1]['ssim']:.4f}, best peer MAE {' '.join(top_mae[0])} {top_mae[1]['mae']:.4f}).")
-        hb = means.get(("hbao", DEFAULTS["hbao"]))
-        if hb:
-            inside = {key: v for key, v in vsao.items() if means[key]["ms"] <= hb["ms"]}
-            if inside:
-                b = max(inside.items(), key=lambda kv: kv[1]["ssim"])
-                ok = all(b[1]["ssim"] > v["ssim"] for v in peers.values())
-                md.append(f"- Within the time of HBAO's default ({hb['ms']:.0f} ms), VSAO {b[0][1]} "
-                          f"({means[b[0]]['ms']:.0f} ms, SSIM {b[1]['ssim']:.4f}) above every peer at any setting: "
-                          f"{verdict(ok)}.")
-            hbg = held.get(("hbao", DEFAULTS["hbao"]))
-            vg = held.get(("vsao", DEFAULTS["vsao"]))
-            if hbg and vg:
-                md.append(f"- Pixels off by > 0.5, vsao {DEFAULTS['vsao']} no more than hbao {DEFAULTS['hbao']}: "
-                          f"{verdict(vg['gross'] <= hbg['gross'])} ({_pct(vg['gross'])} against {_pct(hbg['gross'])}).")
-    fit, bal = held.get(("vsao", "fitted")), held.get(("vsao", DEFAULTS["vsao"]))
-    if fit and bal:
-        from ..scenes import SEEN_BY_0_1
-
-        unseen = [r for r in case_rows if r["scene"] not in SEEN_BY_0_1 and r["family"] == "vsao"]
-
-        def on_unseen(setting, m):
-            return _nanmean([r[m] for r in unseen if r["setting"] == setting])
-
-        better = fit["ssim"] > bal["ssim"] and fit["mae"] < bal["mae"]
-        md.append(f"- `fitted` against `{DEFAULTS['vsao']}` held out by scene: SSIM {fit['ssim']:.4f} / "
-                  f"{bal['ssim']:.4f}, MAE {fit['mae']:.4f} / {bal['mae']:.4f}; on the scenes neither was tuned "
-                  f"on (not in scenes.SEEN_BY_0_1): SSIM {on_unseen('fitted', 'ssim'):.4f} / "
-                  f"{on_unseen(DEFAULTS['vsao'], 'ssim'):.4f}, MAE {on_unseen('fitted', 'mae'):.4f} / "
-                  f"{on_unseen(DEFAULTS['vsao'], 'mae'):.4f}: fitted {'beats' if better else 'does not beat'} it "
-                  "held out.")
-    mesh = means.get(("vsao mesh", DEFAULTS["vsao mesh"]))
-    emb = [dict(means[key], **held[key]) for key in means if key[0] == "embree"]
-    if mesh and emb:
-        m = dict(mesh, **held[("vsao mesh", DEFAULTS["vsao mesh"])])
-        for key, higher, need in (("ssim", True, 5.0), ("mae", False, 2.0)):
-            t = _embree_ms_at(emb, key, m[key], higher)
-            ratio = t / m["ms"] if t else float("inf")
-            md.append(f"- Mesh layers ({DEFAULTS['vsao mesh']}, {m['ms']:.0f} ms, {key.upper()} {m[key]:.4f}) "
-                      f"against Embree at equal {key.upper()}: "
-                      + (f"{t:.0f} ms, {ratio:.1f}x" if t else "not reached by Embree's settings")
-                      + f" (target {need:g}x): {verdict(ratio >= need)}.")
-    base = means.get(("vsao", DEFAULTS["vsao"]))
-    if base:
-        for fam in PEER_FAMILIES:
-            p = means.get((fam, DEFAULTS[fam]))
-            if p:
-                r = p["ms"] / base["ms"]
-                md.append(f"- {fam} {DEFAULTS[fam]}: {p['ms']:.0f} ms, {r:.2f}x vsao {DEFAULTS['vsao']} "
-                          f"({base['ms']:.0f} ms; target <= 2x): {verdict(r <= 2)}.")
-    return md + [""]
-
-
 def trade_tables(rows, meta) -> str:
     sizes = list(dict.fromkeys(_case(r) for r in rows))
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
@@ -228,7 +129,7 @@ def trade_tables(rows, meta) -> str:
     md = [f"Scenes: {', '.join(scenes)} (views {', '.join(map(str, views))}); "
           f"reference {meta['ref_spp']} spp Embree. Scores: mean over each scene's views, then over scenes. "
           f"ms = median after a warm-up, timed on view {timed} of each scene only (time depends on the setting, "
-          "not the view), mean over scenes. SSIM: scikit-image's uniform 7x7 window (the targets); SSIM (G): "
+          "not the view), mean over scenes. SSIM: scikit-image's uniform 7x7 window (the one every table ranks by); SSIM (G): "
           "Wang et al.'s Gaussian window (sigma 1.5), as papers report it. > 0.5 off: share of foreground "
           "pixels with |AO - reference| > 0.5.", ""]
     for size in sizes:
@@ -253,7 +154,6 @@ def trade_tables(rows, meta) -> str:
                       f"| {m['mae']:.4f} | {_pct(m['gross'])} |")
         md.append("")
         md += [f"### {size}: held out by scene", ""]
-        md += targets_table([r for r in rows if _case(r) == size], means, scenes, meta)
         md += _held_out_tables([r for r in rows if _case(r) == size], means, scenes, meta)
     md += ["Per scene, best SSIM of each family (setting; mean over the scene's views):", "",
            "| scene | kind | size | " + " | ".join(FAMILIES) + " |", "|---" * (len(FAMILIES) + 3) + "|"]
