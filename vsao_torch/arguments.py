@@ -59,18 +59,25 @@ def _positive_int(s):
     return v
 
 
-def add_compute_arguments(parser, device_note: str = "", threads_note: str = "") -> None:
-    """``--threads`` and ``--device``, one definition for every command that computes.
+def add_compute_arguments(parser, device_note: str = "", threads_note: str = "", *, threads: int | None = None,
+                          device: str = "cpu", devices: tuple[str, ...] | None = None) -> None:
+    """``--threads`` and ``--device``, one definition for every command that computes (and for the
+    benchmark scripts, :class:`vsao_torch.bench.harness.Benchmark`).
 
     Args:
         parser: the command's parser.
         device_note, threads_note: what the command adds to the shared help ("; the reference is
             Embree, on the CPU").
+        threads: ``--threads``' default (None: torch's, i.e. the cores; the benchmarks: 2, their figures').
+        device: ``--device``'s default.
+        devices: the only values ``--device`` takes (a CPU kernel's study: ``("cpu",)``); None: any.
     """
-    parser.add_argument("--threads", type=_positive_int, default=None, metavar="N",
-                        help=f"torch threads (default: torch's, i.e. the cores){threads_note}")
-    parser.add_argument("--device", default="cpu", metavar="DEVICE",
-                        help=f"where the AO runs: cpu (default) or cuda[:N]{device_note}")
+    parser.add_argument("--threads", type=_positive_int, default=threads, metavar="N",
+                        help="torch threads, which the CPU kernels follow"
+                             + (" (default: torch's, i.e. the cores)" if threads is None else "") + threads_note)
+    parser.add_argument("--device", default=device, metavar="DEVICE", choices=devices,
+                        help=("where the AO runs: cpu or cuda[:N]" if devices is None else
+                              f"where the AO runs: {' or '.join(devices)}, the only device this measures") + device_note)
 
 
 def apply_compute_arguments(args) -> None:

@@ -45,6 +45,7 @@ import time
 
 import torch
 
+from ..arguments import DefaultsHelpFormatter, add_compute_arguments
 from ..io import atomic_write_text
 from .timing import Timing, machine_info
 
@@ -60,6 +61,10 @@ def _script_results_dir(depth: int = 2) -> str:
     f = sys._getframe(depth).f_globals.get("__file__")
     base = os.path.dirname(os.path.abspath(f)) if f else os.path.join(os.getcwd(), "benchmarks")
     return os.path.join(base, "results")
+
+
+class _HelpFormatter(DefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """The script's docstring as written; each flag's default said once."""
 
 
 class Benchmark:
@@ -84,15 +89,12 @@ class Benchmark:
         self.argv = None
         self._t0 = time.perf_counter()
         p = argparse.ArgumentParser(prog=f"benchmarks/{name}.py", description=description,
-                                    formatter_class=argparse.RawDescriptionHelpFormatter)
+                                    formatter_class=_HelpFormatter)
         p.add_argument("--out", default=None,
                        help=f"folder of {name}.json and {name}.md (default: benchmarks/results; "
                             "with --smoke a fresh temporary folder)")
-        p.add_argument("--threads", type=int, default=threads,
-                       help="torch threads, which the CPU kernels follow (default: %(default)s, the figures' setting)")
-        p.add_argument("--device", default=device, choices=devices,
-                       help="torch device of the timed methods (default: %(default)s" +
-                            (f"; this script measures only {', '.join(devices)})" if devices else ")"))
+        add_compute_arguments(p, threads_note="; the figures' setting", threads=threads, device=device,
+                              devices=devices)
         p.add_argument("--repeats", type=int, default=repeats,
                        help="timed runs after one warm-up run (default: %(default)s; --smoke: 1)")
         p.add_argument("--smoke", action="store_true",
@@ -105,8 +107,6 @@ class Benchmark:
         """Parse ``argv`` (default ``sys.argv[1:]``), make the --out folder, set torch's threads, return the args."""
         self.argv = list(sys.argv[1:] if argv is None else argv)
         a = self.parser.parse_args(self.argv)
-        if a.threads < 1:
-            self.parser.error(f"--threads must be >= 1, got {a.threads}")
         if a.repeats < 1:
             self.parser.error(f"--repeats must be >= 1, got {a.repeats}")
         if a.smoke:
