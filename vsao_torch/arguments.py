@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 import re
 
-__all__ = ["DefaultsHelpFormatter", "add_compute_arguments", "apply_compute_arguments", "parse_device"]
+__all__ = ["DefaultsHelpFormatter", "add_compute_arguments", "apply_compute_arguments", "parse_device",
+           "positive_int", "positive_float"]
 
 #: What ``--device`` takes: the CPU, or a CUDA device (the first, or by index).
 _DEVICE = re.compile(r"cpu|cuda(:\d+)?")
@@ -52,10 +53,19 @@ def parse_device(text: str) -> str:
     return text
 
 
-def _positive_int(s):
+def positive_int(s):
+    """An argparse ``type``: an int >= 1."""
     v = int(s)
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {s}")
+    return v
+
+
+def positive_float(s):
+    """An argparse ``type``: a float > 0."""
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {s}")
     return v
 
 
@@ -72,7 +82,7 @@ def add_compute_arguments(parser, device_note: str = "", threads_note: str = "",
         device: ``--device``'s default.
         devices: the only values ``--device`` takes (a CPU kernel's study: ``("cpu",)``); None: any.
     """
-    parser.add_argument("--threads", type=_positive_int, default=threads, metavar="N",
+    parser.add_argument("--threads", type=positive_int, default=threads, metavar="N",
                         help="torch threads, which the CPU kernels follow"
                              + (" (default: torch's, i.e. the cores)" if threads is None else "") + threads_note)
     parser.add_argument("--device", default=device, metavar="DEVICE", choices=devices,

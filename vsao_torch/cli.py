@@ -7,7 +7,8 @@ import os
 import sys
 import time
 
-from .arguments import DefaultsHelpFormatter, add_compute_arguments, apply_compute_arguments
+from .arguments import (DefaultsHelpFormatter, add_compute_arguments, apply_compute_arguments, positive_float,
+                        positive_int)
 from .errors import ArgumentError, storage_error
 
 __all__ = ["main"]
@@ -197,20 +198,6 @@ def _finish_run(args, summary: dict) -> int:
     return 1 if summary["failed"] else 0
 
 
-def _positive_float(s):
-    v = float(s)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {s}")
-    return v
-
-
-def _positive_int(s):
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {s}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     from .methods.presets import PRESETS
     from .methods.registry import PEERS
@@ -223,11 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="render the built-in scene, run VSAO and the Embree reference, "
                                     "write a figure and print a table", formatter_class=DefaultsHelpFormatter)
     d.add_argument("--out", default="vsao_demo", help="output folder")
-    d.add_argument("--width", type=_positive_int, default=320, help="image width, pixels")
-    d.add_argument("--height", type=_positive_int, default=240, help="image height, pixels")
-    d.add_argument("--radius", type=_positive_float, default=1.0,
+    d.add_argument("--width", type=positive_int, default=320, help="image width, pixels")
+    d.add_argument("--height", type=positive_int, default=240, help="image height, pixels")
+    d.add_argument("--radius", type=positive_float, default=1.0,
                    help="AO radius R, scene units, set for the built-in scene, whose scale is known")
-    d.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
+    d.add_argument("--spp", type=positive_int, default=256, help="reference rays per pixel")
     add_compute_arguments(d, device_note=" (VSAO and the peers; the reference is Embree, on the CPU)")
     d.set_defaults(func=cmd_demo)
     r = sub.add_parser("render", help="one view of a mesh to one AO file",
@@ -238,19 +225,19 @@ def build_parser() -> argparse.ArgumentParser:
                         "(as vsao_torch.save_camera writes; docs/conventions.md)")
     r.add_argument("--method", choices=["vsao", "reference", *PEERS], default="vsao",
                    help="vsao, the Embree reference, or a screen-space peer")
-    r.add_argument("--radius", type=_positive_float, required=True,
+    r.add_argument("--radius", type=positive_float, required=True,
                    help="AO radius R, scene units (all but the poster preset, whose box is fixed in bins)")
-    r.add_argument("--spp", type=_positive_int, default=256, help="reference rays per pixel")
+    r.add_argument("--spp", type=positive_int, default=256, help="reference rays per pixel")
     r.add_argument("--seed", type=int, default=0, help="the reference's random seed")
     r.add_argument("--preset", choices=list(PRESETS), default="balanced", help="VSAO preset")
     r.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
                    help="VSAO over every surface layer of the mesh or only the rendered depth")
-    r.add_argument("--directions", type=_positive_int, default=None,
+    r.add_argument("--directions", type=positive_int, default=None,
                    help="directions (hbao) or slices (gtao, vbao) per pixel; rays for vsao --layers depth "
                         "(default: the method's, or the preset's)")
-    r.add_argument("--steps", type=_positive_int, default=None,
+    r.add_argument("--steps", type=positive_int, default=None,
                    help="samples per direction / slice side / ray (default: the method's, or the preset's)")
-    r.add_argument("--samples", type=_positive_int, default=None,
+    r.add_argument("--samples", type=positive_int, default=None,
                    help="kernel points per pixel, ssao (default: the method's)")
     r.add_argument("--out", required=True, help="output .png (16-bit), .npy or .exr")
     add_compute_arguments(r, device_note=" (VSAO and the peers; the reference is Embree, on the CPU)")
@@ -296,7 +283,7 @@ def _dataset_parent(presets, methods, item: str, items: str, helps: dict, out_me
     s.add_argument("--method", choices=methods, default="vsao", help=helps["method"])
     s.add_argument("--preset", choices=list(presets), default="balanced", help="VSAO preset")
     s.add_argument("--formats", default="npy", help="comma-separated of npy, png, exr")
-    s.add_argument("--batch", type=_positive_int, default=16, help=helps["batch"])
+    s.add_argument("--batch", type=positive_int, default=16, help=helps["batch"])
     s.add_argument("--shard", default="0/1", help=f"I/N: do {items} I, I+N, ... of the sorted inputs")
     add_compute_arguments(s, threads_note=helps["threads"])
     s.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -316,19 +303,19 @@ def _add_bake_parser(sub, presets):
                        formatter_class=DefaultsHelpFormatter,
                        parents=[_dataset_parent(presets, BAKE_METHODS, "view", "meshes", _BAKE_HELPS)])
     k.add_argument("inputs", nargs="+", metavar="INPUT", help="mesh files, folders (searched recursively) or globs")
-    k.add_argument("--views", type=_positive_int, default=16, help="views per mesh")
+    k.add_argument("--views", type=positive_int, default=16, help="views per mesh")
     k.add_argument("--view-mode", choices=VIEW_MODES, default="sphere",
                    help="sphere: a seeded Fibonacci sphere; orbit: around --up at --elevation")
     k.add_argument("--cameras", default=None, help="camera.json, a JSON list or JSONL of cameras for every mesh "
                                                    "(default: --views placed by --view-mode)")
-    k.add_argument("--width", type=_positive_int, default=512, help="view width, pixels")
-    k.add_argument("--height", type=_positive_int, default=512, help="view height, pixels")
-    k.add_argument("--fov", type=_positive_float, default=50.0, help="vertical field of view, degrees")
+    k.add_argument("--width", type=positive_int, default=512, help="view width, pixels")
+    k.add_argument("--height", type=positive_int, default=512, help="view height, pixels")
+    k.add_argument("--fov", type=positive_float, default=50.0, help="vertical field of view, degrees")
     k.add_argument("--up", choices=["x", "y", "z"], default="y", help="the meshes' up axis (pybullet_data: z)")
     k.add_argument("--elevation", type=float, default=30.0, help="orbit elevation, degrees")
     k.add_argument("--layers", choices=["mesh", "depth"], default="mesh",
                    help="vsao over every surface layer of the mesh or the depth map only")
-    k.add_argument("--spp", type=_positive_int, default=64, help="reference rays per pixel")
+    k.add_argument("--spp", type=positive_int, default=64, help="reference rays per pixel")
     k.add_argument("--seed", type=int, default=0, help="view placement and reference seed")
     k.add_argument("--workers", type=int, default=None,
                    help="render processes (0: render in the AO process; default: 0 on 2 cores or fewer, else 1; "
@@ -361,7 +348,7 @@ def _add_ao_parser(sub):
                    help="camera.json, a JSON with fx, fy, cx, cy (optionally width, height), or a text 3x3 K "
                         "(or 4x4, as ScanNet's intrinsic_depth.txt) (default: --fx --fy --cx --cy)")
     for k in ("fx", "fy"):
-        a.add_argument(f"--{k}", type=_positive_float, default=None,
+        a.add_argument(f"--{k}", type=positive_float, default=None,
                        help="focal length, pixels (default: from --intrinsics)")
     for k in ("cx", "cy"):
         a.add_argument(f"--{k}", type=float, default=None,
@@ -370,7 +357,7 @@ def _add_ao_parser(sub):
                    help="of the intrinsics and --normals: opencv (pixel centres at integers, +Y down, +Z "
                         "forward; what TUM, ScanNet and Replica give; the default) or opengl (the "
                         "conventions'; the default for a camera.json)")
-    a.add_argument("--depth-scale", type=_positive_float, default=None, metavar="S",
+    a.add_argument("--depth-scale", type=positive_float, default=None, metavar="S",
                    help="stored value / S = depth (default 1000 for PNG: millimetres; 1 for EXR and npy; "
                         "TUM RGB-D PNGs: 5000)")
     a.add_argument("--normals", default=None, metavar="DIR",
