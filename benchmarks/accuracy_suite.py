@@ -22,9 +22,8 @@ from tqdm import tqdm
 
 from vsao_torch import render_gbuffer, score
 from vsao_torch.bench import cached_reference, cross_validate, fixed, scene_folds
-from vsao_torch.bench.harness import Benchmark
+from vsao_torch.bench.harness import Benchmark, save_figure
 from vsao_torch.embree import EmbreeScene
-from vsao_torch.io import atomic_path
 from vsao_torch.methods.registry import METHODS, Inputs
 from vsao_torch.scenes import scene_suite
 
@@ -146,9 +145,7 @@ def _figure(grid, names, path):
             if c == 0:
                 ax.set_ylabel(scene, fontsize=7)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=70, format="png")
-    plt.close(fig)
+    save_figure(fig, path, dpi=70)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ import importlib
 import json
 import os
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -132,24 +131,14 @@ def child(case, data, threads):
                           numba_threads=numba.get_num_threads(), torch_threads=torch.get_num_threads())))
 
 
-def run_child(case, data, cache_dir, threads):
+def child_run(case, data, cache_dir, threads):
     """This script as a child with ``cache_dir`` as numba's cache: its JSON, plus the whole process's wall
     and CPU seconds."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
     cmd = [sys.executable, os.path.abspath(__file__), "--child", case, "--data", data, "--threads", str(threads)]
-    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t = time.perf_counter()
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=CHILD_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return dict(error=f"timed out after {CHILD_TIMEOUT_S} s")
-    wall = time.perf_counter() - t
-    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if r.returncode != 0:
-        return dict(error=f"exit {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
-    out = json.loads(r.stdout.strip().splitlines()[-1])
-    out.update(process_s=wall, process_cpu_s=(r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime))
-    return out
+    from vsao_torch.bench.harness import run_child  # here: a child times its own import of the package
+
+    return run_child(cmd, env, CHILD_TIMEOUT_S)
 
 
 def _cell(r, key):
@@ -196,7 +185,7 @@ def main(argv=None):
         torch.save(dict(depth=gb.depth, normals=gb.normals, K=gb.K, radius=a.radius), data)
         for case in cases:
             cache = tempfile.mkdtemp(prefix=f"numba-{case}-", dir=tmp)  # empty: cold
-            res["cases"][case] = {label: run_child(case, data, cache, a.threads) for label in ("cold", "warm")}
+            res["cases"][case] = {label: child_run(case, data, cache, a.threads) for label in ("cold", "warm")}
             print(case, json.dumps(res["cases"][case]), flush=True)
     md = [f"First call in a fresh process, built-in scene {w}x{h}, R = {a.radius:g}, {a.threads} torch and numba "
           "threads. Seconds wall (CPU, all threads). cold: empty numba cache (`NUMBA_CACHE_DIR` a new folder); warm: "

@@ -40,7 +40,6 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import resource  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -50,7 +49,7 @@ import torch  # noqa: E402
 import vsao_torch as vs  # noqa: E402
 from vsao_torch import kernels  # noqa: E402
 from vsao_torch.bench import measure  # noqa: E402
-from vsao_torch.bench.harness import Benchmark  # noqa: E402
+from vsao_torch.bench.harness import Benchmark, run_child  # noqa: E402
 from vsao_torch.geometry import IN_FRONT  # noqa: E402
 from vsao_torch.methods.screen import cosine_directions, foreground_indices, pixel_frame, pixel_noise  # noqa: E402
 from vsao_torch.methods.screen import ray_lift  # noqa: E402
@@ -253,22 +252,10 @@ def child_numba_omp(threads):
                           numba_ms=numba_ms)))
 
 
-def run_child(flags, env, threads):
+def child_run(flags, env, threads):
     """Run this script with ``flags`` in a fresh process: its JSON line, with the process's wall and CPU s."""
     cmd = [sys.executable, os.path.abspath(__file__), *flags, "--threads", str(threads)]
-    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t = time.perf_counter()
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=CHILD_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return dict(error=f"timed out after {CHILD_TIMEOUT_S} s")
-    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    wall = time.perf_counter() - t
-    if r.returncode != 0:
-        return dict(error=f"exit {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
-    out = json.loads(r.stdout.strip().splitlines()[-1])
-    out.update(process_s=wall, process_cpu_s=(r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime))
-    return out
+    return run_child(cmd, env, CHILD_TIMEOUT_S)
 
 
 def first_calls(names, threads):
@@ -278,7 +265,7 @@ def first_calls(names, threads):
     for name in names:
         with tempfile.TemporaryDirectory() as numba_cache, tempfile.TemporaryDirectory() as inductor_cache:
             env = dict(os.environ, NUMBA_CACHE_DIR=numba_cache, TORCHINDUCTOR_CACHE_DIR=inductor_cache)
-            out[name] = {label: run_child(["--first-call", name], env, threads) for label in ("cold", "warm")}
+            out[name] = {label: child_run(["--first-call", name], env, threads) for label in ("cold", "warm")}
         print(name, out[name], file=sys.stderr, flush=True)
     return out
 
@@ -366,7 +353,7 @@ def main(argv=None):
         res["first_call"] = first_calls(names, a.threads)
     if a.numba_omp:
         env = dict(os.environ, NUMBA_THREADING_LAYER="omp", VSAO_KERNELS="torch")
-        res["numba_omp"] = run_child(["--child-numba-omp"], env, a.threads)
+        res["numba_omp"] = child_run(["--child-numba-omp"], env, a.threads)
     bench.write(res, "\n".join(markdown(res, names)))
 
 

@@ -144,7 +144,6 @@ def main(argv=None):
                 nd = sensor_depth(d, model, seed=100 * v + len(name))
                 has = nd > 0
                 flat, occ = has & (ref > FLAT), has & (ref < OCCLUDED)
-                t = time.perf_counter()
                 noisy = candidates(nd, K, R)
                 for c, ao in noisy.items():
                     per_view.append(dict(scene=name, view=v, model=model, candidate=c,
@@ -179,7 +178,7 @@ def main(argv=None):
     meta = dict(width=a.width, height=a.height, scenes=a.scenes.split(","), views=views,
                 spp=a.spp, preset="balanced", flat=FLAT, occluded=OCCLUDED,
                 extra_ms_median=float(np.median(extra_ms)))
-    md = [f"# Sensor depth: depth-only `balanced` on RGB-D-like depth\n",
+    md = ["# Sensor depth: depth-only `balanced` on RGB-D-like depth\n",
           f"{a.width}x{a.height}, scenes {', '.join(meta['scenes'])}, views {a.views}, {a.spp}-spp Embree reference; "
           f"normals estimated from the (noisy) depth. Flat: reference AO > {FLAT}; occluded: < {OCCLUDED}. "
           f"`clean dAO max`: the candidate's largest change on clean depth (0: bit for bit).\n",

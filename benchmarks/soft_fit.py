@@ -64,8 +64,7 @@ from tqdm import tqdm
 import vsao_torch as vs
 from vsao_torch import kernels
 from vsao_torch.bench import cached_reference, scene_folds
-from vsao_torch.bench.harness import Benchmark
-from vsao_torch.io import atomic_path
+from vsao_torch.bench.harness import Benchmark, save_figure
 from vsao_torch.methods.presets import get_preset
 from vsao_torch.methods.soft import soft_oriented_ao, straight_through
 from vsao_torch.scenes import scene_suite
@@ -524,9 +523,7 @@ def figure(fits, grid, path, ticks=GRID):
     ax1.set_xlabel("tau = T / R (balanced)")
     ax1.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
+    save_figure(fig, path, dpi=80)
 
 
 if __name__ == "__main__":

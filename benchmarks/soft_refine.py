@@ -54,9 +54,8 @@ import torch
 import torch.nn.functional as F
 
 import vsao_torch as vs
-from vsao_torch.bench.harness import Benchmark
+from vsao_torch.bench.harness import Benchmark, save_figure
 from vsao_torch.checks import foreground
-from vsao_torch.io import atomic_path
 
 #: Depth-proportional noise std (0.4 %: a structured-light sensor at a few
 #: metres has about 1 cm at 2.5 m). At the demo's depths (3.5-9.6) this is
@@ -228,9 +227,7 @@ def plot(path, results):
                 ax.set_xlabel("iteration", fontsize=8)
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
+    save_figure(fig, path, dpi=80)
 
 
 # --threads 1: on a shared 2-core machine 2 threads ran 5x slower per step

@@ -49,7 +49,7 @@ from ..arguments import DefaultsHelpFormatter, add_compute_arguments
 from ..io import atomic_write_text
 from .timing import Timing, machine_info
 
-__all__ = ["Benchmark", "DEFAULT_THREADS"]
+__all__ = ["Benchmark", "DEFAULT_THREADS", "run_child", "save_figure"]
 
 #: torch threads of the checked-in figures (2 cores, the machine they were measured on).
 DEFAULT_THREADS = 2
@@ -200,3 +200,36 @@ class Benchmark:
             self.write(dict(measured=False, reason=reason), f"{reason}: nothing measured.")
             sys.exit(0)
         sys.exit(f"{self.name}: {reason}: nothing measured")
+
+
+def run_child(cmd, env=None, timeout_s: float = 300) -> dict:
+    """Run ``cmd`` (a script that prints one JSON line last) in a fresh process: that JSON, with the
+    whole process's wall and CPU seconds (``process_s``, ``process_cpu_s``); ``{"error": ...}`` when it
+    fails or runs past ``timeout_s``. For the studies of what a first call costs."""
+    import resource
+    import subprocess
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return dict(error=f"timed out after {timeout_s} s")
+    wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if r.returncode != 0:
+        return dict(error=f"exit {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    out.update(process_s=wall, process_cpu_s=(r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime))
+    return out
+
+
+def save_figure(fig, path, dpi: int = 80) -> None:
+    """A matplotlib figure to ``path`` as PNG, atomically (a reader never sees half a file), then closed."""
+    import matplotlib.pyplot as plt
+
+    from ..io import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
