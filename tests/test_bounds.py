@@ -19,6 +19,19 @@ from vsao_torch.dataset.bake import BakeSpec, MeshTask, render_mesh
 from helpers import manifest_lines, run_vsao
 
 
+def _vsao_in_process(capsys, *args):
+    """``vsao ARGS...`` through cli.main in this process (what ``python -m vsao_torch`` calls and exits
+    with): (exit status, stderr). For refusals before any work; each test of one keeps a real process too."""
+    from vsao_torch.cli import main
+
+    capsys.readouterr()
+    try:
+        code = main(list(map(str, args)))
+    except SystemExit as e:
+        code = e.code
+    return code, capsys.readouterr().err
+
+
 def _by(lines, key):
     return {(os.path.basename(r[key]), r["view"]): r for r in lines}
 
@@ -31,17 +44,6 @@ def _scene(offset=(0.0, 0.0, 0.0), scale=1.0):
     m.apply_scale(scale)
     m.apply_translation(offset)
     return m
-
-
-def test_one_pixel_views_bake(tmp_path):
-    # a 1 x 1 view used to stop the run with exit 2 ("got shape ()": the writer squeezed it to a scalar)
-    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "box.obj")
-    run_vsao("bake", tmp_path / "box.obj", "--radius", "0.5", "--views", "1", "--width", "1", "--height", "1",
-             "--out", tmp_path / "o")
-    (r,) = manifest_lines(tmp_path / "o")
-    assert r["status"] == "ok", r["error"]
-    assert np.load(tmp_path / "o" / r["files"]["ao"][0]).shape == (1, 1)
-    assert np.load(tmp_path / "o" / r["files"]["normals"][0]).shape == (1, 1, 3)
 
 
 def test_odd_map_shapes_each_get_their_line(tmp_path):
@@ -77,10 +79,16 @@ def test_view_planning_places_only_the_chunks_views(tmp_path, monkeypatch):
     r = render_mesh(MeshTask(str(tmp_path / "box.obj"), "box", chunk), spec)
     assert r["error"] is None
     assert len(placed) == len(chunk)
-    # and they are the cameras the whole list holds there, bit for bit
-    every = views.view_cameras([[-0.5] * 3, [0.5] * 3], 100_000, 8, 6)
-    assert all(np.array_equal(np.asarray(c["cam_to_world"]), every[v].cam_to_world)
-               for c, v in zip(r["cameras"], chunk))
+    # and they are the chunk's cameras of view_cameras(views=chunk) ...
+    box = [[-0.5] * 3, [0.5] * 3]
+    assert all(np.array_equal(np.asarray(c["cam_to_world"]), w.cam_to_world)
+               for c, w in zip(r["cameras"], views.view_cameras(box, 100_000, 8, 6, views=chunk)))
+    # ... which are the cameras the whole list holds there, bit for bit: the whole list at 10 000 views
+    # (100 000 take 15 s to place; test_a_chunks_cameras_are_the_whole_lists_whatever_its_size: small lists)
+    every = views.view_cameras(box, 10_000, 8, 6)
+    tail = [9_996, 9_997, 9_998, 9_999]
+    assert all(np.array_equal(c.cam_to_world, every[v].cam_to_world)
+               for c, v in zip(views.view_cameras(box, 10_000, 8, 6, views=tail), tail))
 
 
 @pytest.mark.parametrize("mode", ["sphere", "orbit"])
@@ -97,30 +105,59 @@ def test_a_chunks_cameras_are_the_whole_lists_whatever_its_size(mode):
 
 @pytest.mark.parametrize("args, flag", [(("--views", "1000000000"), "--views"),
                                         (("--width", "8000", "--height", "8000"), "--width")])
-def test_absurd_sizes_are_refused_at_once(tmp_path, args, flag):
+def test_absurd_sizes_are_refused_at_once(tmp_path, capsys, args, flag):
     # --views 1e9 ran out of memory after 46 s; an 8000 x 8000 view would need several GB a view
+    # (--views in a real process, its exit status and stderr; --width through cli.main in this one)
     trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "box.obj")
+    cmd = ("bake", tmp_path / "box.obj", "--radius", "0.5", *args, "--out", tmp_path / "o")
     t0 = time.perf_counter()
-    p = run_vsao("bake", tmp_path / "box.obj", "--radius", "0.5", *args, "--out", tmp_path / "o", check=False)
+    if flag == "--views":
+        p = run_vsao(*cmd, check=False)
+        code, err = p.returncode, p.stderr
+    else:
+        code, err = _vsao_in_process(capsys, *cmd)
     assert time.perf_counter() - t0 < 10
-    assert p.returncode == 2
-    (line,) = [s for s in p.stderr.splitlines() if "error" in s]
+    assert code == 2
+    (line,) = [s for s in err.splitlines() if "error" in s]
     assert flag in line and ("VSAO_MAX_PIXELS" in line if flag == "--width" else str(MAX_VIEWS) in line)
     assert not (tmp_path / "o").exists()
 
 
-def test_meshes_past_the_limits_fail_alone(tmp_path):
-    # a mesh past the triangle limit, or reaching 1e30 from the origin ("ok" with no foreground before),
-    # gets its own failed line; the box beside them bakes
-    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "a_box.obj")
-    trimesh.creation.icosphere(2).export(tmp_path / "b_many.obj")  # 320 triangles
+@pytest.fixture(scope="module")
+def limits_run(tmp_path_factory):
+    """One bake of 1 x 1 views of a box beside a mesh past the triangle limit and one reaching 1e30 from
+    the origin: (the process, its output folder)."""
+    d = tmp_path_factory.mktemp("limits")
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(d / "a_box.obj")
+    trimesh.creation.icosphere(2).export(d / "b_many.obj")  # 320 triangles
     huge = trimesh.creation.box((1.0, 1.0, 1.0))
     huge.apply_scale(1e30)
-    huge.export(tmp_path / "c_huge.obj")
-    p = run_vsao("bake", tmp_path, "--radius", "0.1x", "--views", "2", "--width", "16", "--height", "12",
-                 "--out", tmp_path / "o", check=False, env={**os.environ, "VSAO_MAX_TRIANGLES": "100"})
+    huge.export(d / "c_huge.obj")
+    p = run_vsao("bake", d, "--radius", "0.1x", "--views", "2", "--width", "1", "--height", "1",
+                 "--out", d / "o", check=False, env={**os.environ, "VSAO_MAX_TRIANGLES": "100"})
+    return p, d / "o"
+
+
+@pytest.mark.xdist_group("test_bounds_limits")
+def test_one_pixel_views_bake(limits_run):
+    # a 1 x 1 view used to stop the run with exit 2 ("got shape ()": the writer squeezed it to a scalar)
+    p, out = limits_run
+    assert p.returncode == 1, p.stderr  # (the two meshes past the limits fail: the next test)
+    recs = _by(manifest_lines(out), "mesh")
+    for v in range(2):
+        r = recs[("a_box.obj", v)]
+        assert r["status"] == "ok", r["error"]
+        assert np.load(out / r["files"]["ao"][0]).shape == (1, 1)
+        assert np.load(out / r["files"]["normals"][0]).shape == (1, 1, 3)
+
+
+@pytest.mark.xdist_group("test_bounds_limits")
+def test_meshes_past_the_limits_fail_alone(limits_run):
+    # a mesh past the triangle limit, or reaching 1e30 from the origin ("ok" with no foreground before),
+    # gets its own failed line; the box beside them bakes
+    p, out = limits_run
     assert p.returncode == 1, p.stderr
-    recs = _by(manifest_lines(tmp_path / "o"), "mesh")
+    recs = _by(manifest_lines(out), "mesh")
     assert {k: r["status"] for k, r in recs.items()} == {
         ("a_box.obj", 0): "ok", ("a_box.obj", 1): "ok", ("b_many.obj", 0): "failed", ("b_many.obj", 1): "failed",
         ("c_huge.obj", 0): "failed", ("c_huge.obj", 1): "failed"}
@@ -152,7 +189,7 @@ def test_far_from_the_origin_bakes_as_at_it(tmp_path):
     assert shadowed > 20  # the floor's contact shadow is there to compare, not only the 1.0 of open surfaces
 
 
-def test_a_depth_scale_or_focal_length_past_float32_is_refused(tmp_path):
+def test_a_depth_scale_or_focal_length_past_float32_is_refused(tmp_path, capsys):
     # --depth-scale 1e-300 made an all-inf depth reported "ok"; --fx 1e300 an inf K failing every map
     from PIL import Image
 
@@ -163,7 +200,8 @@ def test_a_depth_scale_or_focal_length_past_float32_is_refused(tmp_path):
     assert p.returncode == 1 and "Traceback" not in p.stderr, p.stderr
     (rec,) = manifest_lines(tmp_path / "o")
     assert rec["status"] == "failed" and "depth_scale 1e-300" in rec["error"] and "float32" in rec["error"]
-    p = run_vsao("ao", tmp_path / "d.png", "--out", tmp_path / "o2", "--fx", "1e300", "--fy", "1e300",
-                 "--cx", "16", "--cy", "12", "--radius", "0.5", "--quiet", check=False)
-    assert p.returncode == 2 and "Traceback" not in p.stderr and "'fx' must lie in" in p.stderr, p.stderr
+    # a refusal before any work, through cli.main in this process (exit 2 from a real process: test_absurd_sizes)
+    code, err = _vsao_in_process(capsys, "ao", tmp_path / "d.png", "--out", tmp_path / "o2", "--fx", "1e300",
+                                 "--fy", "1e300", "--cx", "16", "--cy", "12", "--radius", "0.5", "--quiet")
+    assert code == 2 and "Traceback" not in err and "'fx' must lie in" in err, err
     assert not (tmp_path / "o2").exists()

@@ -140,42 +140,41 @@ def test_errors(gbuffer):
         AddAO(RADIUS, normals=n)
 
 
-# A fresh process, as a training script is: the main process never computes AO, its workers do.
+# A fresh process, as a training script is: the main process never computes AO, its workers do. Then,
+# in the same process, the thread count: DataLoader workers run torch on one thread, and the first AO
+# call must not undo that (set to 1 here, then an AO call, as in a worker).
 FRESH = """
 import sys, torch
 from torch.utils.data import DataLoader
 from vsao_torch.dataset.loader import AddAO, WithAO
 gb = torch.load(sys.argv[1])
 samples = [{"depth": d, "K": k} for d, k in zip(gb["depth"], gb["K"])]
-if sys.argv[2] == "threads":
-    torch.set_num_threads(1)
-    AddAO(0.5)(samples[0])
-    print(torch.get_num_threads())
-else:
-    torch.full((1 << 22,), 1.0).sin().sum()  # the main process's torch work, as a script has (an OpenMP team)
-    ao = torch.cat([b["ao"] for b in DataLoader(WithAO(samples, 0.5), batch_size=2, num_workers=2, timeout=15)])
-    torch.save(ao, sys.argv[1] + ".ao")
+torch.full((1 << 22,), 1.0).sin().sum()  # the main process's torch work, as a script has (an OpenMP team)
+ao = torch.cat([b["ao"] for b in DataLoader(WithAO(samples, 0.5), batch_size=2, num_workers=2, timeout=15)])
+torch.save(ao, sys.argv[1] + ".ao")
+torch.set_num_threads(1)
+AddAO(0.5)(samples[0])
+print(torch.get_num_threads())
 """
 
+
 @pytest.fixture(scope="module")
-def saved_gbuffer(gbuffer, tmp_path_factory):
+def fresh_run(gbuffer, tmp_path_factory):
+    """The FRESH process's result and the folder's gb.pt (its input; gb.pt.ao its workers' AO)."""
     path = tmp_path_factory.mktemp("loader") / "gb.pt"
     torch.save({"depth": gbuffer.depth, "K": gbuffer.K}, path)
-    return path
+    return subprocess.run([sys.executable, "-c", FRESH, str(path)], capture_output=True, text=True, timeout=90), path
 
 
-def _fresh(path, mode):
-    return subprocess.run([sys.executable, "-c", FRESH, str(path), mode], capture_output=True, text=True, timeout=90)
-
-
-def test_ao_keeps_torch_thread_count(saved_gbuffer):
-    # DataLoader workers run torch on one thread; the first AO call must not undo that
-    r = _fresh(saved_gbuffer, "threads")
-    assert r.returncode == 0, r.stderr
+@pytest.mark.xdist_group("test_loader_fresh")
+def test_ao_keeps_torch_thread_count(fresh_run):
+    r, _ = fresh_run
+    assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.split() == ["1"]
 
 
-def test_fresh_process_workers_match_direct(gbuffer, saved_gbuffer):
-    r = _fresh(saved_gbuffer, "loader")
+@pytest.mark.xdist_group("test_loader_fresh")
+def test_fresh_process_workers_match_direct(gbuffer, fresh_run):
+    r, path = fresh_run
     assert r.returncode == 0, r.stderr[-2000:]
-    assert torch.equal(torch.load(f"{saved_gbuffer}.ao"), _direct(gbuffer, normals=False))
+    assert torch.equal(torch.load(f"{path}.ao"), _direct(gbuffer, normals=False))
