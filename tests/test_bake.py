@@ -25,6 +25,8 @@ from vsao_torch.scenes import pybullet_data_path
 
 from helpers import folder_bytes, manifest_lines, run_vsao
 
+pytestmark = pytest.mark.xdist_group("test_bake")  # one worker makes the module's full_run
+
 DUCK = pybullet_data_path("duck.obj")
 TEDDY = pybullet_data_path("teddy2_VHACD_CHs.obj")
 SMALL = ["--views", "3", "--width", "64", "--height", "48", "--radius", "0.05x", "--up", "z", "--quiet"]
@@ -138,15 +140,15 @@ def test_bake_writes_every_view_as_the_library_computes_it(full_run):
     assert fg.float().mean() > 0.05 and ao[0, 0][fg].min() < 0.9  # it sees the duck, and some occlusion
 
 
-def test_running_again_skips_what_is_done(full_run, tmp_path):
+def test_running_again_skips_what_is_done(full_run, tmp_path, capsys):
     before = {p: os.stat(full_run / p).st_mtime_ns for p in folder_bytes(full_run)}
     p = run_vsao("bake", DUCK, TEDDY, "--out", full_run, *SMALL, "--formats", "npy,png")
     assert "0 views processed" in p.stderr and "6 already done" in p.stderr
     assert {q: os.stat(full_run / q).st_mtime_ns for q in folder_bytes(full_run)} == before
     # other settings into the same folder: refused, nothing touched
     other = [a if a != "0.05x" else "0.1x" for a in SMALL]
-    p = run_vsao("bake", DUCK, TEDDY, "--out", full_run, *other, "--formats", "npy,png", check=False)
-    assert p.returncode == 2 and "other settings" in p.stderr and "radius" in p.stderr
+    code, err = _vsao_in_process(capsys, "bake", DUCK, TEDDY, "--out", full_run, *other, "--formats", "npy,png")
+    assert code == 2 and "other settings" in err and "radius" in err  # (test_bad_arguments_are_named: a process's 2)
     assert {q: os.stat(full_run / q).st_mtime_ns for q in folder_bytes(full_run)} == before
 
 
@@ -171,15 +173,36 @@ def test_a_killed_run_resumes_to_the_same_bytes(full_run, tmp_path):
     assert len({(r["mesh"], r["view"]) for r in manifest_lines(out)}) == 6
 
 
-def test_a_deleted_file_is_redone(full_run, tmp_path):
+def test_a_deleted_file_is_redone_and_webdataset_shards_hold_every_view(full_run, tmp_path):
+    """A copy of the full run with one file gone, resumed with --webdataset: that view alone is redone, to
+    the full run's bytes, and the shard holds every view (the five skipped ones too)."""
     import shutil
 
     out = tmp_path / "copy"
     shutil.copytree(full_run, out)
     os.unlink(out / "duck/0002_normals.npy")
-    p = run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--workers", "0")
+    p = run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
     assert "1 views processed" in p.stderr and "5 already done" in p.stderr
-    assert folder_bytes(out) == folder_bytes(full_run)
+    made = folder_bytes(out)
+    assert {f: b for f, b in made.items() if not f.startswith("webdataset" + os.sep)} == folder_bytes(full_run)
+    tars = sorted((out / "webdataset").glob("*.tar"))
+    assert [t.name for t in tars] == ["shard-000000.tar"]
+    assert [f for f in made if f.startswith("webdataset" + os.sep)] == [os.path.join("webdataset", tars[0].name)]
+    with tarfile.open(tars[0]) as tar:
+        names = tar.getnames()
+        assert len([n for n in names if n.endswith(".ao.npy")]) == 6
+        member = tar.extractfile("duck/0001.ao.npy").read()
+        assert member == (out / "duck/0001_ao.npy").read_bytes()
+        assert tar.extractfile("duck/0002.normals.npy").read() == (full_run / "duck/0002_normals.npy").read_bytes()
+        meta = json.loads(tar.extractfile("duck/0001.meta.json").read())
+        assert meta["mesh"] == DUCK and meta["view"] == 1
+    first = tars[0].read_bytes()
+    p = run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
+    assert "0 views processed" in p.stderr
+    assert tars[0].read_bytes() == first  # rebuilt to the same bytes
+    wds = pytest.importorskip("webdataset")
+    samples = list(wds.WebDataset(str(tars[0]), shardshuffle=False))
+    assert len(samples) == 6 and {"ao.npy", "depth.png", "normals.npy", "camera.json"} <= set(samples[0])
 
 
 def test_two_shards_share_a_folder(full_run, tmp_path):
@@ -247,40 +270,30 @@ def test_a_size_the_gl_driver_cannot_render_is_one_line_per_view(tmp_path):
         assert r["status"] == "failed" and DUCK in r["error"] and "40000x64" in r["error"] and "at most" in r["error"]
 
 
-def test_bad_arguments_are_named(tmp_path):
-    p = run_vsao("bake", DUCK, "--out", tmp_path / "o", "--views", "2", check=False)
-    assert p.returncode == 2 and "--radius" in p.stderr
-    p = run_vsao("bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--formats", "jpg", check=False)
-    assert p.returncode == 2 and "--formats" in p.stderr
-    p = run_vsao("bake", tmp_path / "missing.obj", "--out", tmp_path / "o", "--radius", "0.1", check=False)
-    assert p.returncode == 2 and "missing.obj" in p.stderr
+def _vsao_in_process(capsys, *args):
+    """``vsao ARGS...`` through cli.main in this process (what ``python -m vsao_torch`` calls and exits
+    with): (exit status, stderr). For refusals, which stop before any work; a real process checks one."""
+    from vsao_torch.cli import main
+
+    capsys.readouterr()
+    try:
+        code = main(list(map(str, args)))
+    except SystemExit as e:  # argparse's refusals
+        code = e.code
+    return code, capsys.readouterr().err
+
+
+def test_bad_arguments_are_named(tmp_path, capsys):
     device = "cuda" if not torch.cuda.is_available() else "nonsense"
     p = run_vsao("bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--device", device, check=False)
-    assert p.returncode == 2 and "--device" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 2 and "--device" in p.stderr and "Traceback" not in p.stderr  # the real process
+    code, err = _vsao_in_process(capsys, "bake", DUCK, "--out", tmp_path / "o", "--views", "2")
+    assert code == 2 and "--radius" in err
+    code, err = _vsao_in_process(capsys, "bake", DUCK, "--out", tmp_path / "o", "--radius", "0.1", "--formats", "jpg")
+    assert code == 2 and "--formats" in err
+    code, err = _vsao_in_process(capsys, "bake", tmp_path / "missing.obj", "--out", tmp_path / "o", "--radius", "0.1")
+    assert code == 2 and "missing.obj" in err
     assert not (tmp_path / "o").exists()  # nothing written for a run that cannot start
-
-
-def test_webdataset_shards_hold_every_view(full_run, tmp_path):
-    import shutil
-
-    out = tmp_path / "wds"
-    shutil.copytree(full_run, out)
-    run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
-    tars = sorted((out / "webdataset").glob("*.tar"))
-    assert [t.name for t in tars] == ["shard-000000.tar"]
-    with tarfile.open(tars[0]) as tar:
-        names = tar.getnames()
-        assert len([n for n in names if n.endswith(".ao.npy")]) == 6
-        member = tar.extractfile("duck/0001.ao.npy").read()
-        assert member == (out / "duck/0001_ao.npy").read_bytes()
-        meta = json.loads(tar.extractfile("duck/0001.meta.json").read())
-        assert meta["mesh"] == DUCK and meta["view"] == 1
-    first = tars[0].read_bytes()
-    run_vsao("bake", DUCK, TEDDY, "--out", out, *SMALL, "--formats", "npy,png", "--webdataset", "--workers", "0")
-    assert tars[0].read_bytes() == first  # rebuilt to the same bytes
-    wds = pytest.importorskip("webdataset")
-    samples = list(wds.WebDataset(str(tars[0]), shardshuffle=False))
-    assert len(samples) == 6 and {"ao.npy", "depth.png", "normals.npy", "camera.json"} <= set(samples[0])
 
 
 @pytest.mark.parametrize("method", ["reference", "hbao"])

@@ -95,16 +95,34 @@ def test_normals_from_depth_match_rendered_on_planes():
     assert (n[0, :, ~fg] == 0).all()
 
 
-def test_osmesa_fallback_renders_the_same_depth(tmp_path):
-    code = ("import numpy as np, torch; from vsao_torch import render_gbuffer, demo_scene; "
-            "m, c = demo_scene(48, 36); g = render_gbuffer(m, c); "
-            f"np.save({str(tmp_path / 'd.npy')!r}, g.depth.numpy()); np.save({str(tmp_path / 'n.npy')!r}, g.normals.numpy())")
-    env = dict(os.environ, PYOPENGL_PLATFORM="osmesa")
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=120)
+# One OSMesa process for the OSMesa tests: it renders the demo view (saved for the comparison with this
+# process's renderer), asks for a size past the driver's limits, then renders the view again.
+_OSMESA = ("import sys, numpy as np, torch; from vsao_torch import Camera, render_gbuffer, demo_scene; "
+           "m, c = demo_scene(48, 36); g = render_gbuffer(m, c)\n"
+           "np.save(sys.argv[1] + '/d.npy', g.depth.numpy()); np.save(sys.argv[1] + '/n.npy', g.normals.numpy())\n"
+           "try:\n    render_gbuffer(m, Camera.from_fov(40000, 40000, 40, c.cam_to_world))\n"
+           "except ValueError as e:\n    print(e)\n"
+           "g2 = render_gbuffer(m, c); assert torch.equal(g.depth, g2.depth) and torch.equal(g.normals, g2.normals)\n"
+           "print('ok')")
+
+
+@pytest.fixture(scope="module")
+def osmesa_run(tmp_path_factory):
+    """(the finished process, the folder holding its depth d.npy and normals n.npy)."""
+    out = tmp_path_factory.mktemp("osmesa")
+    r = subprocess.run([sys.executable, "-c", _OSMESA, str(out)], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYOPENGL_PLATFORM="osmesa"))
+    return r, out
+
+
+@pytest.mark.xdist_group("test_render_osmesa")
+def test_osmesa_fallback_renders_the_same_depth(osmesa_run):
+    r, out = osmesa_run
+    assert r.returncode == 0, r.stderr[-2000:]
     mesh, cam = demo_scene(48, 36)
     gb = render_gbuffer(mesh, cam)
     d, n = gb.depth.numpy(), gb.normals.numpy()
-    d_os, n_os = np.load(tmp_path / "d.npy"), np.load(tmp_path / "n.npy")
+    d_os, n_os = np.load(out / "d.npy"), np.load(out / "n.npy")
     fg = (d > 0) & (d_os > 0)
     assert ((d > 0) != (d_os > 0)).mean() < 0.01
     assert np.allclose(d_os[fg], d[fg], rtol=1e-4)
@@ -188,15 +206,9 @@ def test_camera_beyond_gl_limits_is_a_clear_error_and_the_next_render_works():
     assert torch.equal(after.depth, before.depth) and torch.equal(after.normals, before.normals)
 
 
-def test_camera_beyond_gl_limits_under_osmesa():
-    code = ("import torch; from vsao_torch import Camera, render_gbuffer, demo_scene; m, c = demo_scene(48, 36); "
-            "g = render_gbuffer(m, c)\n"
-            "try:\n    render_gbuffer(m, Camera.from_fov(40000, 40000, 40, c.cam_to_world))\n"
-            "except ValueError as e:\n    print(e)\n"
-            "g2 = render_gbuffer(m, c); assert torch.equal(g.depth, g2.depth) and torch.equal(g.normals, g2.normals)\n"
-            "print('ok')")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                       env=dict(os.environ, PYOPENGL_PLATFORM="osmesa"))
+@pytest.mark.xdist_group("test_render_osmesa")
+def test_camera_beyond_gl_limits_under_osmesa(osmesa_run):
+    r, _ = osmesa_run
     assert r.returncode == 0, r.stderr[-2000:]
     msg, ok = r.stdout.strip().splitlines()[-2:]
     assert ok == "ok" and msg.startswith("camera size 40000x40000 exceeds what the GL driver (")
