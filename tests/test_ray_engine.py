@@ -13,6 +13,8 @@ import time
 
 import pytest
 
+pytestmark = pytest.mark.xdist_group("test_ray_engine")  # one worker starts the module's cluster and bake
+
 ray = pytest.importorskip("ray", reason="--engine ray needs ray[data] (pip install 'ray[data]')")
 pytest.importorskip("ray.data", reason="--engine ray needs ray[data] (pip install 'ray[data]')")
 
@@ -73,24 +75,6 @@ def test_outputs_are_the_local_engines_bytes(cluster, local_out, tmp_path):
     assert len(lines) == 2 * SPEC.views  # one line per view, none twice
 
 
-def test_resume_after_lost_files_and_a_cut_manifest(cluster, local_out, tmp_path):
-    out = tmp_path / "out"
-    shutil.copytree(local_out, out)  # a folder the local engine made: the engines resume each other's runs
-    lines = open(out / MANIFEST, "rb").read().splitlines(keepends=True)
-    first, last = json.loads(lines[0]), json.loads(lines[-1])
-    os.remove(out / first["files"]["ao"][1])  # listed ok, a file gone: redone
-    with open(out / MANIFEST, "wb") as f:  # the last line cut mid-way, as a kill leaves it: redone
-        f.write(b"".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])
-    shutil.rmtree(out / "webdataset")
-    summary = bake_ray(MESHES, out, SPEC, workers=WORKERS, webdataset=True, progress=False)
-    assert (summary["ok"], summary["failed"], summary["skipped"]) == (2, 0, 2 * SPEC.views - 2)
-    assert {(r["mesh"], r["view"]) for r in map(json.loads, open(out / MANIFEST).read().splitlines()[-2:])} == \
-        {(first["mesh"], first["view"]), (last["mesh"], last["view"])}
-    _assert_same(out, local_out)
-    again = bake_ray(MESHES, out, SPEC, workers=WORKERS, progress=False)  # all done: no Ray work at all
-    assert (again["ok"], again["failed"], again["skipped"]) == (0, 0, 2 * SPEC.views)
-
-
 def _cli(out, *inputs) -> list[str]:
     return [sys.executable, "-m", "vsao_torch", "bake", *map(str, inputs), "--out", str(out), "--views", "3",
             "--width", "64", "--height", "64", "--up", "z", "--radius", "0.05x", "--formats", "npy,png",
@@ -126,17 +110,23 @@ class _HeldWrite:
         return tmp
 
 
-def test_a_ray_worker_killed_during_the_resume_leaves_no_temporary_file(cluster, local_out, tmp_path):
-    """Issue 21: the resume's sweep saw a killed driver's actor still alive and kept its file; the
-    actor died a moment later and the file stayed in the output. Here a Ray worker holds one and is
-    killed a second into the resume, after start_bake's sweep."""
+def test_resume_after_lost_files_a_cut_manifest_and_a_ray_worker_killed_during_it(cluster, local_out, tmp_path):
+    """A folder the local engine made (the engines resume each other's runs), with a file listed ok gone
+    and the last manifest line cut mid-way (as a kill leaves it): both views redone, the rest skipped.
+
+    Issue 21 in the same resume: the resume's sweep saw a killed driver's actor still alive and kept its
+    file; the actor died a moment later and the file stayed in the output. Here a Ray worker holds one (for
+    the cut view's AO) and is killed a second into the resume, after start_bake's sweep."""
     out = tmp_path / "out"
     shutil.copytree(local_out, out)
     lines = open(out / MANIFEST, "rb").read().splitlines(keepends=True)
-    (out / MANIFEST).write_bytes(b"".join(lines[:-1]))  # the last view to redo: a run with Ray work
+    first, last = json.loads(lines[0]), json.loads(lines[-1])
+    os.remove(out / first["files"]["ao"][1])  # listed ok, a file gone: redone
+    with open(out / MANIFEST, "wb") as f:  # the last line cut mid-way, as a kill leaves it: redone
+        f.write(b"".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])
     shutil.rmtree(out / "webdataset")
     holder = _HeldWrite.remote()
-    tmp = ray.get(holder.start.remote(str(out / json.loads(lines[-1])["files"]["ao"][0])))
+    tmp = ray.get(holder.start.remote(str(out / last["files"]["ao"][0])))
     assert os.path.exists(tmp) and f"-{os.getpid()}-" not in tmp  # named for the worker's pid, not ours
     killer = threading.Timer(1.0, ray.kill, (holder,))
     killer.start()
@@ -144,9 +134,13 @@ def test_a_ray_worker_killed_during_the_resume_leaves_no_temporary_file(cluster,
         summary = bake_ray(MESHES, out, SPEC, workers=WORKERS, webdataset=True, progress=False)
     finally:
         killer.join()
-    assert (summary["ok"], summary["failed"], summary["skipped"]) == (1, 0, 2 * SPEC.views - 1)
+    assert (summary["ok"], summary["failed"], summary["skipped"]) == (2, 0, 2 * SPEC.views - 2)
+    assert {(r["mesh"], r["view"]) for r in map(json.loads, open(out / MANIFEST).read().splitlines()[-2:])} == \
+        {(first["mesh"], first["view"]), (last["mesh"], last["view"])}
     assert not os.path.exists(tmp)
     _assert_same(out, local_out)
+    again = bake_ray(MESHES, out, SPEC, workers=WORKERS, progress=False)  # all done: no Ray work at all
+    assert (again["ok"], again["failed"], again["skipped"]) == (0, 0, 2 * SPEC.views)
 
 
 def test_bad_mesh_fails_its_views_and_exit_status_through_the_cli(cluster, tmp_path):
