@@ -81,20 +81,35 @@ def _cli(out, *inputs) -> list[str]:
             "--batch", "2", "--workers", "2", "--engine", "ray", "--quiet"]
 
 
-def test_driver_killed_mid_run_resumes_to_the_same_bytes(cluster, local_out, tmp_path):
-    p = subprocess.Popen(_cli(tmp_path, *MESHES), env={**os.environ, "RAY_ADDRESS": cluster},
+def test_driver_killed_mid_run_resumes_through_the_cli_with_a_bad_mesh(cluster, local_out, tmp_path):
+    """A CLI run SIGKILLed once its first lines are in, resumed by the CLI with a bad mesh added to the
+    inputs: the bad mesh's views fail (exit 1, stderr, one failed line each), the others resume to the
+    local engine's bytes."""
+    out = tmp_path / "out"
+    p = subprocess.Popen(_cli(out, *MESHES), env={**os.environ, "RAY_ADDRESS": cluster},
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    manifest = tmp_path / MANIFEST
+    manifest = out / MANIFEST
     deadline = time.monotonic() + 240
     while p.poll() is None and time.monotonic() < deadline and not (manifest.exists() and manifest.stat().st_size):
         time.sleep(0.05)
     p.kill()  # SIGKILL once the first chunk's lines are in
     p.wait()
-    done = len(Manifest(tmp_path).records())
+    done = len(Manifest(out).records())
     assert 0 < done < 2 * SPEC.views, "the kill came too late to interrupt the run"
-    summary = bake_ray(MESHES, tmp_path, SPEC, workers=WORKERS, webdataset=True, progress=False)
-    assert summary["failed"] == 0 and summary["ok"] + summary["skipped"] == 2 * SPEC.views
-    _assert_same(tmp_path, local_out)
+    bad = tmp_path / "bad.obj"
+    bad.write_text("this is not a mesh\n")
+    p = subprocess.run(_cli(out, bad, *MESHES) + ["--webdataset"], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "RAY_ADDRESS": cluster})
+    assert p.returncode == 1, p.stderr
+    records = Manifest(out).records()
+    assert sorted((os.path.basename(m), v, r["status"]) for (m, v), r in records.items()) == \
+        [("bad.obj", v, "failed") for v in range(3)] + [(os.path.basename(m), v, "ok") for m in MESHES for v in range(3)]
+    assert all(str(bad) in records[(str(bad), v)]["error"] for v in range(3))
+    assert f"failed: mesh file {bad}" in p.stderr
+    assert f"{2 * SPEC.views - done} ok, 3 failed; {done} already done" in p.stderr
+    got, want = _tree(out), _tree(local_out)
+    assert got["files"] == want["files"]  # the bad mesh wrote nothing
+    assert {k: r for k, r in got["records"].items() if k[0] != str(bad)} == want["records"]
 
 
 @ray.remote(num_cpus=0)
@@ -141,20 +156,6 @@ def test_resume_after_lost_files_a_cut_manifest_and_a_ray_worker_killed_during_i
     _assert_same(out, local_out)
     again = bake_ray(MESHES, out, SPEC, workers=WORKERS, progress=False)  # all done: no Ray work at all
     assert (again["ok"], again["failed"], again["skipped"]) == (0, 0, 2 * SPEC.views)
-
-
-def test_bad_mesh_fails_its_views_and_exit_status_through_the_cli(cluster, tmp_path):
-    bad = tmp_path / "bad.obj"
-    bad.write_text("this is not a mesh\n")
-    out = tmp_path / "out"
-    p = subprocess.run(_cli(out, bad, MESHES[0]), capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "RAY_ADDRESS": cluster})
-    assert p.returncode == 1, p.stderr
-    records = Manifest(out).records()
-    assert sorted((os.path.basename(m), v, r["status"]) for (m, v), r in records.items()) == \
-        [("bad.obj", v, "failed") for v in range(3)] + [("duck.obj", v, "ok") for v in range(3)]
-    assert all(str(bad) in records[(str(bad), v)]["error"] for v in range(3))
-    assert f"failed: mesh file {bad}" in p.stderr and "3 ok, 3 failed" in p.stderr
 
 
 def _descends_from(pid: int, ancestor: int) -> bool:
