@@ -139,8 +139,9 @@ def test_vsao_render_from_the_venv(env, outside, bunny_on_floor):
 
 def test_vsao_demo_from_the_venv(env, outside):
     bindir, _, variables = env
-    p = _run([os.path.join(bindir, "vsao"), "demo", "--out", "demo", "--width", "64", "--height", "48",
-              "--spp", "16"], cwd=outside, env=variables)
+    # the smallest images that still show every method (the demo runs them all, the reference too)
+    p = _run([os.path.join(bindir, "vsao"), "demo", "--out", "demo", "--width", "32", "--height", "24",
+              "--spp", "4"], cwd=outside, env=variables)
     for f in ("demo.png", "vsao.png", "reference.png"):
         assert (outside / "demo" / f).stat().st_size > 0
     assert "SSIM" in p.stdout
