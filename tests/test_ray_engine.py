@@ -13,6 +13,8 @@ import time
 
 import pytest
 
+pytestmark = pytest.mark.xdist_group("test_ray_engine")  # one worker starts the module's cluster and bake
+
 ray = pytest.importorskip("ray", reason="--engine ray needs ray[data] (pip install 'ray[data]')")
 pytest.importorskip("ray.data", reason="--engine ray needs ray[data] (pip install 'ray[data]')")
 
@@ -73,44 +75,41 @@ def test_outputs_are_the_local_engines_bytes(cluster, local_out, tmp_path):
     assert len(lines) == 2 * SPEC.views  # one line per view, none twice
 
 
-def test_resume_after_lost_files_and_a_cut_manifest(cluster, local_out, tmp_path):
-    out = tmp_path / "out"
-    shutil.copytree(local_out, out)  # a folder the local engine made: the engines resume each other's runs
-    lines = open(out / MANIFEST, "rb").read().splitlines(keepends=True)
-    first, last = json.loads(lines[0]), json.loads(lines[-1])
-    os.remove(out / first["files"]["ao"][1])  # listed ok, a file gone: redone
-    with open(out / MANIFEST, "wb") as f:  # the last line cut mid-way, as a kill leaves it: redone
-        f.write(b"".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])
-    shutil.rmtree(out / "webdataset")
-    summary = bake_ray(MESHES, out, SPEC, workers=WORKERS, webdataset=True, progress=False)
-    assert (summary["ok"], summary["failed"], summary["skipped"]) == (2, 0, 2 * SPEC.views - 2)
-    assert {(r["mesh"], r["view"]) for r in map(json.loads, open(out / MANIFEST).read().splitlines()[-2:])} == \
-        {(first["mesh"], first["view"]), (last["mesh"], last["view"])}
-    _assert_same(out, local_out)
-    again = bake_ray(MESHES, out, SPEC, workers=WORKERS, progress=False)  # all done: no Ray work at all
-    assert (again["ok"], again["failed"], again["skipped"]) == (0, 0, 2 * SPEC.views)
-
-
 def _cli(out, *inputs) -> list[str]:
     return [sys.executable, "-m", "vsao_torch", "bake", *map(str, inputs), "--out", str(out), "--views", "3",
             "--width", "64", "--height", "64", "--up", "z", "--radius", "0.05x", "--formats", "npy,png",
             "--batch", "2", "--workers", "2", "--engine", "ray", "--quiet"]
 
 
-def test_driver_killed_mid_run_resumes_to_the_same_bytes(cluster, local_out, tmp_path):
-    p = subprocess.Popen(_cli(tmp_path, *MESHES), env={**os.environ, "RAY_ADDRESS": cluster},
+def test_driver_killed_mid_run_resumes_through_the_cli_with_a_bad_mesh(cluster, local_out, tmp_path):
+    """A CLI run SIGKILLed once its first lines are in, resumed by the CLI with a bad mesh added to the
+    inputs: the bad mesh's views fail (exit 1, stderr, one failed line each), the others resume to the
+    local engine's bytes."""
+    out = tmp_path / "out"
+    p = subprocess.Popen(_cli(out, *MESHES), env={**os.environ, "RAY_ADDRESS": cluster},
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    manifest = tmp_path / MANIFEST
+    manifest = out / MANIFEST
     deadline = time.monotonic() + 240
     while p.poll() is None and time.monotonic() < deadline and not (manifest.exists() and manifest.stat().st_size):
         time.sleep(0.05)
     p.kill()  # SIGKILL once the first chunk's lines are in
     p.wait()
-    done = len(Manifest(tmp_path).records())
+    done = len(Manifest(out).records())
     assert 0 < done < 2 * SPEC.views, "the kill came too late to interrupt the run"
-    summary = bake_ray(MESHES, tmp_path, SPEC, workers=WORKERS, webdataset=True, progress=False)
-    assert summary["failed"] == 0 and summary["ok"] + summary["skipped"] == 2 * SPEC.views
-    _assert_same(tmp_path, local_out)
+    bad = tmp_path / "bad.obj"
+    bad.write_text("this is not a mesh\n")
+    p = subprocess.run(_cli(out, bad, *MESHES) + ["--webdataset"], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "RAY_ADDRESS": cluster})
+    assert p.returncode == 1, p.stderr
+    records = Manifest(out).records()
+    assert sorted((os.path.basename(m), v, r["status"]) for (m, v), r in records.items()) == \
+        [("bad.obj", v, "failed") for v in range(3)] + [(os.path.basename(m), v, "ok") for m in MESHES for v in range(3)]
+    assert all(str(bad) in records[(str(bad), v)]["error"] for v in range(3))
+    assert f"failed: mesh file {bad}" in p.stderr
+    assert f"{2 * SPEC.views - done} ok, 3 failed; {done} already done" in p.stderr
+    got, want = _tree(out), _tree(local_out)
+    assert got["files"] == want["files"]  # the bad mesh wrote nothing
+    assert {k: r for k, r in got["records"].items() if k[0] != str(bad)} == want["records"]
 
 
 @ray.remote(num_cpus=0)
@@ -126,17 +125,23 @@ class _HeldWrite:
         return tmp
 
 
-def test_a_ray_worker_killed_during_the_resume_leaves_no_temporary_file(cluster, local_out, tmp_path):
-    """Issue 21: the resume's sweep saw a killed driver's actor still alive and kept its file; the
-    actor died a moment later and the file stayed in the output. Here a Ray worker holds one and is
-    killed a second into the resume, after start_bake's sweep."""
+def test_resume_after_lost_files_a_cut_manifest_and_a_ray_worker_killed_during_it(cluster, local_out, tmp_path):
+    """A folder the local engine made (the engines resume each other's runs), with a file listed ok gone
+    and the last manifest line cut mid-way (as a kill leaves it): both views redone, the rest skipped.
+
+    Issue 21 in the same resume: the resume's sweep saw a killed driver's actor still alive and kept its
+    file; the actor died a moment later and the file stayed in the output. Here a Ray worker holds one (for
+    the cut view's AO) and is killed a second into the resume, after start_bake's sweep."""
     out = tmp_path / "out"
     shutil.copytree(local_out, out)
     lines = open(out / MANIFEST, "rb").read().splitlines(keepends=True)
-    (out / MANIFEST).write_bytes(b"".join(lines[:-1]))  # the last view to redo: a run with Ray work
+    first, last = json.loads(lines[0]), json.loads(lines[-1])
+    os.remove(out / first["files"]["ao"][1])  # listed ok, a file gone: redone
+    with open(out / MANIFEST, "wb") as f:  # the last line cut mid-way, as a kill leaves it: redone
+        f.write(b"".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])
     shutil.rmtree(out / "webdataset")
     holder = _HeldWrite.remote()
-    tmp = ray.get(holder.start.remote(str(out / json.loads(lines[-1])["files"]["ao"][0])))
+    tmp = ray.get(holder.start.remote(str(out / last["files"]["ao"][0])))
     assert os.path.exists(tmp) and f"-{os.getpid()}-" not in tmp  # named for the worker's pid, not ours
     killer = threading.Timer(1.0, ray.kill, (holder,))
     killer.start()
@@ -144,23 +149,13 @@ def test_a_ray_worker_killed_during_the_resume_leaves_no_temporary_file(cluster,
         summary = bake_ray(MESHES, out, SPEC, workers=WORKERS, webdataset=True, progress=False)
     finally:
         killer.join()
-    assert (summary["ok"], summary["failed"], summary["skipped"]) == (1, 0, 2 * SPEC.views - 1)
+    assert (summary["ok"], summary["failed"], summary["skipped"]) == (2, 0, 2 * SPEC.views - 2)
+    assert {(r["mesh"], r["view"]) for r in map(json.loads, open(out / MANIFEST).read().splitlines()[-2:])} == \
+        {(first["mesh"], first["view"]), (last["mesh"], last["view"])}
     assert not os.path.exists(tmp)
     _assert_same(out, local_out)
-
-
-def test_bad_mesh_fails_its_views_and_exit_status_through_the_cli(cluster, tmp_path):
-    bad = tmp_path / "bad.obj"
-    bad.write_text("this is not a mesh\n")
-    out = tmp_path / "out"
-    p = subprocess.run(_cli(out, bad, MESHES[0]), capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "RAY_ADDRESS": cluster})
-    assert p.returncode == 1, p.stderr
-    records = Manifest(out).records()
-    assert sorted((os.path.basename(m), v, r["status"]) for (m, v), r in records.items()) == \
-        [("bad.obj", v, "failed") for v in range(3)] + [("duck.obj", v, "ok") for v in range(3)]
-    assert all(str(bad) in records[(str(bad), v)]["error"] for v in range(3))
-    assert f"failed: mesh file {bad}" in p.stderr and "3 ok, 3 failed" in p.stderr
+    again = bake_ray(MESHES, out, SPEC, workers=WORKERS, progress=False)  # all done: no Ray work at all
+    assert (again["ok"], again["failed"], again["skipped"]) == (0, 0, 2 * SPEC.views)
 
 
 def _descends_from(pid: int, ancestor: int) -> bool:
