@@ -125,7 +125,7 @@ def run_trade(out_dir, scenes=None, sizes=((320, 240),), full=False, ref_spp=102
                           device=str(device), repeats=timing.repeats, budget_s=timing.budget_s, full=full)
     bar = tqdm(desc="trade", unit="pt", file=sys.stderr, disable=not progress)
     for w, h in sizes:
-        suite = {s[0]: s for s in scene_suite(w, h)}
+        suite = {s[0]: s for s in scene_suite(w, h, names=scenes)}  # only the scenes asked for are built
         names = list(suite) if scenes is None else list(scenes)
         bar.total = len(names) * len(sizes) * len(radius_scales) * len(settings) * len(views)
         unknown = [s for s in names if s not in suite]
