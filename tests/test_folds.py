@@ -94,7 +94,9 @@ def test_cross_validation_never_shows_a_held_out_scene_to_the_choice():
 
 
 def test_bench_reports_the_hold_out_by_scene(tmp_path):
-    """Two scenes, every view, two families (the cheap ones), tiny images: the fold tables print."""
+    """Two scenes, every view, two families (the cheap ones), tiny images: the fold tables print
+    (the real command), and --replot (its own main, in this process: the run is what is checked)
+    writes them again."""
     out = tmp_path / "b"
     r = run_vsao("bench", "--out", out, "--scenes", "box_on_plane", "thin_chair", "--sizes", "32x24",
                  "--ref-spp", "8", "--repeats", "1", "--skip-cost", "--families", "hbao", "embree")
@@ -108,5 +110,7 @@ def test_bench_reports_the_hold_out_by_scene(tmp_path):
     assert all((x["ms"] is None) == (x["view"] != 0) for x in rows)  # timed on one view per scene
     assert all(0 <= x["gross"] <= 1 for x in rows)
     (out / "trade.md").unlink()
-    run_vsao("bench", "--out", out, "--replot")
+    from vsao_torch.cli import main
+
+    assert main(["bench", "--out", str(out), "--replot"]) == 0
     assert "Best setting of each family" in (out / "trade.md").read_text()
