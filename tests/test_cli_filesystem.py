@@ -15,12 +15,16 @@ import shutil
 import signal
 import subprocess
 import tarfile
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import trimesh
 
 from helpers import folder_bytes, manifest_lines, run_vsao
+
+#: The module-scoped fixtures run once: every test of this module on one xdist worker (--dist loadgroup).
+pytestmark = pytest.mark.xdist_group("test_cli_filesystem")
 
 TINY = ["--views", "1", "--width", "32", "--height", "24", "--radius", "0.5", "--layers", "depth", "--workers", "0",
         "--quiet"]
@@ -36,6 +40,28 @@ def boxes(folder, names=("a", "b", "c")):
 
 def bake(out, *inputs, extra=(), **kw):
     return run_vsao("bake", *inputs, "--out", out, *TINY, *extra, **kw)
+
+
+def here(capsys, *args):
+    """``vsao ARGS...`` through the command's own ``main`` in this process, as ``run_vsao(check=False)``
+    returns it (returncode, stderr): the same parser, dispatch and error handling without a process's
+    ~2 s of imports. Every failure checked this way has its exit code and stderr line also checked in a
+    real subprocess (each test keeps one); a size limit needs one (its ``preexec_fn``)."""
+    from vsao_torch.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    return SimpleNamespace(returncode=code, stderr=capsys.readouterr().err)
+
+
+def bake_here(capsys, out, *inputs, extra=()):
+    return here(capsys, "bake", *inputs, "--out", out, *TINY, *extra)
+
+
+def done_here(r):
+    """An in-process run that exited 0 (as ``run_vsao``'s check)."""
+    assert r.returncode == 0, r.stderr
+    return r
 
 
 @pytest.fixture(scope="module")
@@ -85,19 +111,20 @@ def no_temporaries(folder):
 
 # ---- a file where a folder should be, a folder where a file should be --------------------------
 
-def test_out_a_file_or_below_a_file_is_one_line(tmp_path, meshes):
+def test_out_a_file_or_below_a_file_is_one_line(tmp_path, meshes, capsys):
     a = meshes[0]
     afile = tmp_path / "afile"
     afile.write_bytes(b"keep me")
     before = tree(tmp_path)
-    for out, reason in ((afile, "a file where a folder is needed"),
-                        (afile / "sub", "a file on this path where a folder is needed")):
-        line = one_line_error(bake(out, a, check=False), 1, f"--out {out}", reason, "nothing was written")
+    for out, reason, run in ((afile, "a file where a folder is needed", bake(afile, a, check=False)),  # real
+                             (afile / "sub", "a file on this path where a folder is needed",
+                              bake_here(capsys, afile / "sub", a))):
+        line = one_line_error(run, 1, f"--out {out}", reason, "nothing was written")
         assert "move it away or give another path" in line
     assert afile.read_bytes() == b"keep me" and tree(tmp_path) == before
 
 
-def test_summary_a_folder_or_below_a_file_is_refused_before_the_run(tmp_path, meshes):
+def test_summary_a_folder_or_below_a_file_is_refused_before_the_run(tmp_path, meshes, capsys):
     a = meshes[0]
     out, folder, afile = tmp_path / "o", tmp_path / "summaries", tmp_path / "afile"
     folder.mkdir()
@@ -105,7 +132,7 @@ def test_summary_a_folder_or_below_a_file_is_refused_before_the_run(tmp_path, me
     before = tree(tmp_path)
     one_line_error(bake(out, a, extra=["--summary", folder], check=False), 1, f"--summary {folder}",
                    "Is a directory", "give a file's path")
-    one_line_error(bake(out, a, extra=["--summary", afile / "s.json"], check=False), 1, afile,
+    one_line_error(bake_here(capsys, out, a, extra=["--summary", afile / "s.json"]), 1, afile,
                    "a file on this path where a folder is needed")
     # refused before the run: nothing baked, no temporary file beside the folder (it went to its parent)
     assert tree(tmp_path) == before and afile.read_bytes() == b"keep me"
@@ -128,7 +155,8 @@ def test_summary_that_cannot_be_written_after_the_run_names_it_and_keeps_the_run
 
 # ---- a file size limit (EFBIG: the full-disk path, for any user) ---------------------------------
 
-def test_manifest_append_past_a_size_limit_leaves_no_half_line_and_says_where_it_stopped(tmp_path, meshes, clean_a):
+def test_manifest_append_past_a_size_limit_leaves_no_half_line_and_says_where_it_stopped(tmp_path, meshes, clean_a,
+                                                                                         capsys):
     a, b, c = meshes
     out = tmp_path / "o"
     shutil.copytree(clean_a, out)
@@ -148,14 +176,14 @@ def test_manifest_append_past_a_size_limit_leaves_no_half_line_and_says_where_it
     assert {k: v for k, v in folder_bytes(out).items() if k in files_a} == files_a and no_temporaries(out)
     # with the limit gone the same command resumes: c only, a and b left as they were
     done = folder_bytes(out)
-    r = bake(out, a, b, c)
+    r = done_here(bake_here(capsys, out, a, b, c))
     assert "1 ok, 0 failed; 2 already done" in r.stderr
     assert {k: v for k, v in folder_bytes(out).items() if k in done and not k.startswith("c/")} == \
         {k: v for k, v in done.items() if not k.startswith("c/")}
     assert [x["mesh"] for x in manifest_lines(out)[-1:]] == [c]
 
 
-def test_vsao_ao_manifest_append_past_a_size_limit_says_which_map_it_stopped_at(tmp_path):
+def test_vsao_ao_manifest_append_past_a_size_limit_says_which_map_it_stopped_at(tmp_path, capsys):
     maps, out = tmp_path / "maps", tmp_path / "o"
     maps.mkdir()
     for n in ("m1", "m2"):
@@ -170,19 +198,19 @@ def test_vsao_ao_manifest_append_past_a_size_limit_says_which_map_it_stopped_at(
     one_line_error(r, 1, out / "manifest.jsonl", "File too large", f"before recording {maps / 'm1.npy'},",
                    "after recording 0 map(s)")
     assert (out / "manifest.jsonl").read_bytes() == before and no_temporaries(out)
-    assert "2 ok, 0 failed" in run_vsao(*args).stderr
+    assert "2 ok, 0 failed" in done_here(here(capsys, *args)).stderr
 
 
-def test_shard_writer_past_a_size_limit_is_one_line_and_leaves_no_partial_shard(tmp_path, meshes):
+def test_shard_writer_past_a_size_limit_is_one_line_and_leaves_no_partial_shard(tmp_path, meshes, capsys):
     a, b, c = meshes
     out = tmp_path / "o"
-    bake(out, a, b, c)
+    done_here(bake_here(capsys, out, a, b, c))
     before = folder_bytes(out, skip=())
     r = bake(out, a, b, c, extra=["--webdataset"], check=False, preexec_fn=size_limit(20000))
     one_line_error(r, 1, out / "webdataset" / "shard-000000.tar", "File too large",
                    "0 WebDataset shard(s) written", "every view done so far is recorded")
     assert folder_bytes(out, skip=()) == before and no_temporaries(out)  # no shard, whole or partial
-    bake(out, a, b, c, extra=["--webdataset"])
+    done_here(bake_here(capsys, out, a, b, c, extra=["--webdataset"]))
     with tarfile.open(out / "webdataset" / "shard-000000.tar") as t:
         assert len([m for m in t.getnames() if m.endswith(".ao.npy")]) == 3
 
@@ -211,7 +239,7 @@ def tmpfs(tmp_path):
         subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
-def test_full_disk_keeps_the_manifest_whole_and_a_rerun_with_space_completes(tmpfs, meshes, clean_a):
+def test_full_disk_keeps_the_manifest_whole_and_a_rerun_with_space_completes(tmpfs, meshes, clean_a, capsys):
     mnt, remount = tmpfs
     a, b, _ = meshes
     out = mnt / "o"
@@ -238,26 +266,26 @@ def test_full_disk_keeps_the_manifest_whole_and_a_rerun_with_space_completes(tmp
     assert (out / "manifest.jsonl").read_bytes() == before and no_temporaries(out)
     assert {k: v for k, v in folder_bytes(out).items() if k in files_a} == files_a
     remount("size=4m")
-    r = bake(out, a, b)
+    r = done_here(bake_here(capsys, out, a, b))
     assert "1 ok, 0 failed; 1 already done" in r.stderr
     assert manifest_lines(out)[-1]["mesh"] == b  # every line whole JSON
     assert {k: v for k, v in folder_bytes(out).items() if k in files_a} == files_a
 
 
-def test_read_only_filesystem_is_one_line_and_loses_nothing(tmpfs, meshes, clean_a):
+def test_read_only_filesystem_is_one_line_and_loses_nothing(tmpfs, meshes, clean_a, capsys):
     mnt, remount = tmpfs
     a, b, _ = meshes
     out = mnt / "o"
     shutil.copytree(clean_a, out)
     before = folder_bytes(out, skip=())
     remount("ro")
-    one_line_error(bake(mnt / "new", a, check=False), 1, f"--out {mnt / 'new'}", "Read-only file system",
+    one_line_error(bake_here(capsys, mnt / "new", a), 1, f"--out {mnt / 'new'}", "Read-only file system",
                    "give a path on a writable one", "nothing was written")
     one_line_error(bake(out, a, b, check=False), 1, out / "manifest.jsonl", "Read-only file system",
                    f"before recording {b} view 0")
     remount("rw")
     assert folder_bytes(out, skip=()) == before and tree(mnt) == {"o"} | {f"o/{p}" for p in tree(out)}
-    bake(out, a, b)
+    done_here(bake_here(capsys, out, a, b))
     assert manifest_lines(out)[-1]["mesh"] == b
 
 
@@ -307,11 +335,13 @@ def scaled():
     (json.dumps([camera(), camera(width=True)]).encode(), "camera 1: 'width' must be a positive integer, got True"),
     (json.dumps(camera(cam_to_world=sheared())).encode(), "camera 0: 'cam_to_world' must be a rigid pose"),
 ])
-def test_bad_cameras_file_names_the_file_and_what_was_expected(tmp_path, meshes, content, says):
+def test_bad_cameras_file_names_the_file_and_what_was_expected(tmp_path, meshes, content, says, capsys):
     a = meshes[0]
     cams = tmp_path / "cams.json"
     cams.write_bytes(content)
-    r = run_vsao("bake", a, "--out", tmp_path / "o", "--radius", "0.5", "--cameras", cams, "--quiet", check=False)
+    args = ["bake", a, "--out", tmp_path / "o", "--radius", "0.5", "--cameras", cams, "--quiet"]
+    # the first case through a real process (exit 2, one stderr line), the others through main in this one
+    r = run_vsao(*args, check=False) if content.startswith(b"\x00") else here(capsys, *args)
     one_line_error(r, 2, f"--cameras {cams}", says)
     assert not (tmp_path / "o").exists()
 
@@ -321,12 +351,13 @@ def test_bad_cameras_file_names_the_file_and_what_was_expected(tmp_path, meshes,
     (b"\x00\x01\xff\xfe", "not a text file (byte 2 is not UTF-8); expected a camera.json, a JSON object"),
     (b'{"fx": true, "fy": 30, "cx": 16, "cy": 12}', "fx, fy, cx, cy must be numbers, got fx=True"),
 ])
-def test_bad_intrinsics_file_names_the_file_and_what_was_expected(tmp_path, content, says):
+def test_bad_intrinsics_file_names_the_file_and_what_was_expected(tmp_path, content, says, capsys):
     np.save(tmp_path / "d.npy", np.full((24, 32), 2.0, np.float32))
     k = tmp_path / "K.txt"
     k.write_bytes(content)
-    r = run_vsao("ao", tmp_path / "d.npy", "--out", tmp_path / "o", "--radius", "0.5", "--intrinsics", k, "--quiet",
-                 check=False)
+    args = ["ao", tmp_path / "d.npy", "--out", tmp_path / "o", "--radius", "0.5", "--intrinsics", k, "--quiet"]
+    # one case through a real process (exit 2, one stderr line), the others through main in this one
+    r = run_vsao(*args, check=False) if content.startswith(b"\x00") else here(capsys, *args)
     one_line_error(r, 2, f"--intrinsics {k}", says)
     assert not (tmp_path / "o").exists()
 
