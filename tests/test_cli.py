@@ -140,6 +140,21 @@ def test_bench_runs_and_writes_tables(tmp_path, capsys):
     assert code == 2 and "64by48" in err
 
 
+def test_bench_scores_every_setting_of_the_trade(tmp_path, capsys):
+    """Every (family, setting) point of the default trade runs and is scored against the reference
+    (the smallest image and reference: the command's own main, in this process; the process itself
+    is checked in test_bench_runs_and_writes_tables)."""
+    from vsao_torch.bench import trade_settings
+
+    out = tmp_path / "b"
+    code, err = _in_process(capsys, "bench", "--out", out, "--scenes", "box_on_plane", "--sizes", "24x18",
+                            "--ref-spp", "4", "--repeats", "1", "--skip-cost", "--views", "0")
+    assert code == 0, err
+    rows = json.loads((out / "trade.json").read_text())["rows"]
+    assert sorted((r["family"], r["setting"]) for r in rows) == sorted((f, label) for f, label, _ in trade_settings())
+    assert all(0 < r["ssim"] <= 1 and r["ms"] > 0 and r["view"] == 0 and r["size"] == "24x18" for r in rows)
+
+
 def test_bench_without_pybullet_names_the_extra(tmp_path):
     """A plain `pip install` has no pybullet (the suite's real meshes): one line naming the extra, exit 2."""
     code = ("import sys; sys.modules['pybullet_data'] = sys.modules['pybullet'] = None  # as if not installed\n"
