@@ -26,6 +26,9 @@ from vsao_torch.methods.registry import METHODS, Inputs
 
 from helpers import folder_bytes, manifest_lines, run_vsao
 
+#: The module-scoped fixtures run once: every test of this module on one xdist worker (--dist loadgroup).
+pytestmark = pytest.mark.xdist_group("test_ao_command")
+
 W, H = 96, 72
 RADIUS = 0.3  # metres: the scene is a room corner about 2 m across, 1.2-3.4 m away
 SCENE_SCALE = 0.35  # the demo room (about 6 m) to a size a depth camera sees whole
@@ -59,6 +62,17 @@ def sensor_depth(depth, normals, K, seed):
 
 def vsao(*args, **kw):
     return run_vsao("ao", *args, **kw)
+
+
+def vsao_here(capsys, *args):
+    """``vsao ao ARGS...`` through the command's own ``main`` in this process: (exit code, stderr). The
+    same parser, dispatch and error handling without a process's ~2 s of imports; each test keeps its
+    real subprocesses for what is about the process (the kill, the resume after it)."""
+    from vsao_torch.cli import main
+
+    capsys.readouterr()
+    code = main(["ao", *map(str, args)])
+    return code, capsys.readouterr().err
 
 
 
@@ -156,13 +170,14 @@ def test_ao_of_sensor_depth(data, full_run):
         assert np.corrcoef(ao[has], clean[has])[0, 1] > 0.85
 
 
-def test_opencv_intrinsics_and_normals_give_the_opengl_bytes(data, tmp_path):
+def test_opencv_intrinsics_and_normals_give_the_opengl_bytes(data, tmp_path, capsys):
     cam = data.cams[0]
     a, b = tmp_path / "cv", tmp_path / "gl"
     vsao(data.depth, "--out", a, "--fx", cam.fx, "--fy", cam.fy, "--cx", cam.cx - 0.5, "--cy", cam.cy - 0.5,
          "--radius", RADIUS, "--normals", data.root / "normals_cv", "--quiet")  # --convention opencv: the default
-    vsao(data.depth, "--out", b, "--intrinsics", data.gl, "--radius", RADIUS, "--normals", data.root / "normals_gl",
-         "--quiet")  # a camera.json is the conventions' own: opengl
+    code, err = vsao_here(capsys, data.depth, "--out", b, "--intrinsics", data.gl, "--radius", RADIUS, "--normals",
+                          data.root / "normals_gl", "--quiet")  # a camera.json is the conventions' own: opengl
+    assert code == 0, err
     assert folder_bytes(a) == folder_bytes(b) and len(folder_bytes(a)) == 6
     assert json.load(open(a / "run.json"))["convention"] == "opencv"
     assert json.load(open(b / "run.json"))["convention"] == "opengl"
@@ -173,7 +188,7 @@ def test_opencv_intrinsics_and_normals_give_the_opengl_bytes(data, tmp_path):
     assert np.array_equal(np.load(a / f"{MAPS[0]}_ao.npy"), library_ao(depth, data.K, n))
 
 
-def test_a_killed_run_resumes_to_the_same_bytes(data, full_run, tmp_path):
+def test_a_killed_run_resumes_to_the_same_bytes(data, full_run, tmp_path, capsys):
     out = tmp_path / "killed"
     args = [sys.executable, "-m", "vsao_torch", "ao", str(data.depth), "--out", str(out), "--intrinsics", str(data.cv),
             "--radius", str(RADIUS), "--formats", "npy,png", "--write-normals", "--quiet", "--batch", "1"]
@@ -196,11 +211,12 @@ def test_a_killed_run_resumes_to_the_same_bytes(data, full_run, tmp_path):
     assert not [f for f in folder_bytes(out) if ".tmp-" in f]
     # again: nothing to do, nothing touched; other settings into the folder: refused
     before = {q: os.stat(out / q).st_mtime_ns for q in folder_bytes(out)}
-    p = vsao(data.depth, "--out", out, "--intrinsics", data.cv, "--radius", RADIUS, "--formats", "npy,png",
-             "--write-normals", "--quiet")
-    assert "0 maps processed" in p.stderr and "6 already done" in p.stderr
-    p = vsao(data.depth, "--out", out, "--intrinsics", data.cv, "--radius", 0.2, "--quiet", check=False)
-    assert p.returncode == 2 and "other settings" in p.stderr and "radius" in p.stderr
+    # (these two through the command's main in this process: the kill and the resume above are the real ones)
+    code, err = vsao_here(capsys, data.depth, "--out", out, "--intrinsics", data.cv, "--radius", RADIUS, "--formats",
+                          "npy,png", "--write-normals", "--quiet")
+    assert code == 0 and "0 maps processed" in err and "6 already done" in err
+    code, err = vsao_here(capsys, data.depth, "--out", out, "--intrinsics", data.cv, "--radius", 0.2, "--quiet")
+    assert code == 2 and "other settings" in err and "radius" in err
     assert {q: os.stat(out / q).st_mtime_ns for q in folder_bytes(out)} == before
 
 

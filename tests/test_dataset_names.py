@@ -1,4 +1,5 @@
-"""Issue 21, the input/naming half: through the real `vsao bake` / `vsao ao` in subprocesses, output
+"""Issue 21, the input/naming half: through the real `vsao bake` / `vsao ao` (in subprocesses; a case
+whose counterpart runs in one goes through the command's main in this process), output
 names never collide (same basenames from two folders), never leave `--out` (a glob through `..`, a
 symlinked folder under `--out`), and a symlink loop in a `**` glob ends with each mesh done once."""
 import json
@@ -6,6 +7,7 @@ import os
 import subprocess
 import sys
 import tarfile
+from types import SimpleNamespace
 
 import numpy as np
 import trimesh
@@ -21,6 +23,18 @@ def _box(path, extents):
     trimesh.creation.box(extents).export(path)
 
 
+def _here(capsys, *args):
+    """``vsao ARGS...`` through the command's own ``main`` in this process (the current folder set by the
+    test): stderr, after an exit 0. The same parser, dispatch and naming as the real command."""
+    from vsao_torch.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    return SimpleNamespace(stderr=err)
+
+
 def _files(rec):
     return [p for ps in rec["files"].values() for p in (ps if isinstance(ps, list) else [ps])]
 
@@ -30,13 +44,17 @@ def _inside(out, rec):
     return all(os.path.commonpath([os.path.realpath(os.path.join(out, p)), root]) == root for p in _files(rec))
 
 
-def test_bake_same_basenames_from_two_folders_keep_both(tmp_path):
+def test_bake_same_basenames_from_two_folders_keep_both(tmp_path, capsys, monkeypatch):
     _box(tmp_path / "a" / "duck.obj", (1.0, 1.0, 1.0))
     _box(tmp_path / "b" / "duck.obj", (2.0, 0.5, 0.3))
     _box(tmp_path / "c" / "teddy.obj", (1.0, 2.0, 1.0))
     for form in (["a/duck.obj", "b/duck.obj", "c/teddy.obj"], ["a", "b", "c"]):
         out = tmp_path / ("out-" + form[0][0] + str(len(form[0])))
-        p = run_vsao("bake", *form, "--out", out, *TINY, cwd=tmp_path)
+        if form[0] == "a":  # the folders: the command's main in this process (the files: a real process)
+            monkeypatch.chdir(tmp_path)
+            p = _here(capsys, "bake", *form, "--out", out, *TINY)
+        else:
+            p = run_vsao("bake", *form, "--out", out, *TINY, cwd=tmp_path)
         recs = {(r["mesh"], r["view"]): r for r in manifest_lines(out)}
         assert len(recs) == 6 and all(r["status"] == "ok" for r in recs.values())
         a, b = recs[("a/duck.obj", 0)]["files"]["ao"][0], recs[("b/duck.obj", 0)]["files"]["ao"][0]
@@ -133,12 +151,18 @@ def _ao(tmp_path, *args, **kw):
                     cwd=tmp_path, **kw)
 
 
-def test_ao_same_names_from_two_folders_keep_both(tmp_path):
+def _ao_here(tmp_path, capsys, monkeypatch, *args):
+    """``_ao`` through the command's main in this process (the bake tests above run the real command)."""
+    monkeypatch.chdir(tmp_path)
+    return _here(capsys, "ao", *args, "--intrinsics", _intrinsics(tmp_path), "--radius", "0.3", "--quiet")
+
+
+def test_ao_same_names_from_two_folders_keep_both(tmp_path, capsys, monkeypatch):
     _depth(tmp_path / "a" / "d.npy", 0.0)
     _depth(tmp_path / "b" / "d.npy", 0.8)
     _depth(tmp_path / "c" / "e.npy", 0.4)
     out = tmp_path / "o"
-    p = _ao(tmp_path, "a", "b", "c", "--out", out)
+    p = _ao_here(tmp_path, capsys, monkeypatch, "a", "b", "c", "--out", out)
     recs = {r["depth"]: r for r in manifest_lines(out)}
     assert all(r["status"] == "ok" for r in recs.values()) and len(recs) == 3
     a, b = recs["a/d.npy"]["files"]["ao"][0], recs["b/d.npy"]["files"]["ao"][0]

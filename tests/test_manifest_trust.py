@@ -17,6 +17,9 @@ from vsao_torch.scenes import pybullet_data_path
 
 from helpers import folder_bytes, manifest_lines, run_vsao
 
+#: The module-scoped fixtures run once: every test of this module on one xdist worker (--dist loadgroup).
+pytestmark = pytest.mark.xdist_group("test_manifest_trust")
+
 DUCK = pybullet_data_path("duck.obj")
 # tiny and depth-only: these tests are about the bookkeeping, not the AO
 TINY = ["--views", "2", "--width", "16", "--height", "12", "--radius", "0.05x", "--up", "z", "--layers", "depth",
@@ -25,6 +28,17 @@ TINY = ["--views", "2", "--width", "16", "--height", "12", "--radius", "0.05x", 
 
 def bake(out, *extra, check=True):
     return run_vsao("bake", DUCK, "--out", out, *TINY, *extra, check=check)
+
+
+def here(capsys, *args):
+    """``vsao ARGS...`` through the command's own ``main`` in this process: (exit code, stderr). The
+    same parser, dispatch and error handling as the real command, without a process's ~2 s of imports;
+    each behaviour checked this way is also checked through a real subprocess here."""
+    from vsao_torch.cli import main
+
+    capsys.readouterr()
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
@@ -117,14 +131,18 @@ def test_lines_that_are_not_records_are_skipped_and_counted_never_fatal(clean, t
 
 
 @pytest.mark.parametrize("text", ["[1, 2]", "123", "null"])
-def test_a_run_json_that_is_not_an_object_is_one_line(tmp_path, text):
+def test_a_run_json_that_is_not_an_object_is_one_line(tmp_path, text, capsys):
     out = tmp_path / "o"
     out.mkdir()
     (out / "run.json").write_text(text)
-    p = bake(out, check=False)
-    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1
-    assert "run.json" in p.stderr and "expected a JSON object" in p.stderr
+    if text == "null":  # one case through a real process (its exit code and stderr), the others in this one
+        p = bake(out, check=False)
+        code, err = p.returncode, p.stderr
+    else:
+        code, err = here(capsys, "bake", DUCK, "--out", out, *TINY)
+    assert code == 2 and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert "run.json" in err and "expected a JSON object" in err
     assert sorted(os.listdir(out)) == ["run.json"] and (out / "run.json").read_text() == text  # nothing touched
 
 
@@ -150,7 +168,7 @@ def test_a_manifest_from_before_checksums_resumes_by_existence(clean, tmp_path):
     assert shard_members(out) == shard_members(clean)
 
 
-def test_vsao_ao_redoes_a_truncated_map(tmp_path):
+def test_vsao_ao_redoes_a_truncated_map(tmp_path, capsys):
     maps = tmp_path / "maps"
     maps.mkdir()
     ys, xs = np.mgrid[0:12, 0:16]
@@ -158,7 +176,7 @@ def test_vsao_ao_redoes_a_truncated_map(tmp_path):
     out = tmp_path / "o"
     args = ["ao", maps, "--out", out, "--radius", "0.3", "--fx", "20", "--fy", "20", "--cx", "7.5", "--cy", "5.5",
             "--quiet"]
-    run_vsao(*args)
+    assert here(capsys, *args)[0] == 0  # the clean run in this process; the resume below is the real command
     clean = folder_bytes(out)
     (rec,) = manifest_lines(out)
     ao = out / rec["files"]["ao"][0]
