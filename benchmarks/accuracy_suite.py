@@ -70,7 +70,7 @@ def main(argv=None):
     grid_view = 0 if a.smoke else GRID_VIEW
     cache = os.path.join(a.out, "cache")
     os.makedirs(cache, exist_ok=True)
-    suite = [s for s in scene_suite(a.width, a.height) if not a.scenes or s[0] in a.scenes]
+    suite = scene_suite(a.width, a.height, names=a.scenes or None)
     if a.smoke:
         suite = [(name, mesh, cams[:1], radius) for name, mesh, cams, radius in suite]
     rows, grid = [], []

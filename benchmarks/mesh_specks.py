@@ -114,9 +114,7 @@ def main(argv=None):
                      "kind": "isolated", "radius": radius})
         print(json.dumps({k: rows[-1][k] for k in ("case", "foreground", "facing_away_normals")}),
               {m: rows[-1][m]["gross"] for m in methods}, f"{time.time() - t0:.0f}s", file=sys.stderr)
-    for name, mesh, cams, radius in scene_suite(W, H):
-        if a.scenes is not None and name not in a.scenes:
-            continue
+    for name, mesh, cams, radius in scene_suite(W, H, names=a.scenes):
         cam = cams[HELD_OUT]
         scene = EmbreeScene.of(mesh)
         gb = render_gbuffer(mesh, [cam], backend=a.backend)

@@ -180,7 +180,7 @@ def main(argv=None):
     if a.smoke:
         vars(a).update(SMOKE)
     start = time.perf_counter()
-    suite = {s[0]: s for s in scene_suite(a.width, a.height)}
+    suite = {s[0]: s for s in scene_suite(a.width, a.height, names=a.scenes)}
     cache = os.path.join(a.out, "cache")
     os.makedirs(cache, exist_ok=True)
     meta = dict(size=f"{a.width}x{a.height}", view=a.view, scenes=a.scenes, radii=a.radii, ref_spp=a.spp,

@@ -28,7 +28,7 @@ def main(argv=None):
     w, h = (32, 24) if a.smoke else (320, 240)
     scenes, spps, threads_ = (("room_corner",), (4,), (1,)) if a.smoke else (SCENES, SPP, THREADS)
     measure = bench.timing.measure
-    suite = {s[0]: s for s in vs.scene_suite(w, h)}
+    suite = {s[0]: s for s in vs.scene_suite(w, h, names=scenes)}
     rows = []
     for name in scenes:
         _, mesh, cams, radius = suite[name]

@@ -127,7 +127,7 @@ def main(argv=None):
     models = MODELS[:1] if a.smoke else MODELS
     cache = os.path.join(a.out, "cache", "sensor_depth")
     os.makedirs(cache, exist_ok=True)
-    suite = {n: (m, c, r) for n, m, c, r in scene_suite(a.width, a.height)}
+    suite = {n: (m, c, r) for n, m, c, r in scene_suite(a.width, a.height, names=a.scenes.split(","))}
     views = [int(v) for v in a.views.split(",")]
     per_view, clean_change, holes, extra_ms = [], {}, [], []
     for name in a.scenes.split(","):

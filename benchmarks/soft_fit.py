@@ -185,9 +185,7 @@ class Views:
 def load(cache, width, height, spp, scenes=None, views=None):
     """scene -> (items, references) of every view (or of ``views``) of every suite scene (or of ``scenes``)."""
     per = {}
-    for name, mesh, cams, radius in scene_suite(width, height):
-        if scenes and name not in scenes:
-            continue
+    for name, mesh, cams, radius in scene_suite(width, height, names=scenes or None):
         gb = vs.render_gbuffer(mesh, cams)
         items, refs = per.setdefault(name, ([], []))
         for v, cam in enumerate(cams):

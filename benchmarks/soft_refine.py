@@ -201,8 +201,8 @@ def scenes(width, height, suite=SUITE):
     out = [("demo", mesh, cam, 1.0)]
     if not suite:
         return out
-    out += [(name, mesh, cams[0], radius) for name, mesh, cams, radius in vs.scene_suite(width, height)
-            if name in suite]
+    out += [(name, mesh, cams[0], radius) for name, mesh, cams, radius
+            in vs.scene_suite(width, height, names=suite)]
     return out
 
 

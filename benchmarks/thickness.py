@@ -56,7 +56,7 @@ def main(argv=None):
     W, H = (int(v) for v in a.size.split("x"))
     cache = a.cache or (os.path.join(a.out, "cache") if a.smoke else os.path.join(RESULTS, "trade", "cache"))
     os.makedirs(cache, exist_ok=True)
-    suite = [s for s in scene_suite(W, H) if not a.scenes or s[0] in a.scenes]
+    suite = scene_suite(W, H, names=a.scenes or None)
     rows = []
     bar = tqdm(total=len(suite) * len(a.views), desc="views", file=sys.stderr)
     for name, mesh, cams, radius in suite:

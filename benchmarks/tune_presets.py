@@ -98,7 +98,7 @@ def main(argv=None):
     cache = a.cache or os.path.join(a.out if a.smoke else os.path.dirname(a.out), "cache")
     os.makedirs(cache, exist_ok=True)
     measure = bench.timing.measure
-    suite = [s for s in scene_suite(a.width, a.height) if not a.scenes or s[0] in a.scenes]
+    suite = scene_suite(a.width, a.height, names=a.scenes or None)
     # Today's presets are always on the grid: each is the baseline of its choice.
     directions = sorted(set(a.directions) | {PRESETS[p].directions for p in ("fast", "balanced", "accurate")})
     steps_grid = sorted(set(a.steps) | {PRESETS[p].steps for p in ("fast", "balanced", "accurate")})

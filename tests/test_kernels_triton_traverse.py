@@ -64,8 +64,9 @@ def _random_case(seed, **kw):
     return random_march_case(seed, **kw)
 
 
-def _grazing_cases(W=32, H=24, radius=0.3, directions=3):
-    """{name: case} of SCENES: depth-only voxels (0.5 R thick) and the mesh's solid voxels."""
+def _grazing_cases(W=24, H=18, radius=0.3, directions=3):
+    """{name: case} of SCENES: depth-only voxels (0.5 R thick) and the mesh's solid voxels. 24 x 18: the
+    interpreter's cost grows with a ray's iterations, i.e. with R in pixels (a third of 32 x 24's here)."""
     import numpy as np
     import trimesh
     from helpers import depth_and_mesh_voxels, slab
@@ -147,7 +148,7 @@ def test_interpreter_matches_oracle_on_renders(interpreted, scene, traversal):
     key = f"{scene}/{traversal}/float32"
     case = runs[key][0]
     want = _oracle(case, traversal)
-    assert (want < 1).sum() >= 100  # the box's and the pole's contact shadows: rays do hit
+    assert (want < 1).sum() >= 60  # the box's and the pole's contact shadows: rays do hit (78 of 432 pixels)
     assert_float32_close(out[key], want, case[7])
 
 

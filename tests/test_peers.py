@@ -110,14 +110,19 @@ def test_modules_match_functions_and_batch_equals_items(demo_small):
         assert (PEERS[name](d, n, gb.K, radius=0.0) == 1).all()
 
 
+#: Small sample counts for the compile test: the traced graph grows with them, the code traced does not.
+COMPILE_COUNTS = {"ssao": dict(samples=4), "hbao": dict(directions=2, steps=2), "gtao": dict(directions=2, steps=2),
+                  "vbao": dict(directions=2, steps=2)}
+
+
 @pytest.mark.parametrize("name", list(PEERS))
 def test_torch_compile_traces_and_matches(name):
     torch._dynamo.reset()
     depth = torch.rand(1, 1, 10, 12, generator=torch.Generator().manual_seed(7)) + 1
     K = torch.tensor([[12.0, 0, 6], [0, 12.0, 5], [0, 0, 1]])
-    fn = PEERS[name]
-    compiled = torch.compile(lambda d: fn(d, None, K, radius=0.5), backend="aot_eager")
-    assert torch.equal(compiled(depth), fn(depth, None, K, radius=0.5))
+    fn, kw = PEERS[name], COMPILE_COUNTS[name]
+    compiled = torch.compile(lambda d: fn(d, None, K, radius=0.5, **kw), backend="aot_eager")
+    assert torch.equal(compiled(depth), fn(depth, None, K, radius=0.5, **kw))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

@@ -6,6 +6,9 @@ import pytest
 
 import vsao_torch as vs
 
+#: The module-scoped suite and its renders are built once: one worker runs this module.
+pytestmark = pytest.mark.xdist_group("test_scenes")
+
 
 @pytest.fixture(scope="module")
 def suite_list():
@@ -15,6 +18,14 @@ def suite_list():
 @pytest.fixture(scope="module")
 def suite(suite_list):
     return {name: (mesh, cams, radius) for name, mesh, cams, radius in suite_list}
+
+
+@pytest.fixture(scope="module")
+def depths(suite):
+    """name -> depth (3, 1, H, W) of every view, by the Embree G-buffer (a ray through each pixel centre:
+    what a view sees does not depend on the rasterizer, which tests/test_render.py compares with it;
+    GL's offscreen context per scene costs about five times as much here)."""
+    return {name: vs.render_gbuffer(mesh, cams, backend="embree").depth for name, (mesh, cams, _) in suite.items()}
 
 
 def test_names_and_views(suite, suite_list):
@@ -50,7 +61,23 @@ def test_the_first_sixteen_scenes_stay_as_they_were(suite_list):
                                   .cam_to_world)
 
 
-def test_hard_cases_are_there(suite):
+def test_names_builds_only_those_scenes_as_the_full_suite_builds_them(suite_list):
+    """``names=`` (what smoke runs and tests that need one scene use) gives the full suite's entries."""
+    few = vs.scene_suite(64, 48, names=["thin_chair", "open_plane"])
+    assert [s[0] for s in few] == ["open_plane", "thin_chair"]  # the suite's order, not the request's
+    full = {s[0]: s for s in suite_list}
+    for name, mesh, cams, radius in few:
+        np.testing.assert_array_equal(mesh.vertices, full[name][1].vertices)
+        np.testing.assert_array_equal(mesh.faces, full[name][1].faces)
+        assert radius == full[name][3] and len(cams) == 3
+        for c, d in zip(cams, full[name][2]):
+            np.testing.assert_array_equal(c.cam_to_world, d.cam_to_world)
+            assert (c.width, c.height, c.fx, c.fy, c.cx, c.cy) == (d.width, d.height, d.fx, d.fy, d.cx, d.cy)
+    with pytest.raises(KeyError, match="no_such_scene"):
+        vs.scene_suite(8, 6, names=["open_plane", "no_such_scene"])
+
+
+def test_hard_cases_are_there(suite, depths):
     open_meshes = [n for n, (m, _, _) in suite.items() if not m.is_watertight]
     assert {"duck_grazing", "terrain_scan", "rock_scan"} <= set(open_meshes)
     # Grazing: the view axis meets the floor (y = 0) at under 5 degrees.
@@ -64,15 +91,14 @@ def test_hard_cases_are_there(suite):
     assert len(legs) >= 4 and max(max(b.extents[[0, 2]]) for b in legs) < radius / 10
     # Isolated: no floor, so the background shows around the mesh.
     for name in ("soccerball_isolated", "a1_trunk_isolated"):
-        depth = vs.render_gbuffer(suite[name][0], suite[name][1]).depth
-        assert ((depth > 0).float().mean((1, 2, 3)) < 0.9).all(), name
+        assert ((depths[name] > 0).float().mean((1, 2, 3)) < 0.9).all(), name
     # Interior: seen from inside a closed room, every pixel is geometry.
-    assert (vs.render_gbuffer(suite["room_interior"][0], suite["room_interior"][1]).depth > 0).all()
+    assert (depths["room_interior"] > 0).all()
 
 
-def test_every_view_sees_foreground(suite):
-    for name, (mesh, cams, _) in suite.items():
-        depth = vs.render_gbuffer(mesh, cams).depth
+def test_every_view_sees_foreground(suite, depths):
+    assert set(depths) == set(suite)
+    for name, depth in depths.items():
         share = (depth > 0).float().mean((1, 2, 3))
         assert (share > 0.3).all(), (name, share.tolist())
 

@@ -409,76 +409,95 @@ def _panel():
     return trimesh.util.concatenate(parts)
 
 
-def scene_suite(width: int = 240, height: int = 180):
+def scene_suite(width: int = 240, height: int = 180, names=None):
     """The evaluation suite: (name, mesh, cameras, radius) per scene, three
     views each; :data:`SCENE_KINDS` names each scene's kind. Tuning and scoring
     hold out whole scenes (k-fold cross-validation over scenes,
     :func:`vsao_torch.bench.scene_folds`), never views of a scene seen in tuning.
-    New scenes are appended: the earlier ones and their cameras stay as they were."""
+    New scenes are appended: the earlier ones and their cameras stay as they were.
+
+    ``names``: only these scenes (in the suite's order), and only their meshes
+    are built or loaded; an unknown name is a ``KeyError``."""
     out = []
+    wanted = None if names is None else set(names)
+    seen = set()
 
-    def add(name, mesh, target, dist, elev, radius, az=(30, 135, 250)):
-        out.append((name, mesh, _orbit(target, dist, az, elev, width, height), radius))
+    def add(name, make, target, dist, elev, radius, az=(30, 135, 250)):
+        seen.add(name)
+        if wanted is None or name in wanted:
+            out.append((name, make(), _orbit(target, dist, az, elev, width, height), radius))
 
-    add("open_plane", _floor(40.0), (0, 0, 0), 6.0, 35, 1.0)
-    add("box_on_plane", trimesh.util.concatenate([_floor(), _box((1, 1, 1), (0, 0.5, 0))]), (0, 0.4, 0), 4.0, 30, 0.8)
-    add("sphere_on_plane", trimesh.util.concatenate([_floor(), trimesh.creation.icosphere(4, radius=0.7)
+    add("open_plane", lambda: _floor(40.0), (0, 0, 0), 6.0, 35, 1.0)
+    add("box_on_plane", lambda: trimesh.util.concatenate([_floor(), _box((1, 1, 1), (0, 0.5, 0))]),
+        (0, 0.4, 0), 4.0, 30, 0.8)
+    add("sphere_on_plane", lambda: trimesh.util.concatenate([_floor(), trimesh.creation.icosphere(4, radius=0.7)
                                                      .apply_translation((0, 0.7, 0))]), (0, 0.5, 0), 4.0, 25, 0.8)
-    corner = [_floor(), _box((4, 3, 0.1), (0, 1.5, -2.05)), _box((0.1, 3, 4), (-2.05, 1.5, 0))]
-    add("room_corner", trimesh.util.concatenate(corner), (-1, 0.8, -1), 4.5, 30, 1.0, az=(45, 20, 70))
-    stairs = [_floor()] + [_box((2.0, 0.25 * (k + 1), 0.5), (0, 0.125 * (k + 1), -0.5 * k)) for k in range(6)]
-    add("stairs", trimesh.util.concatenate(stairs), (0, 0.7, -1.2), 4.5, 30, 0.6, az=(40, 320, 80))
-    rng = np.random.default_rng(7)
-    blocks = [_floor(12)] + [_box((0.8, h, 0.8), (1.2 * i, h / 2, 1.2 * k))
-                             for i in range(-2, 3) for k in range(-2, 3) for h in [float(rng.uniform(0.5, 2.5))]]
-    add("city_block", trimesh.util.concatenate(blocks), (0, 0.5, 0), 6.5, 40, 1.0)
-    torus = trimesh.creation.torus(0.8, 0.3, major_sections=64, minor_sections=32).apply_transform(
-        trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0))).apply_translation((0, 0.3, 0))
-    add("torus_on_plane", trimesh.util.concatenate([_floor(), torus]), (0, 0.2, 0), 3.5, 40, 0.6)
-    add("samurai_monastery", as_mesh(pybullet_data_path("samurai_monastry.obj")), (-7, 4, 0), 55.0, 35, 4.0,
+    def corner():
+        return [_floor(), _box((4, 3, 0.1), (0, 1.5, -2.05)), _box((0.1, 3, 4), (-2.05, 1.5, 0))]
+    add("room_corner", lambda: trimesh.util.concatenate(corner()), (-1, 0.8, -1), 4.5, 30, 1.0, az=(45, 20, 70))
+    def stairs():
+        return [_floor()] + [_box((2.0, 0.25 * (k + 1), 0.5), (0, 0.125 * (k + 1), -0.5 * k)) for k in range(6)]
+    add("stairs", lambda: trimesh.util.concatenate(stairs()), (0, 0.7, -1.2), 4.5, 30, 0.6, az=(40, 320, 80))
+    def blocks():
+        rng = np.random.default_rng(7)
+        return [_floor(12)] + [_box((0.8, h, 0.8), (1.2 * i, h / 2, 1.2 * k))
+                               for i in range(-2, 3) for k in range(-2, 3) for h in [float(rng.uniform(0.5, 2.5))]]
+    add("city_block", lambda: trimesh.util.concatenate(blocks()), (0, 0.5, 0), 6.5, 40, 1.0)
+    def torus():
+        return trimesh.creation.torus(0.8, 0.3, major_sections=64, minor_sections=32).apply_transform(
+            trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0))).apply_translation((0, 0.3, 0))
+    add("torus_on_plane", lambda: trimesh.util.concatenate([_floor(), torus()]), (0, 0.2, 0), 3.5, 40, 0.6)
+    add("samurai_monastery", lambda: as_mesh(pybullet_data_path("samurai_monastry.obj")), (-7, 4, 0), 55.0, 35, 4.0,
         az=(30, 120, 210))  # already Y-up
-    add("kiva_shelf", _on_floor(_y_up(as_mesh(pybullet_data_path("kiva_shelf", "meshes", "pod_lowres.stl"))), 2.4),
+    add("kiva_shelf",
+        lambda: _on_floor(_y_up(as_mesh(pybullet_data_path("kiva_shelf", "meshes", "pod_lowres.stl"))), 2.4),
         (0, 1.1, 0), 3.5, 20, 0.4)
-    stadium = trimesh.util.concatenate([as_mesh(pybullet_data_path("roboschool", "models_outdoor", "stadium", f))
-                                        for f in ("part0.obj", "part1.obj", "part2.obj")])
-    add("stadium", _y_up(stadium), (0, 0, 0), 40.0, 30, 3.0)
-    add("husky_robot", _on_floor(_y_up(as_mesh(pybullet_data_path("husky", "meshes", "base_link.stl"))), 1.2),
+    def stadium():
+        return trimesh.util.concatenate([as_mesh(pybullet_data_path("roboschool", "models_outdoor", "stadium", f))
+                                         for f in ("part0.obj", "part1.obj", "part2.obj")])
+    add("stadium", lambda: _y_up(stadium()), (0, 0, 0), 40.0, 30, 3.0)
+    add("husky_robot", lambda: _on_floor(_y_up(as_mesh(pybullet_data_path("husky", "meshes", "base_link.stl"))), 1.2),
         (0, 0.2, 0), 2.0, 30, 0.3)
     # The hard cases: thin parts (chair legs and rails 3.5 cm across at R = 0.4,
     # a mug's wall and handle), grazing cameras (2-3 degrees above a floor),
     # and meshes that are not watertight (a scanned duck, an open terrain).
-    add("thin_chair", _chair(), (0, 0.7, 0), 3.2, 25, 0.4, az=(30, 150, 260))
-    add("duck_grazing", _on_floor(as_mesh(pybullet_data_path("duck.obj")), 1.0), (0, 0.25, 0), 2.6, 3, 0.3,
+    add("thin_chair", lambda: _chair(), (0, 0.7, 0), 3.2, 25, 0.4, az=(30, 150, 260))
+    add("duck_grazing", lambda: _on_floor(as_mesh(pybullet_data_path("duck.obj")), 1.0), (0, 0.25, 0), 2.6, 3, 0.3,
         az=(20, 140, 250))
-    add("mug_on_plane", _on_floor(_y_up(as_mesh(pybullet_data_path("objects", "mug.obj"))), 0.6), (0, 0.15, 0),
+    add("mug_on_plane", lambda: _on_floor(_y_up(as_mesh(pybullet_data_path("objects", "mug.obj"))), 0.6), (0, 0.15, 0),
         1.2, 30, 0.15, az=(60, 170, 290))
-    terrain = _y_up(as_mesh(pybullet_data_path("terrain.obj")))
-    terrain.apply_scale((1.0, 12.0, 1.0))  # relief 0.2 -> 2.4 over 29 units
+    def terrain():
+        t = _y_up(as_mesh(pybullet_data_path("terrain.obj")))
+        t.apply_scale((1.0, 12.0, 1.0))  # relief 0.2 -> 2.4 over 29 units
+        return t
     add("terrain_scan", terrain, (0, 0, 0), 14.0, 30, 1.5, az=(0, 120, 240))
-    add("floor_grazing", trimesh.util.concatenate([_floor(20), _box((1, 1, 1), (0, 0.5, 0)),
+    add("floor_grazing", lambda: trimesh.util.concatenate([_floor(20), _box((1, 1, 1), (0, 0.5, 0)),
                                                    _box((0.3, 1.4, 0.3), (1.2, 0.7, 0.6))]),
         (0, 0.3, 0), 5.0, 2, 0.8, az=(35, 160, 280))
     # Appended for the hold-out by scene (issue 22); the sixteen above stay bit for
     # bit (tests and cached references use them). SCENE_KINDS names each one's kind.
-    add("bones_over_floor", _bones(), (0, 0.35, 0), 2.0, 20, 0.3, az=(40, 150, 300))
-    add("bicycle_on_floor", _on_floor(_y_up(_bicycle()), 1.8), (0, 0.5, 0), 2.4, 15, 0.3, az=(70, 200, 320))
-    add("square_tables", _tables(), (0, 0.35, 0.05), 2.2, 22, 0.25, az=(30, 160, 270))
-    add("lattice_over_floor", _lattice(), (0, 0.55, 0), 2.2, 30, 0.25, az=(25, 120, 230))
-    add("tabletop_clutter", _tabletop(), (0, 0.65, 0), 1.2, 40, 0.1, az=(20, 130, 250))
-    add("floor_clutter", _floor_clutter(), (0, 0.1, 0), 2.2, 35, 0.15, az=(10, 140, 260))
-    add("domino_clutter", _dominoes(), (0, 0.15, 0), 2.4, 30, 0.15, az=(15, 110, 220))
-    add("room_interior", _room(), (0, 0.8, 0), 1.5, 15, 0.4, az=(0, 120, 240))
-    add("teddy_on_floor", _on_floor(_load("teddy2_VHACD_CHs.obj"), 1.0), (0, 0.4, 0), 2.0,
+    add("bones_over_floor", lambda: _bones(), (0, 0.35, 0), 2.0, 20, 0.3, az=(40, 150, 300))
+    add("bicycle_on_floor", lambda: _on_floor(_y_up(_bicycle()), 1.8), (0, 0.5, 0), 2.4, 15, 0.3, az=(70, 200, 320))
+    add("square_tables", lambda: _tables(), (0, 0.35, 0.05), 2.2, 22, 0.25, az=(30, 160, 270))
+    add("lattice_over_floor", lambda: _lattice(), (0, 0.55, 0), 2.2, 30, 0.25, az=(25, 120, 230))
+    add("tabletop_clutter", lambda: _tabletop(), (0, 0.65, 0), 1.2, 40, 0.1, az=(20, 130, 250))
+    add("floor_clutter", lambda: _floor_clutter(), (0, 0.1, 0), 2.2, 35, 0.15, az=(10, 140, 260))
+    add("domino_clutter", lambda: _dominoes(), (0, 0.15, 0), 2.4, 30, 0.15, az=(15, 110, 220))
+    add("room_interior", lambda: _room(), (0, 0.8, 0), 1.5, 15, 0.4, az=(0, 120, 240))
+    add("teddy_on_floor", lambda: _on_floor(_load("teddy2_VHACD_CHs.obj"), 1.0), (0, 0.4, 0), 2.0,
         20, 0.25, az=(10, 140, 250))
-    add("bunny_near_floor", _on_floor(_y_up(_load("bunny.obj")), 1.0), (0, 0.3, 0), 1.6, 8,
+    add("bunny_near_floor", lambda: _on_floor(_y_up(_load("bunny.obj")), 1.0), (0, 0.3, 0), 1.6, 8,
         0.25, az=(30, 150, 270))
-    add("rock_scan", _rock(), (0, 0.2, 0), 2.4, 25, 0.3, az=(0, 120, 240))
-    add("differential_parts", _differential(), (0, 0.1, 0), 2.4, 40, 0.15, az=(20, 150, 250))
-    add("laikago_grazing", _laikago(), (0, 0.08, 0), 0.9, 3, 0.12, az=(30, 160, 280))
-    add("soccerball_isolated", _isolated(_load("soccerball.obj")), (0, 0, 0), 1.25, 20, 0.25,
+    add("rock_scan", lambda: _rock(), (0, 0.2, 0), 2.4, 25, 0.3, az=(0, 120, 240))
+    add("differential_parts", lambda: _differential(), (0, 0.1, 0), 2.4, 40, 0.15, az=(20, 150, 250))
+    add("laikago_grazing", lambda: _laikago(), (0, 0.08, 0), 0.9, 3, 0.12, az=(30, 160, 280))
+    add("soccerball_isolated", lambda: _isolated(_load("soccerball.obj")), (0, 0, 0), 1.25, 20, 0.25,
         az=(0, 120, 240))
-    add("a1_trunk_isolated", _isolated(_load("a1", "meshes", "trunk.obj")), (0, 0, 0), 0.38,
+    add("a1_trunk_isolated", lambda: _isolated(_load("a1", "meshes", "trunk.obj")), (0, 0, 0), 0.38,
         25, 0.08, az=(30, 150, 215))
-    add("lego_closeup", _lego_closeup(), (0.15, 0.12, 0.15), 0.9, 35, 0.08, az=(20, 130, 250))
-    add("panel_closeup", _panel(), (0, 0.02, 0), 0.6, 30, 0.06, az=(10, 130, 240))
+    add("lego_closeup", lambda: _lego_closeup(), (0.15, 0.12, 0.15), 0.9, 35, 0.08, az=(20, 130, 250))
+    add("panel_closeup", lambda: _panel(), (0, 0.02, 0), 0.6, 30, 0.06, az=(10, 130, 240))
+    missing = (wanted or set()) - seen
+    if missing:
+        raise KeyError(f"no such scene in the suite: {sorted(missing)}")
     return out

@@ -125,12 +125,12 @@ def run_trade(out_dir, scenes=None, sizes=((320, 240),), full=False, ref_spp=102
                           device=str(device), repeats=timing.repeats, budget_s=timing.budget_s, full=full)
     bar = tqdm(desc="trade", unit="pt", file=sys.stderr, disable=not progress)
     for w, h in sizes:
-        suite = {s[0]: s for s in scene_suite(w, h)}
-        names = list(suite) if scenes is None else list(scenes)
+        names = list(SCENE_KINDS) if scenes is None else list(scenes)
         bar.total = len(names) * len(sizes) * len(radius_scales) * len(settings) * len(views)
-        unknown = [s for s in names if s not in suite]
+        unknown = [s for s in names if s not in SCENE_KINDS]
         if unknown:
-            raise ValueError(f"unknown scene(s) {unknown}; the suite has {sorted(suite)}")
+            raise ValueError(f"unknown scene(s) {unknown}; the suite has {sorted(SCENE_KINDS)}")
+        suite = {s[0]: s for s in scene_suite(w, h, names=None if scenes is None else names)}
         for name in names:
             _, mesh, cams, base_radius = suite[name]
             escene = EmbreeScene(mesh)
