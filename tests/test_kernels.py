@@ -133,7 +133,7 @@ def _columns_differ(a, b):
 def test_raster_voxelizer_matches_embree(scene):
     """Scenes without touching solids: at most 0.5 % of pixel columns differ
     (float32 Embree against float64 depth at bin edges; measured 0 to 0.03 %)."""
-    name, mesh, cams, radius = next(s for s in vs.scene_suite(96, 72) if s[0] == scene)
+    name, mesh, cams, radius = vs.scene_suite(96, 72, names=[scene])[0]
     gb = vs.render_gbuffer(mesh, cams)
     near, far, bins = fit_voxel_range(gb.depth, radius, 24)
     t = thickness_bins(0.5 * radius, near, far, bins)

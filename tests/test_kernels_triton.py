@@ -67,7 +67,7 @@ def scene_case(name, W=48, H=36, preset="balanced"):
     if name == "demo":
         mesh, cam, radius = *vs.demo_scene(W, H), 1.0
     else:
-        _, mesh, cams, radius = next(s for s in vs.scene_suite(W, H) if s[0] == name)
+        _, mesh, cams, radius = vs.scene_suite(W, H, names=[name])[0]
         cam = cams[0] if isinstance(cams, list) else cams
     gb = vs.render_gbuffer(mesh, cam)
     p = vs.PRESETS[preset]

@@ -275,7 +275,7 @@ def test_cuda_matches_cpu_kernel_on_suite_scenes(scene):
     from vsao_torch.kernels.meshvox_triton import device_mesh, voxelize_mesh_raster
     from vsao_torch.voxel import fit_voxel_range, thickness_bins
 
-    _, mesh, cams, radius = next(s for s in vs.scene_suite(160, 120) if s[0] == scene)
+    _, mesh, cams, radius = vs.scene_suite(160, 120, names=[scene])[0]
     gb = vs.render_gbuffer(mesh, cams)
     p = vs.PRESETS["balanced"]
     near, far, bins = fit_voxel_range(gb.depth, radius, p.bins_per_radius, by_image=True)

@@ -54,7 +54,7 @@ def _render(name, W=48, H=36):
     if name == "demo":
         mesh, cam = vs.demo_scene(W, H)
         return vs.render_gbuffer(mesh, cam), 1.0
-    _, mesh, cams, radius = next(s for s in vs.scene_suite(W, H) if s[0] == name)
+    _, mesh, cams, radius = vs.scene_suite(W, H, names=[name])[0]
     return vs.render_gbuffer(mesh, cams[0] if isinstance(cams, list) else cams), radius
 
 

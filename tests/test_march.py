@@ -39,9 +39,9 @@ def test_open_plane_at_grazing_incidence_is_one(preset, eye_height, elevation):
         assert (ao[top] == 1).all(), f"{int((ao[top] < 1).sum())} of {int(top.sum())} pixels below 1"
 
 
-def _floor_and_ceiling(eye_height, c=0.15):
+def _floor_and_ceiling(eye_height, c=0.15, W=96, H=72):
     scene = trimesh.util.concatenate([slab(0.0), slab(c + 0.1)])  # the ceiling's underside at height c
-    cam = Camera.from_fov(96, 72, 70, look_at((0, eye_height, 0), (0.3, eye_height, -5)), znear=0.01, zfar=100)
+    cam = Camera.from_fov(W, H, 70, look_at((0, eye_height, 0), (0.3, eye_height, -5)), znear=0.01, zfar=100)
     return scene, cam
 
 
@@ -102,7 +102,7 @@ def test_dda_kernel_is_bitwise_the_oracle(seed, bins, shape, radius):
 def test_dda_kernel_is_bitwise_the_oracle_at_grazing_incidence():
     from vsao_torch.kernels.march_cpu import oriented_ao_numba
 
-    scene, cam = _floor_and_ceiling(0.05)
+    scene, cam = _floor_and_ceiling(0.05, W=48, H=36)  # bitwise at any size: half the oracle's rays of 96 x 72
     gb = render_gbuffer(scene, cam)
     near, far, bins = fit_voxel_range(gb.depth, R, 24)
     vox = voxelize_mesh_embree(scene, cam, near, far, bins, solid=True)
@@ -160,8 +160,9 @@ def test_dda_sees_a_thin_wire_that_steps_skip():
 def test_dda_open_plane_is_one(eye_height, elevation):
     """Exactly 1 also where the step march's half-step intervals reach the
     plane's own bins in strong perspective (camera 5 cm above the plane, R =
-    6 camera heights, 35 and 70 degrees: 0.2-0.4 % of its pixels lose a ray)."""
-    plane, cam, gb, top = plane_view(eye_height, elevation, 64, 48)
+    6 camera heights, 35 and 70 degrees: 0.2-0.4 % of its pixels lose a ray). 32 x 24: the torch oracle's
+    cost is per pixel and exactly 1 is exactly 1 at any size."""
+    plane, cam, gb, top = plane_view(eye_height, elevation, 32, 24)
     near, far, bins, voxel_grids = depth_and_mesh_voxels(plane, cam, gb, R)
     for vox in voxel_grids:
         ao = march_voxels_torch(vox, near, far, gb.depth, gb.normals, gb.K, R, 12, 1, traversal="dda")

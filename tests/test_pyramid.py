@@ -105,8 +105,9 @@ def test_finds_the_dda_hits_on_a_scene_in_fewer_tests():
 def test_open_plane_is_one(eye_height, elevation, radius):
     """Exactly 1 with 24 rays (the rim of the disk 8 degrees above the
     plane), R of 3-6 camera heights, in fewer tests than the DDA: coarse
-    cells over the plane hold it, and the ray must descend to pass them."""
-    plane, cam, gb, top = plane_view(eye_height, elevation, 64, 48)
+    cells over the plane hold it, and the ray must descend to pass them.
+    32 x 24 (384-768 pixels of plane): the pyramid's tests are 0.30-0.35 of the DDA's (0.19-0.22 at 64 x 48)."""
+    plane, cam, gb, top = plane_view(eye_height, elevation, 32, 24)
     near, far, bins, voxel_grids = depth_and_mesh_voxels(plane, cam, gb, radius)
     for vox in voxel_grids:
         args = (vox, near, far, gb.depth, gb.normals, gb.K, radius, 24)
