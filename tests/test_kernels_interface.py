@@ -2,6 +2,7 @@
 torch oracle by itself (``VSAO_KERNELS=torch``; ``torch.compile`` tracing), bitwise; the Triton
 modules load no numba; the constants the oracles and kernels share have one source
 (:mod:`vsao_torch.constants`); and the numba march's float32 compute against the float64 oracle."""
+import functools
 import io
 import os
 import subprocess
@@ -212,10 +213,13 @@ def test_bayer_golden_angle_and_step_span_only_in_constants():
 from test_kernels_triton import F32_MAX_FRACTION, F32_MAX_RAYS  # noqa: E402 (pytest puts tests/ on sys.path)
 
 
+@functools.lru_cache(maxsize=1)
 def _float32_cases():
+    """Built once for the three traversals (no kernel writes its inputs). The demo at 64 x 48: 2490
+    foreground pixels, none a ray apart in float32 (nor at 96 x 72)."""
     cases = [(f"random{seed}/{bins}", (*random_march_case(seed, bins=bins), 7)) for seed in (0, 1)
              for bins in (32, 1024)]
-    mesh, cam = vs.demo_scene(96, 72)
+    mesh, cam = vs.demo_scene(64, 48)
     gb = vs.render_gbuffer(mesh, cam)
     for preset in ("balanced", "accurate"):
         p = vs.PRESETS[preset]
