@@ -38,7 +38,9 @@ import torch
 from triton_harness import ptx_op_counts, run_script, script_main
 
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+#: One worker runs the module: its interpreter fixture (one subprocess) is module-scoped.
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed"),
+              pytest.mark.xdist_group("test_kernels_triton")]
 
 #: Ray changes allowed for float32 compute (see the module docstring).
 F32_MAX_RAYS = 1

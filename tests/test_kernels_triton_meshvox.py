@@ -39,7 +39,9 @@ import torch
 from triton_harness import ptx_op_counts, run_script, script_main
 
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+#: One worker runs the module: its interpreter fixture (one subprocess) is module-scoped.
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed"),
+              pytest.mark.xdist_group("test_kernels_triton_meshvox")]
 
 #: Fraction of pixel columns float32 coverage may change (see the module docstring; measured 0).
 F32_MAX_FRACTION = 1e-3

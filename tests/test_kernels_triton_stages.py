@@ -33,7 +33,9 @@ import torch
 from triton_harness import ptx_op_counts, run_script, script_main
 
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+#: One worker runs the module: its interpreter fixture (one subprocess) is module-scoped.
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed"),
+              pytest.mark.xdist_group("test_kernels_triton_stages")]
 
 #: Largest |kernel - oracle| of the float32 blur (see the module docstring).
 BLUR_F32_ATOL = 2e-6

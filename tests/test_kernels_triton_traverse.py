@@ -43,7 +43,9 @@ from test_kernels_triton import F32_MAX_FRACTION, F32_MAX_RAYS, assert_float32_c
     scene_case
 
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+#: One worker runs the module: its interpreter fixture (one subprocess) is module-scoped.
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed"),
+              pytest.mark.xdist_group("test_kernels_triton_traverse")]
 
 #: The kernel's default tile (as traverse_triton.TILE; not imported: that would import the package here).
 TILE = (8, 16)

@@ -9,6 +9,9 @@ from torch.utils.data import DataLoader, Dataset
 import vsao_torch as vs
 from vsao_torch.methods import voxel_ao
 
+#: One worker runs the module: its crops fixture is module-scoped.
+pytestmark = pytest.mark.xdist_group("test_soft_training")
+
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 #: A fixed voxel range (a fitted one reads the depth: a graph break, and a
