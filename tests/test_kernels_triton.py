@@ -38,7 +38,9 @@ import torch
 from triton_harness import ptx_op_counts, run_script, script_main
 
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+#: One worker runs the module: its interpreter fixture (one subprocess) is module-scoped.
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed"),
+              pytest.mark.xdist_group("test_kernels_triton")]
 
 #: Ray changes allowed for float32 compute (see the module docstring).
 F32_MAX_RAYS = 1
@@ -67,7 +69,7 @@ def scene_case(name, W=48, H=36, preset="balanced"):
     if name == "demo":
         mesh, cam, radius = *vs.demo_scene(W, H), 1.0
     else:
-        _, mesh, cams, radius = next(s for s in vs.scene_suite(W, H) if s[0] == name)
+        _, mesh, cams, radius = vs.scene_suite(W, H, names=[name])[0]
         cam = cams[0] if isinstance(cams, list) else cams
     gb = vs.render_gbuffer(mesh, cam)
     p = vs.PRESETS[preset]

@@ -39,7 +39,9 @@ import torch
 from triton_harness import ptx_op_counts, run_script, script_main
 
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+#: One worker runs the module: its interpreter fixture (one subprocess) is module-scoped.
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed"),
+              pytest.mark.xdist_group("test_kernels_triton_meshvox")]
 
 #: Fraction of pixel columns float32 coverage may change (see the module docstring; measured 0).
 F32_MAX_FRACTION = 1e-3
@@ -275,7 +277,7 @@ def test_cuda_matches_cpu_kernel_on_suite_scenes(scene):
     from vsao_torch.kernels.meshvox_triton import device_mesh, voxelize_mesh_raster
     from vsao_torch.voxel import fit_voxel_range, thickness_bins
 
-    _, mesh, cams, radius = next(s for s in vs.scene_suite(160, 120) if s[0] == scene)
+    _, mesh, cams, radius = vs.scene_suite(160, 120, names=[scene])[0]
     gb = vs.render_gbuffer(mesh, cams)
     p = vs.PRESETS["balanced"]
     near, far, bins = fit_voxel_range(gb.depth, radius, p.bins_per_radius, by_image=True)

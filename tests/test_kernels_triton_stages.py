@@ -33,7 +33,9 @@ import torch
 from triton_harness import ptx_op_counts, run_script, script_main
 
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed")
+#: One worker runs the module: its interpreter fixture (one subprocess) is module-scoped.
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="triton not installed"),
+              pytest.mark.xdist_group("test_kernels_triton_stages")]
 
 #: Largest |kernel - oracle| of the float32 blur (see the module docstring).
 BLUR_F32_ATOL = 2e-6
@@ -54,7 +56,7 @@ def _render(name, W=48, H=36):
     if name == "demo":
         mesh, cam = vs.demo_scene(W, H)
         return vs.render_gbuffer(mesh, cam), 1.0
-    _, mesh, cams, radius = next(s for s in vs.scene_suite(W, H) if s[0] == name)
+    _, mesh, cams, radius = vs.scene_suite(W, H, names=[name])[0]
     return vs.render_gbuffer(mesh, cams[0] if isinstance(cams, list) else cams), radius
 
 
