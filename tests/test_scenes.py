@@ -73,7 +73,7 @@ def test_names_builds_only_those_scenes_as_the_full_suite_builds_them(suite_list
         for c, d in zip(cams, full[name][2]):
             np.testing.assert_array_equal(c.cam_to_world, d.cam_to_world)
             assert (c.width, c.height, c.fx, c.fy, c.cx, c.cy) == (d.width, d.height, d.fx, d.fy, d.cx, d.cy)
-    with pytest.raises(KeyError, match="no_such_scene"):
+    with pytest.raises(ValueError, match="no_such_scene"):
         vs.scene_suite(8, 6, names=["open_plane", "no_such_scene"])
 
 

@@ -417,7 +417,7 @@ def scene_suite(width: int = 240, height: int = 180, names=None):
     New scenes are appended: the earlier ones and their cameras stay as they were.
 
     ``names``: only these scenes (in the suite's order), and only their meshes
-    are built or loaded; an unknown name is a ``KeyError``."""
+    are built or loaded; an unknown name is a ``ValueError`` naming it and the suite."""
     out = []
     wanted = None if names is None else set(names)
     seen = set()
@@ -499,5 +499,5 @@ def scene_suite(width: int = 240, height: int = 180, names=None):
     add("panel_closeup", lambda: _panel(), (0, 0.02, 0), 0.6, 30, 0.06, az=(10, 130, 240))
     missing = (wanted or set()) - seen
     if missing:
-        raise KeyError(f"no such scene in the suite: {sorted(missing)}")
+        raise ValueError(f"names: no such scene in the suite: {sorted(missing)}; it has {sorted(seen)}")
     return out
