@@ -22,19 +22,23 @@ def pytest_configure(config):
         os.environ.setdefault("OMP_NUM_THREADS", str(share))
 
 
-# The quick tier (`pytest -m "not slow"`, the edit loop) leaves out whole modules whose every test
-# starts processes: the commands, Ray, a fresh venv, sphinx, the benchmark scripts, the docs' examples.
-# One place for that choice; single long cases elsewhere carry @pytest.mark.slow themselves.
+# The quick tier (`pytest -m "not slow"`, the edit loop) leaves out what is long by nature: whole
+# modules whose every test starts processes (the commands, Ray, a fresh venv, sphinx, the benchmark
+# scripts) or interprets Triton kernels, the docs' examples, torch.compile traces, and a few cases
+# that start a process of their own. One place for that choice.
 SLOW_MODULES = {"test_install", "test_ray_engine", "test_benchmarks", "test_api_docs", "test_cli",
                 "test_cli_filesystem", "test_bake", "test_bounds", "test_manifest_trust", "test_dataset_names",
-                "test_ao_command", "test_setup_gl"}
+                "test_ao_command", "test_setup_gl", "test_kernels_triton", "test_kernels_triton_traverse",
+                "test_kernels_triton_stages", "test_kernels_triton_meshvox", "test_kernels_triton_peers"}
+SLOW_NAMES = ("torch_compile", "python_block_runs_verbatim", "test_bench_reports_the_hold_out_by_scene",
+              "test_render_then_triton_does_not_crash")
 
 
 def pytest_collection_modifyitems(config, items):
     slow = pytest.mark.slow
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
-        if module in SLOW_MODULES or (module == "test_docs" and "verbatim" in item.name):
+        if module in SLOW_MODULES or any(n in item.name for n in SLOW_NAMES):
             item.add_marker(slow)
 
 
