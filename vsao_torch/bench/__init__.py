@@ -20,7 +20,7 @@ import time
 from ..arguments import add_compute_arguments, apply_compute_arguments
 from ..io import atomic_write_text
 from .cost import run_cost
-from .harness import Benchmark
+from .harness import Benchmark, header
 from .folds import DEFAULT_FOLDS, FOLD_SEED, best_by, cross_validate, fixed, scene_folds
 from .report import cost_figure, cost_tables, fastest_reaching, pareto_figure, trade_tables
 from .timing import Timing, machine_info, measure, peak_memory
@@ -140,16 +140,6 @@ def run(args, bench: Benchmark | None = None) -> int:
     return 0
 
 
-def _header(data):
-    """The harness's first markdown line, from a written JSON (machine; date and command where recorded)."""
-    line = f"Machine: {data.get('machine', 'not recorded')}."
-    if data.get("date"):
-        line += f" Date: {data['date']}."
-    if data.get("command"):
-        line += f" Command: `{data['command']}`."
-    return line
-
-
 def _replot(out):
     found = False
     for name, tables, figures in (("trade", trade_tables, lambda rows: pareto_figure(
@@ -163,7 +153,7 @@ def _replot(out):
             rows = data.pop("rows")
         except (ValueError, KeyError) as e:
             raise ValueError(f"{path}: not a vsao bench result ({e})") from None
-        atomic_write_text(os.path.join(out, f"{name}.md"), _header(data) + "\n\n" + tables(rows, data).strip() + "\n")
+        atomic_write_text(os.path.join(out, f"{name}.md"), header(data) + "\n\n" + tables(rows, data).strip() + "\n")
         figures(rows)
         found = True
     if not found:

@@ -49,7 +49,7 @@ from ..arguments import DefaultsHelpFormatter, add_compute_arguments
 from ..io import atomic_write_text
 from .timing import Timing, machine_info
 
-__all__ = ["Benchmark", "DEFAULT_THREADS", "run_child", "save_figure"]
+__all__ = ["Benchmark", "DEFAULT_THREADS", "header", "run_child", "save_figure"]
 
 #: torch threads of the checked-in figures (2 cores, the machine they were measured on).
 DEFAULT_THREADS = 2
@@ -61,6 +61,17 @@ def _script_results_dir(depth: int = 2) -> str:
     f = sys._getframe(depth).f_globals.get("__file__")
     base = os.path.dirname(os.path.abspath(f)) if f else os.path.join(os.getcwd(), "benchmarks")
     return os.path.join(base, "results")
+
+
+def header(data: dict) -> str:
+    """A results markdown's first line, from its JSON: the machine, and the date and the command where
+    recorded (results written before the harness have neither)."""
+    line = f"Machine: {data.get('machine', 'not recorded')}."
+    if data.get("date"):
+        line += f" Date: {data['date']}."
+    if data.get("command"):
+        line += f" Command: `{data['command']}`."
+    return line
 
 
 class _HelpFormatter(DefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -167,25 +178,21 @@ class Benchmark:
             lines.append("| " + " | ".join(cell(v) for v in r) + " |")
         return "\n".join(lines)
 
-    def header(self) -> str:
-        """The markdown's first line: machine, date, command."""
-        return f"Machine: {self._machine}. Date: {self._date}. Command: `{self.command}`."
-
     def write(self, result: dict, markdown: str, stem: str | None = None) -> tuple[str, str]:
         """Write ``<out>/<name>.json`` (machine, date, command, args, smoke, then
-        ``result``'s keys) and ``<out>/<name>.md`` (:meth:`header`, then
+        ``result``'s keys) and ``<out>/<name>.md`` (:func:`header`, then
         ``markdown``), each atomically; print the markdown; return both paths.
         ``stem``: another file stem than ``name`` (a tagged variant of the run)."""
         a = self._need_args()
         stem = stem or self.name
         cuda = str(a.device).startswith("cuda") and torch.cuda.is_available()
-        self._machine = machine_info(a.device if cuda else "cpu")  # no GPU to name where none is (a smoke run)
-        self._date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-        data = {"machine": self._machine, "date": self._date, "command": self.command,
+        data = {"machine": machine_info(a.device if cuda else "cpu"),  # no GPU to name where none is (a smoke run)
+                "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+                "command": self.command,
                 "args": vars(a), "smoke": bool(a.smoke), **result}
         js, md = self.path(f"{stem}.json"), self.path(f"{stem}.md")
         atomic_write_text(js, json.dumps(data, indent=1, default=str) + "\n")
-        atomic_write_text(md, self.header() + "\n\n" + markdown.strip() + "\n")
+        atomic_write_text(md, header(data) + "\n\n" + markdown.strip() + "\n")
         print(markdown.strip())
         print(f"{self.name}: {time.perf_counter() - self._t0:.0f} s; wrote {js} and {md}", file=sys.stderr)
         return js, md
