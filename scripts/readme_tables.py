@@ -12,9 +12,8 @@ NAME is one of
   copies only the section under the heading HEADING (to the next heading of its level or above).
   Headings inside are moved below the page's (``#`` becomes ``####``). A source line follows:
   the file, its machine and date (from the JSON beside it) and the command that regenerates it.
-- ``held-out``: benchmarks/results/trade/trade.md, the section "320x240: held out by scene";
-- ``choosing``: a summary of the same run (trade.json): per family, its best held-out setting;
-- ``load``, ``peers``: benchmarks/results/load_speed.md, peers_speed.md.
+- ``choosing``: a summary of the trade (benchmarks/results/trade/trade.json): per family, its best
+  held-out setting.
 
 ``--root DIR`` rewrites the README.md and docs/*.md of another folder (the test runs it on a
 temporary copy); the results are always read from this checkout's benchmarks/results.
@@ -131,15 +130,6 @@ def table_file(spec):
     return _shift_headings(md.strip()) + "\n\n" + source_line(path)
 
 
-def held_out():
-    md = _read("trade", "trade.md")
-    start = md.index("### 320x240: held out by scene")
-    end = md.index("Per scene, best SSIM", start)
-    body = md[start:end].split("\n", 1)[1].strip()
-    head = md.split("\n", 1)[0]  # the machine line
-    return f"{head}\n\n{body}\n\n*Source: `benchmarks/results/trade/trade.md` (`python benchmarks/trade.py --skip-cost`).*"
-
-
 def choosing():
     from vsao_torch.bench.folds import best_by, cross_validate, scene_folds
 
@@ -165,13 +155,7 @@ def choosing():
     return "\n".join(lines) + f"\n\n*{len(scenes)} scenes, every view, {len(folds)} folds; from `benchmarks/results/trade/trade.json`.*"
 
 
-def _table_file(name):
-    """The README's first form of a copied table (``file=`` blocks add the machine, date and command)."""
-    return _read(name).strip() + f"\n\n*Source: `benchmarks/results/{name}`.*"
-
-
-BLOCKS = {"held-out": held_out, "choosing": choosing, "load": lambda: _table_file("load_speed.md"),
-          "peers": lambda: _table_file("peers_speed.md")}
+BLOCKS = {"choosing": choosing}
 
 #: One generated block: its opening comment, the body, and the end marker (``<!-- /generated -->``,
 #: or ``<!-- end: NAME -->`` as the README's first blocks were written).
